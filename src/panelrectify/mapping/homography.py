@@ -1,0 +1,135 @@
+"""The homography panel → camera: the paper's global parameters (eq. (1), (6)–(8))."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["FailedEstimation", "Homography", "normalize_points", "as_points"]
+
+
+@dataclass(frozen=True)
+class FailedEstimation:
+    """A falsy result of a failed estimation; ``reason`` says why."""
+
+    reason: str
+
+    def __bool__(self) -> bool:
+        return False
+
+    def __repr__(self) -> str:
+        return f"FailedEstimation({self.reason!r})"
+
+
+def as_points(points: object, name: str = "points") -> np.ndarray:
+    """Return ``points`` as an ``(N, 2)`` float64 array ((x, y), not numpy axis order)."""
+    from ..errors import InvalidInputError
+
+    a = np.asarray(points, dtype=np.float64)
+    if a.ndim == 1 and a.shape == (2,):
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise InvalidInputError(f"{name} must be an (N, 2) array of (x, y), got shape {a.shape}")
+    return a
+
+
+def normalize_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hartley normalisation: ``(T, p')`` with ``p' = T p`` centred and of mean distance √2."""
+    c = points.mean(axis=0)
+    d = np.sqrt(((points - c) ** 2).sum(axis=1)).mean()
+    s = np.sqrt(2.0) / d if d > 0 else 1.0
+    T = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    return T, (points - c) * s
+
+
+def _apply(M: np.ndarray, p: np.ndarray) -> np.ndarray:
+    w = p[:, 0] * M[2, 0] + p[:, 1] * M[2, 1] + M[2, 2]
+    x = (p[:, 0] * M[0, 0] + p[:, 1] * M[0, 1] + M[0, 2]) / w
+    y = (p[:, 0] * M[1, 0] + p[:, 1] * M[1, 1] + M[1, 2]) / w
+    return np.stack([x, y], axis=1)
+
+
+class Homography:
+    """A plane-to-plane projective map, panel (x, y) → camera (x, y).
+
+    >>> H = Homography(np.array([[1.27, 0.0, 10.0], [0.0, 1.27, 5.0], [0.0, 0.0, 1.0]]))
+    >>> H([[0.0, 0.0], [100.0, 0.0]]).tolist()
+    [[10.0, 5.0], [137.0, 5.0]]
+    >>> np.allclose(H.inverse(H([[3.5, 7.25]])), [[3.5, 7.25]])
+    True
+    """
+
+    def __init__(self, matrix: np.ndarray) -> None:
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.shape != (3, 3) or not np.isfinite(m).all():
+            from ..errors import InvalidInputError
+
+            raise InvalidInputError(f"a homography is a finite 3x3 matrix, got shape {m.shape}")
+        self.matrix = m / m[2, 2] if m[2, 2] != 0 else m
+
+    @classmethod
+    def from_estimate(
+        cls, src: object, dst: object, *, weights: np.ndarray | None = None
+    ) -> "Homography | FailedEstimation":
+        """Normalised DLT fit of ``dst ≈ H(src)`` (src panel, dst camera, both ``(N, 2)``, N ≥ 4).
+
+        Points with a NaN coordinate are ignored. Returns :class:`FailedEstimation` when fewer than
+        4 usable points remain or they are degenerate (collinear).
+        """
+        s, d = as_points(src, "src"), as_points(dst, "dst")
+        if s.shape != d.shape:
+            return FailedEstimation(f"src has {len(s)} points but dst has {len(d)}")
+        ok = np.isfinite(s).all(axis=1) & np.isfinite(d).all(axis=1)
+        w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=np.float64)
+        ok &= w > 0
+        s, d, w = s[ok], d[ok], w[ok]
+        if len(s) < 4:
+            return FailedEstimation(f"a homography needs at least 4 point pairs, got {len(s)}")
+        Ts, sn = normalize_points(s)
+        Td, dn = normalize_points(d)
+        n = len(s)
+        A = np.zeros((2 * n, 9))
+        x, y, u, v = sn[:, 0], sn[:, 1], dn[:, 0], dn[:, 1]
+        A[0::2, 0], A[0::2, 1], A[0::2, 2] = -x, -y, -1
+        A[0::2, 6], A[0::2, 7], A[0::2, 8] = u * x, u * y, u
+        A[1::2, 3], A[1::2, 4], A[1::2, 5] = -x, -y, -1
+        A[1::2, 6], A[1::2, 7], A[1::2, 8] = v * x, v * y, v
+        sw = np.sqrt(w)
+        A[0::2] *= sw[:, None]
+        A[1::2] *= sw[:, None]
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        if sv[-2] < 1e-10 * sv[0]:
+            return FailedEstimation("the points are degenerate (collinear or repeated)")
+        Hn = vt[-1].reshape(3, 3)
+        H = np.linalg.inv(Td) @ Hn @ Ts
+        if abs(H[2, 2]) < 1e-15 or not np.isfinite(H).all():
+            return FailedEstimation("the fitted homography is singular")
+        return cls(H)
+
+    def __call__(self, points: object) -> np.ndarray:
+        return _apply(self.matrix, as_points(points))
+
+    @property
+    def inverse(self) -> "Homography":
+        return Homography(np.linalg.inv(self.matrix))
+
+    def residuals(self, src: object, dst: object) -> np.ndarray:
+        """Euclidean distance ``|H(src) - dst|`` per point, in camera pixels."""
+        return np.sqrt(((self(src) - as_points(dst, "dst")) ** 2).sum(axis=1))
+
+    def jacobian(self, points: object) -> np.ndarray:
+        """``(N, 2, 2)`` derivative d(camera)/d(panel) at each panel point."""
+        p = as_points(points)
+        M = self.matrix
+        w = p[:, 0] * M[2, 0] + p[:, 1] * M[2, 1] + M[2, 2]
+        q = _apply(M, p)
+        J = np.empty((len(p), 2, 2))
+        for r in range(2):
+            for c in range(2):
+                J[:, r, c] = (M[r, c] - q[:, r] * M[2, c]) / w
+        return J
+
+    def __repr__(self) -> str:
+        rows = "; ".join(" ".join(f"{v:.6g}" for v in r) for r in self.matrix)
+        return f"Homography([{rows}])"

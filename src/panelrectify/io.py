@@ -123,6 +123,11 @@ def read_image(path: str | os.PathLike[str], *, mono: bool = True) -> np.ndarray
         raise InvalidInputError(
             f"cannot decode image {str(p)!r}; is the file complete and a TIFF, PNG or JPEG?"
         )
+    if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or min(img.shape[:2]) < 2:
+        got = getattr(img, "shape", type(img).__name__)
+        raise InvalidInputError(
+            f"cannot decode image {str(p)!r}: it holds no image data ({got}); is the file complete?"
+        )
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     if mono and img.ndim == 3:

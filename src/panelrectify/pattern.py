@@ -212,6 +212,12 @@ class DotGridSpec:
                 f"dot_value must be in 1..{2**self.bit_depth - 1} for bit_depth {self.bit_depth}, "
                 f"got {self.dot_value}"
             )
+        if self.unit == "px" and min(self.pitch_x, self.pitch_y) < 3 * self.dot_size:
+            raise PatternSpecError(
+                f"pitch {min(self.pitch_x, self.pitch_y):g} px is under 3x the dot size "
+                f"{self.dot_size:g} px; dots would blur together in the camera: use a pitch of at "
+                f"least {3 * self.dot_size:g} px or a smaller dot"
+            )
         seen = set()
         for i, j in self.fiducials:
             if not (0 <= i < self.cols and 0 <= j < self.rows):
@@ -254,12 +260,6 @@ class DotGridSpec:
             raise PatternSpecError(
                 f"dot_size must be odd so that a dot is centred on a pixel, got {self.dot_size:g}; "
                 f"use {self.dot_size + 1:g} or {self.dot_size - 1:g}"
-            )
-        if pitch < 3 * self.dot_size:
-            raise PatternSpecError(
-                f"pitch {pitch:g} px is under 3x the dot size {self.dot_size:g} px; dots would blur "
-                f"together in the camera: use a pitch of at least {3 * self.dot_size:g} px or a "
-                f"smaller dot"
             )
         if self.fiducials:
             if self.fiducial_size % 2 != 1:

@@ -130,6 +130,37 @@ class Homography:
                 J[:, r, c] = (M[r, c] - q[:, r] * M[2, c]) / w
         return J
 
+    def dense_map(
+        self, panel_shape: tuple[int, int], *, dtype: type = np.float32
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(map_x, map_y, valid)`` on the panel pixel grid ``(H_panel, W_panel)``.
+
+        ``valid`` is True wherever the homography is finite and in front of the camera (w > 0).
+        """
+        h, w = int(panel_shape[0]), int(panel_shape[1])
+        M = self.matrix
+        x = np.arange(w, dtype=np.float64)[None, :]
+        y = np.arange(h, dtype=np.float64)[:, None]
+        den = M[2, 0] * x + (M[2, 1] * y + M[2, 2])
+        valid = den > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / den
+            mx = ((M[0, 0] * x + (M[0, 1] * y + M[0, 2])) * inv).astype(dtype)
+            my = ((M[1, 0] * x + (M[1, 1] * y + M[1, 2])) * inv).astype(dtype)
+        mx[~valid] = np.nan
+        my[~valid] = np.nan
+        return mx, my, valid
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"matrix": self.matrix}
+
+    def params(self) -> dict[str, object]:
+        return {}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], params: dict[str, object], spec: object = None) -> "Homography":
+        return cls(arrays["matrix"])
+
     def __repr__(self) -> str:
         rows = "; ".join(" ".join(f"{v:.6g}" for v in r) for r in self.matrix)
         return f"Homography([{rows}])"

@@ -1,0 +1,95 @@
+"""CLI commands ``calibrate``, ``export-map`` and ``rectify`` (parsing and printing only)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .calibration import METHODS, Calibration
+from .errors import InvalidInputError
+from .io import atomic_path, read_image
+from .pattern import DotGridSpec
+
+
+def add_calibrate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("capture", type=Path, help="capture of the dot pattern (16-bit TIFF, PNG, ...)")
+    p.add_argument("--pattern", required=True, type=Path, help="pattern.json written by `panelrectify pattern`")
+    p.add_argument("-o", "--out", required=True, type=Path, help="calibration file to write (.npz)")
+    p.add_argument("--method", choices=METHODS, default="smooth",
+                   help="smooth (default; spline over a lens model), guided (the paper's), local, global")
+    p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
+    p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    spec = DotGridSpec.load(args.pattern)
+    image = read_image(args.capture)
+    if not str(args.out).endswith(".npz"):
+        raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
+    calib = Calibration.from_capture(image, spec, method=args.method, k=args.k, half_window=args.window)
+    calib.save(args.out)
+    print(calib.summary())
+    print(f"total {time.perf_counter() - t0:.2f} s -> {args.out}")
+    return 0
+
+
+def add_export(p: argparse.ArgumentParser) -> None:
+    p.add_argument("calibration", type=Path, help="calibration file (.npz)")
+    p.add_argument("-o", "--out", required=True, type=Path, help="map file to write (.npz)")
+    p.add_argument("--uncertainty", action="store_true", help="also write the 1-sigma map uncertainty (panel px)")
+
+
+def run_export(args: argparse.Namespace) -> int:
+    calib = Calibration.load(args.calibration)
+    d = calib.dense_map(with_uncertainty=args.uncertainty)
+    arrays = {"map_x": d.map_x, "map_y": d.map_y, "valid": d.valid,
+              "camera_shape": np.array(d.camera_shape, dtype=np.int64)}
+    if d.uncertainty is not None:
+        arrays["uncertainty"] = d.uncertainty
+    with atomic_path(args.out) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+    h, w = d.panel_shape
+    print(f"map {w}x{h} float32 (OpenCV remap convention), {100 * d.valid.mean():.2f}% valid -> {args.out}")
+    return 0
+
+
+def add_rectify(p: argparse.ArgumentParser) -> None:
+    p.add_argument("calibration", type=Path, help="calibration file (.npz)")
+    p.add_argument("images", nargs="+", type=Path, help="captures to rectify")
+    p.add_argument("-o", "--out", required=True, type=Path, help="output folder (created if needed)")
+    p.add_argument("--dtype", choices=("float32", "uint16"), default="float32")
+    p.add_argument("--fill", type=float, default=None,
+                   help="value outside the valid map (default NaN for float32, 0 for uint16)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: on when stderr is a terminal)")
+
+
+def run_rectify(args: argparse.Namespace) -> int:
+    from .rectify import rectify_files
+
+    calib = Calibration.load(args.calibration)
+    missing = [str(p) for p in args.images if not p.is_file()]
+    if missing:
+        raise InvalidInputError(f"input image(s) not found: {', '.join(missing)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    fill = args.fill
+    if fill is None:
+        fill = np.nan if args.dtype == "float32" else 0
+    t0 = time.perf_counter()
+    rectify_files(
+        calib.remapper(), list(args.images), args.out, dtype=args.dtype, fill=fill,
+        progress=args.progress, camera_shape=calib.camera_shape,
+    )
+    dt = time.perf_counter() - t0
+    n = len(args.images)
+    print(f"rectified {n} image(s) in {dt:.2f} s ({n / dt:.2f} /s) -> {args.out}")
+    return 0
+
+
+__all__ = ["add_calibrate", "run_calibrate", "add_export", "run_export", "add_rectify", "run_rectify"]
+

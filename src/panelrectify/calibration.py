@@ -1,0 +1,445 @@
+"""The calibration: from one capture of the dot pattern to the dense map panel → camera.
+
+>>> import panelrectify as pr                                      # doctest: +SKIP
+>>> calib = pr.Calibration.from_capture(image, spec)               # doctest: +SKIP
+>>> calib.save("calib.npz"); calib = pr.Calibration.load("calib.npz")  # doctest: +SKIP
+>>> panel_image = calib.rectify(other_capture)                     # doctest: +SKIP
+
+Methods (``method=``):
+
+``"global"``
+    The paper's global parameters only (eq. (2)): the homography fitted to the dots around the
+    fiducial. Distortion is not modelled.
+``"local"``
+    The paper's per-cell bilinear map (eq. (11)–(12)) on dots found *without* global guidance (one
+    global threshold, grid ordering by neighbours).
+``"guided"``
+    The paper's method: global H, guided detection grown outwards ring by ring, thresholded
+    centroids (eq. (3)–(5)), per-cell bilinear map.
+``"smooth"`` (default)
+    Guided detection with the unbiased centroid estimator, then a global parametric lens model plus a
+    smooth (C²) spline residual with cross-validated smoothing; bad dots rejected by their residual.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .errors import CalibrationFileError, EstimationError, InvalidInputError
+from .io import atomic_path, check_image
+from .mapping import Homography
+from .mapping.homography import as_points
+from .pattern import DotGridSpec
+
+__all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
+
+CALIBRATION_SCHEMA_VERSION = 1
+METHODS = ("global", "local", "guided", "smooth")
+Method = Literal["global", "local", "guided", "smooth"]
+
+
+@dataclass(frozen=True)
+class DenseMap:
+    """A dense inverse map (OpenCV ``remap`` convention, docs/conventions.md).
+
+    ``map_x``, ``map_y``: float32 ``(H_panel, W_panel)``, the camera (x, y) to sample for each panel
+    pixel, NaN where ``valid`` is False. ``uncertainty``: optional float32 1-σ map uncertainty in
+    panel px.
+    """
+
+    map_x: np.ndarray
+    map_y: np.ndarray
+    valid: np.ndarray
+    camera_shape: tuple[int, int]
+    uncertainty: np.ndarray | None = None
+
+    @property
+    def panel_shape(self) -> tuple[int, int]:
+        return tuple(self.map_x.shape)  # type: ignore[return-value]
+
+
+_MODEL_CLASSES = {
+    "Homography": ("homography", "Homography"),
+    "CellBilinearMap": ("bilinear", "CellBilinearMap"),
+    "SmoothMap": ("smooth", "SmoothMap"),
+}
+
+
+def _model_class(name: str) -> Any:
+    """The model class stored under ``name`` (imported lazily: scipy and numba are slow to import)."""
+    import importlib
+
+    module, attr = _MODEL_CLASSES[name]
+    return getattr(importlib.import_module(f".mapping.{module}", __package__), attr)
+
+
+@dataclass
+class Calibration:
+    """The result of calibrating one capture: the model panel → camera and how it was found.
+
+    Attributes
+    ----------
+    spec : DotGridSpec
+        The pattern the panel showed.
+    method : {"global", "local", "guided", "smooth"}
+    camera_shape : (int, int)
+        ``(height, width)`` of the capture.
+    model
+        The panel → camera model (``Homography``, ``CellBilinearMap`` or ``SmoothMap``).
+    H_cam_panel : Homography
+        The paper's global parameters, fitted to the dots around the fiducial.
+    camera_xy : (rows, cols, 2) ndarray of float64
+        Measured camera (x, y) of every dot, NaN where not found or rejected.
+    report : dict
+        Detection and fit statistics (JSON-able): dots found, rejected dots with reasons, residuals,
+        timings.
+    """
+
+    spec: DotGridSpec
+    method: str
+    camera_shape: tuple[int, int]
+    model: Any
+    H_cam_panel: Homography
+    camera_xy: np.ndarray
+    report: dict[str, Any] = field(default_factory=dict)
+    _dense: DenseMap | None = field(default=None, repr=False, compare=False)
+    _remapper: Any = field(default=None, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def from_capture(
+        cls,
+        image: np.ndarray,
+        spec: DotGridSpec,
+        *,
+        method: Method = "smooth",
+        k: float | None = None,
+        half_window: int | None = None,
+    ) -> "Calibration":
+        """Calibrate from one capture of the dot pattern.
+
+        Parameters
+        ----------
+        image : (H, W) ndarray of uint8, uint16 or float32
+            The capture (mono).
+        spec : DotGridSpec
+            The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px).
+        method : {"smooth", "guided", "local", "global"}
+        k : float, optional
+            Threshold factor of the paper's centroid (th = μ + k·σ).
+        half_window : int, optional
+            Half size of the centroid window in camera px (default from the pitch).
+
+        Raises
+        ------
+        InvalidInputError
+            Wrong dtype, shape, NaN pixels, unknown method.
+        PatternNotFoundError
+            The pattern is not found, not identified, too dark or saturated.
+        EstimationError
+            Too few dots for the model.
+        """
+        from . import grid
+
+        if method not in METHODS:
+            raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        if not isinstance(spec, DotGridSpec):
+            raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+        image = check_image(image, name="capture")
+        t0 = time.perf_counter()
+        kw: dict[str, Any] = {}
+        if k is not None:
+            kw["k"] = k
+        if half_window is not None:
+            kw["half_window"] = half_window
+        if method == "smooth":
+            from .detect import WeightedCentroid
+
+            kw["centroider"] = WeightedCentroid()
+        det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
+        t1 = time.perf_counter()
+        camera_xy = np.array(det.camera_xy, dtype=np.float64)
+        model = _fit_model(method, spec, camera_xy, det.H_cam_panel)
+        t2 = time.perf_counter()
+        panel = spec.dot_centers()
+        cam = camera_xy.reshape(-1, 2)
+        ok = np.isfinite(cam).all(axis=1)
+        res = np.sqrt(((model(panel[ok]) - cam[ok]) ** 2).sum(axis=1)) if ok.any() else np.zeros(0)
+        rejected = [
+            {"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in getattr(det, "rejected", [])
+        ]
+        model_rejected = getattr(model, "rejected", None)
+        if model_rejected:
+            rejected += [dict(r) for r in model_rejected]
+        report = {
+            "n_expected": int(spec.n_dots),
+            "n_found": int(ok.sum()),
+            "rejected": rejected,
+            "orientation_deg": float(getattr(det, "orientation_deg", 0.0)),
+            "in_sample_residual_cam_px": _stats(res),
+            "detection_stats": _jsonable(getattr(det, "stats", {})),
+            "time_detect_s": t1 - t0,
+            "time_fit_s": t2 - t1,
+        }
+        return cls(
+            spec=spec,
+            method=method,
+            camera_shape=tuple(int(s) for s in image.shape[:2]),  # type: ignore[arg-type]
+            model=model,
+            H_cam_panel=det.H_cam_panel,
+            camera_xy=camera_xy,
+            report=report,
+        )
+
+    # ------------------------------------------------------------------ maps and points
+    def dense_map(self, *, with_uncertainty: bool = False) -> DenseMap:
+        """The dense map panel → camera on the panel pixel grid (cached).
+
+        Pixels whose camera position falls outside the capture are marked invalid as well as those
+        the model does not support.
+        """
+        if self._dense is not None and (not with_uncertainty or self._dense.uncertainty is not None):
+            return self._dense
+        shape = self.spec.panel_shape
+        mx, my, valid = self.model.dense_map(shape, dtype=np.float32)
+        h, w = self.camera_shape
+        inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
+        valid = valid & inside
+        mx = np.where(valid, mx, np.float32(np.nan)).astype(np.float32, copy=False)
+        my = np.where(valid, my, np.float32(np.nan)).astype(np.float32, copy=False)
+        unc = None
+        if with_uncertainty and hasattr(self.model, "map_uncertainty"):
+            unc = np.asarray(self.model.map_uncertainty(shape), dtype=np.float32)
+        self._dense = DenseMap(mx, my, valid, self.camera_shape, unc)
+        return self._dense
+
+    def to_camera(self, points: object) -> np.ndarray:
+        """Panel (x, y) → camera (x, y); ``(N, 2)`` float64, (x, y), not numpy axis order."""
+        return self.model(as_points(points))
+
+    def to_panel(self, points: object) -> np.ndarray:
+        """Camera (x, y) → panel (x, y) (e.g. a defect found in the capture); ``(N, 2)`` float64."""
+        return self.model.inverse(as_points(points))
+
+    def remapper(self) -> Any:
+        """The precomputed resampler for this calibration's dense map (cached)."""
+        if self._remapper is None:
+            from .rectify import Remapper
+
+            d = self.dense_map()
+            self._remapper = Remapper(d.map_x, d.map_y, d.valid, self.camera_shape)
+        return self._remapper
+
+    def rectify(
+        self,
+        image: np.ndarray,
+        *,
+        dtype: Literal["float32", "uint16"] = "float32",
+        fill: float | None = None,
+        backend: str = "auto",
+    ) -> np.ndarray:
+        """Resample a capture onto the panel grid with exact bilinear interpolation.
+
+        ``image``: ``(H_cam, W_cam)`` (or ``(H, W, C)``) uint8, uint16 or float32. Returns
+        ``(H_panel, W_panel)`` float32 (default; ``fill`` NaN outside ``valid``) or uint16 (rounded,
+        ``fill`` 0).
+        """
+        image = check_image(
+            image, name="image", dtypes=(np.uint8, np.uint16, np.float32), allow_color=True,
+            shape=self.camera_shape,
+        )
+        out_dtype = np.float32 if dtype == "float32" else np.uint16
+        if fill is None:
+            fill = np.nan if out_dtype == np.float32 else 0
+        return self.remapper().apply(image, fill=fill, dtype=out_dtype, backend=backend)
+
+    # ------------------------------------------------------------------ files
+    def to_metadata(self) -> dict[str, Any]:
+        params = self.model.params()
+        return {
+            "schema_version": CALIBRATION_SCHEMA_VERSION,
+            "kind": "panelrectify-calibration",
+            "method": self.method,
+            "model_class": type(self.model).__name__,
+            "model_params": _jsonable(params),
+            "camera_shape": list(self.camera_shape),
+            "pattern": self.spec.to_dict(),
+            "report": _jsonable(self.report),
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write a pickle-free ``.npz``: JSON metadata plus the model's and the dots' arrays."""
+        arrays: dict[str, np.ndarray] = {
+            "metadata": np.array(json.dumps(self.to_metadata())),
+            "camera_xy": np.asarray(self.camera_xy, dtype=np.float64),
+            "H_cam_panel": self.H_cam_panel.matrix,
+        }
+        for k, v in self.model.to_arrays().items():
+            arrays[f"model/{k}"] = np.asarray(v)
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "Calibration":
+        """Load a calibration written by :meth:`save`; refuses anything else with a clear message."""
+        p = Path(path)
+        if not p.is_file():
+            raise CalibrationFileError(f"calibration file {str(p)!r} does not exist")
+        if not zipfile.is_zipfile(p):
+            raise CalibrationFileError(
+                f"{p}: not a .npz calibration file (no zip archive inside); is it truncated or another "
+                f"kind of file? recreate it with `panelrectify calibrate`"
+            )
+        try:
+            with open(p, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except ValueError as exc:
+            if "pickle" in str(exc).lower():
+                raise CalibrationFileError(
+                    f"{p}: holds pickled Python objects, which panelrectify never writes and refuses to "
+                    f"load; recreate it with `panelrectify calibrate`"
+                ) from None
+            raise CalibrationFileError(f"{p}: not a calibration file ({exc})") from None
+        except Exception as exc:  # noqa: BLE001 - untrusted bytes: zlib, zipfile, struct all raise
+            raise CalibrationFileError(
+                f"{p}: not a readable .npz calibration file ({type(exc).__name__}: {exc}); is it "
+                f"truncated? recreate it with `panelrectify calibrate`"
+            ) from None
+        return cls._from_arrays(arrays, str(p))
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict[str, np.ndarray], where: str) -> "Calibration":
+        def fail(msg: str) -> CalibrationFileError:
+            return CalibrationFileError(f"{where}: {msg}; recreate it with `panelrectify calibrate`")
+
+        if "metadata" not in arrays:
+            raise fail("no 'metadata' entry, so it is not a panelrectify calibration file")
+        m = arrays["metadata"]
+        if m.dtype.kind != "U" or m.shape != ():
+            raise fail("'metadata' is not a JSON string")
+        try:
+            meta = json.loads(str(m))
+        except json.JSONDecodeError as exc:
+            raise fail(f"its metadata is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("kind") != "panelrectify-calibration":
+            raise fail("its metadata does not describe a panelrectify calibration")
+        ver = meta.get("schema_version")
+        if ver != CALIBRATION_SCHEMA_VERSION:
+            raise CalibrationFileError(
+                f"{where}: calibration schema_version is {ver!r}, this panelrectify reads version "
+                f"{CALIBRATION_SCHEMA_VERSION}; recalibrate with this version"
+            )
+        try:
+            spec = DotGridSpec.from_dict(meta["pattern"])
+            method = meta["method"]
+            camera_shape = tuple(int(v) for v in meta["camera_shape"])
+            model_class = meta["model_class"]
+            params = meta.get("model_params", {})
+            report = meta.get("report", {})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise fail(f"its metadata is incomplete or malformed ({type(exc).__name__}: {exc})") from None
+        if method not in METHODS:
+            raise fail(f"unknown method {method!r}")
+        if len(camera_shape) != 2 or min(camera_shape) < 2:
+            raise fail(f"camera_shape {camera_shape} is not an image size")
+        for key in ("camera_xy", "H_cam_panel"):
+            if key not in arrays:
+                raise fail(f"array {key!r} is missing")
+        cxy = arrays["camera_xy"]
+        if cxy.shape != (spec.rows, spec.cols, 2) or cxy.dtype != np.float64:
+            raise fail(
+                f"array 'camera_xy' has shape {cxy.shape} {cxy.dtype}, expected "
+                f"({spec.rows}, {spec.cols}, 2) float64 for the {spec.cols}x{spec.rows} pattern"
+            )
+        Hm = arrays["H_cam_panel"]
+        if Hm.shape != (3, 3) or not np.isfinite(Hm).all():
+            raise fail("array 'H_cam_panel' is not a finite 3x3 matrix")
+        model_arrays = {k[len("model/"):]: v for k, v in arrays.items() if k.startswith("model/")}
+        if model_class not in _MODEL_CLASSES:
+            raise fail(f"unknown model class {model_class!r}")
+        try:
+            model = _model_class(model_class).from_arrays(model_arrays, params, spec)
+        except CalibrationFileError:
+            raise
+        except (KeyError, ValueError, TypeError, IndexError, InvalidInputError) as exc:
+            raise fail(f"its model arrays are missing or malformed ({type(exc).__name__}: {exc})") from None
+        return cls(
+            spec=spec,
+            method=method,
+            camera_shape=camera_shape,  # type: ignore[arg-type]
+            model=model,
+            H_cam_panel=Homography(Hm),
+            camera_xy=cxy,
+            report=report,
+        )
+
+    def summary(self) -> str:
+        r = self.report
+        res = r.get("in_sample_residual_cam_px", {})
+        lines = [
+            f"method {self.method}: {r.get('n_found', '?')} of {r.get('n_expected', '?')} dots found "
+            f"and used, {len(r.get('rejected', []))} rejected",
+            f"in-sample residual at the dots (camera px): RMS {res.get('rms', float('nan')):.4f}, "
+            f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
+            f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",
+        ]
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return (
+            f"Calibration(method={self.method!r}, pattern {self.spec.cols}x{self.spec.rows}, camera "
+            f"{self.camera_shape[1]}x{self.camera_shape[0]}, model {self.model!r})"
+        )
+
+
+def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homography) -> Any:
+    if method == "global":
+        return H
+    from .mapping import bilinear, smooth
+
+    cls = smooth.SmoothMap if method == "smooth" else bilinear.CellBilinearMap
+    model = cls.from_estimate(spec, camera_xy)
+    if not model:
+        raise EstimationError(f"the {method} map could not be fitted: {model.reason}")
+    return model
+
+
+def _stats(v: np.ndarray) -> dict[str, float]:
+    v = np.asarray(v, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"count": 0, "rms": float("nan"), "mean": float("nan"), "p99": float("nan"),
+                "max": float("nan"), "min": float("nan")}
+    return {
+        "count": int(v.size),
+        "rms": float(np.sqrt(np.mean(v**2))),
+        "mean": float(np.mean(v)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(np.max(v)),
+        "min": float(np.min(v)),
+    }
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj

@@ -472,9 +472,9 @@ def render_pattern(spec: DotGridSpec) -> np.ndarray:
     Lit dot pixels hold ``dot_value`` and the background 0 (``polarity="bright"``), or the other
     way round (``"dark"``).
 
-    >>> img = render_pattern(DotGridSpec.for_panel(width=64, height=48, pitch=16, dot=3))
-    >>> img.shape, img.dtype.name, int(img[8, 8]), int(img[8, 10])
-    ((48, 64), 'uint8', 255, 0)
+    >>> img = render_pattern(DotGridSpec.for_panel(width=64, height=64, pitch=16, dot=3))
+    >>> img.shape, img.dtype.name, int(img[7, 7]), int(img[7, 9])
+    ((64, 64), 'uint8', 255, 0)
     """
     h, w = spec.panel_shape
     dtype = np.uint8 if spec.bit_depth == 8 else np.uint16

@@ -1,0 +1,25 @@
+"""Resampling: push camera pixels onto the panel grid through a dense map.
+
+* :class:`Remapper` — built once from a dense map ``(map_x, map_y, valid, camera_shape)``;
+  :meth:`Remapper.apply` rectifies one capture.
+* Backends by name (:func:`get_backend`): ``"reference"`` (float64 numpy, the truth),
+  ``"numba"`` (the exact fast path, the default), ``"opencv"`` (``cv2.remap``).
+* :func:`rectify_files` — read, rectify and write many captures with I/O overlapped with compute.
+
+See ``docs/backends.md`` for each backend's measured accuracy and speed.
+"""
+
+from __future__ import annotations
+
+from .backends import Backend, available_backends, get_backend, register_backend
+from .remapper import Remapper
+from .stream import rectify_files
+
+__all__ = [
+    "Backend",
+    "Remapper",
+    "available_backends",
+    "get_backend",
+    "rectify_files",
+    "register_backend",
+]

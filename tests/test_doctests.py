@@ -7,7 +7,15 @@ import importlib
 
 import pytest
 
-MODULES = ["panelrectify.pattern", "panelrectify.mapping.homography", "panelrectify.calibration"]
+MODULES = [
+    "panelrectify.pattern",
+    "panelrectify.mapping.homography",
+    "panelrectify.calibration",
+    "panelrectify.simulate",
+    "panelrectify.simulate.geometry",
+    "panelrectify.simulate.render",
+    "panelrectify.simulate.defects",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)

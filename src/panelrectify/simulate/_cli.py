@@ -1,0 +1,186 @@
+"""``panelrectify simulate``: render a pattern (or any panel image) as a raw capture, with the truth map.
+
+The lead's ``cli.py`` wires :func:`add_arguments` and :func:`run` into the ``simulate`` sub-command;
+:func:`run` raises :class:`~panelrectify.errors.PanelRectifyError` subclasses for user errors (the
+CLI turns them into one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidInputError
+
+__all__ = ["add_arguments", "run", "save_truth", "TRUTH_SCHEMA_VERSION"]
+
+TRUTH_SCHEMA_VERSION = 1
+
+_LENSES = ("paper", "barrel", "mustache", "fisheye", "ideal")
+# CLI flag → Rig field
+_RIG_FLAGS = {
+    "k1": "k1",
+    "k2": "k2",
+    "k3": "k3",
+    "p1": "p1",
+    "p2": "p2",
+    "rotation_deg": "rotation_deg",
+    "shift_x": "shift_x",
+    "shift_y": "shift_y",
+    "tilt_deg": "tilt_deg",
+    "ripple": "ripple",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``simulate`` options to ``parser``."""
+    io = parser.add_argument_group("input and output")
+    io.add_argument("--pattern", metavar="DIR/pattern.json",
+                    help="pattern spec (JSON, or a folder holding pattern.json) to display")
+    io.add_argument("--image", metavar="PANEL.png",
+                    help="display this panel image instead of the pattern (e.g. a photo for PSNR "
+                         "tests); it must have the rig's panel size")
+    io.add_argument("-o", "--output", required=True, metavar="capture.tiff",
+                    help="where to write the 16-bit capture (.tiff or .png)")
+    io.add_argument("--truth", metavar="truth.npz",
+                    help="where to write the ground truth (map_x, map_y float64 and metadata)")
+    io.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+    lens = parser.add_argument_group("rig (geometry)")
+    lens.add_argument("--lens", choices=_LENSES, default="paper", help="rig preset (default paper)")
+    lens.add_argument("--scale", type=float, default=1.0,
+                      help="shrink camera and panel together, e.g. 0.25 (default 1)")
+    for flag in ("k1", "k2", "k3", "p1", "p2"):
+        lens.add_argument(f"--{flag}", type=float, metavar="X",
+                          help=f"override the preset's {flag} (OpenCV model)")
+    lens.add_argument("--rotation-deg", type=float, metavar="DEG", help="rotation about the axis")
+    lens.add_argument("--shift-x", type=float, metavar="PX", help="panel centre shift x, camera px")
+    lens.add_argument("--shift-y", type=float, metavar="PX", help="panel centre shift y, camera px")
+    lens.add_argument("--tilt-deg", type=float, metavar="DEG", help="panel tilt, degrees")
+    lens.add_argument("--ripple", type=float, metavar="PX", help="lens ripple amplitude, camera px")
+
+    d = parser.add_argument_group("defects")
+    d.add_argument("--missing-dots", type=float, default=0.0, metavar="FRACTION",
+                   help="fraction of dots to leave out")
+    d.add_argument("--dust", type=int, default=0, metavar="N", help="dust blobs on the sensor")
+    d.add_argument("--hot-pixels", type=int, default=0, metavar="N", help="hot pixels")
+    d.add_argument("--particles", type=int, default=0, metavar="N",
+                   help="bright particles on the panel, between the dots")
+    d.add_argument("--saturated-dots", type=int, default=0, metavar="N",
+                   help="dots shown much brighter (they saturate)")
+
+    ph = parser.add_argument_group("photometry")
+    ph.add_argument("--full-well", type=float, metavar="E", help="full well, electrons (10000)")
+    ph.add_argument("--vignetting", type=float, metavar="F",
+                    help="fall-off at the frame corners, 0..0.95 (0.55)")
+    ph.add_argument("--no-noise", action="store_true", help="no shot or read noise")
+
+
+def _load_spec(path: str):  # -> DotGridSpec
+    from ..pattern import DotGridSpec
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "pattern.json"
+    return DotGridSpec.load(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``panelrectify simulate``; returns 0, raises PanelRectifyError on user errors."""
+    from ..io import read_image, write_image
+    from .defects import Defects
+    from .geometry import preset_rig
+    from .render import Photometry, render_dot_capture, simulate_capture
+
+    if args.pattern is None and args.image is None:
+        raise InvalidInputError("simulate needs --pattern DIR/pattern.json or --image PANEL.png")
+    overrides = {
+        field: getattr(args, flag) for flag, field in _RIG_FLAGS.items()
+        if getattr(args, flag, None) is not None
+    }
+    rig = preset_rig(args.lens, scale=args.scale, **overrides)
+    ph_kw = {}
+    if args.full_well is not None:
+        ph_kw["full_well"] = args.full_well
+    if args.vignetting is not None:
+        ph_kw["vignetting"] = args.vignetting
+    photometry = Photometry(**ph_kw)
+    defects = Defects(
+        missing_dots=args.missing_dots,
+        dust=args.dust,
+        hot_pixels=args.hot_pixels,
+        particles=args.particles,
+        saturated_dots=args.saturated_dots,
+    )
+    spec = _load_spec(args.pattern) if args.pattern is not None else None
+    if spec is not None and spec.unit == "px" and spec.panel_shape != rig.panel_shape:
+        sh, sw = spec.panel_shape
+        rh, rw = rig.panel_shape
+        raise InvalidInputError(
+            f"--pattern {args.pattern} is for a {sw}x{sh} px panel but the {args.lens!r} rig at "
+            f"--scale {args.scale:g} has a {rw}x{rh} px panel; make the pattern for that size or "
+            f"change --scale"
+        )
+    kw = dict(seed=args.seed, photometry=photometry, defects=defects, noise=not args.no_noise)
+    if args.image is not None:
+        if defects.needs_spec():
+            raise InvalidInputError(
+                "--missing-dots and --saturated-dots act on the dot pattern; they cannot be "
+                "combined with --image"
+            )
+        panel = read_image(args.image)
+        if panel.shape != rig.panel_shape:
+            rh, rw = rig.panel_shape
+            raise InvalidInputError(
+                f"--image {args.image} is {panel.shape[1]}x{panel.shape[0]} px but the rig's panel "
+                f"is {rw}x{rh} px; resize the image or change --scale"
+            )
+        cap = simulate_capture(panel, rig, spec=spec, **kw)
+    else:
+        cap = render_dot_capture(spec, rig, **kw)
+
+    write_image(args.output, cap.image)
+    if args.truth is not None:
+        save_truth(args.truth, cap)
+    n = {k: len(v) for k, v in cap.defects_applied.items()
+         if len(v) and k not in ("hot_pixel_dn", "particles_panel")}
+    h, w = cap.image.shape
+    print(
+        f"wrote {args.output} ({w}x{h} uint16, rig {rig.name!r}, seed {args.seed}, "
+        f"peak {int(cap.image.max())} DN)"
+        + (f" and {args.truth}" if args.truth else "")
+        + (f"; injected {', '.join(f'{v} {k}' for k, v in n.items())}" if n else "")
+    )
+    return 0
+
+
+def save_truth(path: str | Path, cap) -> None:  # cap: SimCapture
+    """Write ``truth.npz`` atomically: ``map_x``, ``map_y`` float64 plus metadata and defects.
+
+    Keys: ``map_x``, ``map_y`` ``(H_panel, W_panel)`` float64 (camera (x, y) of each panel pixel
+    centre); ``rig``, ``photometry``, ``defects`` (JSON strings); ``seed``; ``schema_version``;
+    each key of ``SimCapture.defects_applied``; with a pattern also ``pattern`` (its JSON) and
+    ``dots_xy`` ``(rows * cols, 2)`` camera (x, y) of the dot centres. Loads with
+    ``allow_pickle=False``.
+    """
+    from ..io import atomic_path
+
+    map_x, map_y = cap.truth_map()
+    arrays = {
+        "schema_version": np.array(TRUTH_SCHEMA_VERSION),
+        "map_x": map_x,
+        "map_y": map_y,
+        "rig": np.array(cap.rig.to_json()),
+        "photometry": np.array(json.dumps(cap.photometry.to_dict())),
+        "defects": np.array(json.dumps(cap.defects.to_dict())),
+        "seed": np.array(cap.seed),
+        **{k: np.asarray(v) for k, v in cap.defects_applied.items()},
+    }
+    if cap.spec is not None:
+        arrays["pattern"] = np.array(cap.spec.to_json())
+        arrays["dots_xy"] = cap.dot_truth()
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)

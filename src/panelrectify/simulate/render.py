@@ -1,0 +1,480 @@
+"""Photometry: panel image → raw 12-bit camera image, through the exact geometry of a :class:`Rig`.
+
+Optics
+------
+Each panel pixel is a uniformly emitting square aperture of area ``fill_factor`` (side
+``√fill_factor`` panel px) centred on its pixel centre. It is split into ``m × m`` sub-apertures;
+each sub-aperture centre is mapped exactly by the rig, and its light is spread by a Gaussian lens
+blur of ``blur_sigma`` camera px and integrated analytically over the camera pixels, separably:
+``K(d) = Φ((d + ½)/σ) − Φ((d − ½)/σ)`` per axis (``Φ`` the normal CDF, ``d`` the offset of a pixel
+centre from the sub-aperture's image). The sub-aperture's own extent is added to ``σ`` in
+quadrature (``σ² + (s·M/m)²/12``, ``s`` the aperture side, ``M`` the magnification). Because the
+pixel-integrated Gaussian has almost no aliasing at σ ≈ 0.7 px, each splat's intensity centroid is
+its centre to ~1e-5 px, so a dot's centroid is the flux-weighted mean of the images of its
+sub-apertures: the image of the dot centre up to the lens' curvature over the dot (~1e-4 px for a
+3 px dot). Sparse images (≤ 10 % lit pixels, the dot patterns) use ``m = 4``; dense images
+``m = 1``.
+
+Radiometry
+----------
+Every full-drive panel pixel emits the same flux; a flat full-drive region yields ``exposure ×
+full_well`` electrons per camera pixel at the panel centre before vignetting. Vignetting is
+``V(ρ) = (1 + c ρ²)^-2`` (a cos⁴ law), ``ρ`` the distance from the principal point over the frame's
+half-diagonal, ``c`` chosen so that ``V(1) = 1 − vignetting``. Then sensor dust (multiplicative),
+shot noise (Poisson in electrons), the full-well clip, gain (DN/e⁻), black level, Gaussian read
+noise, hot pixels, rounding and the 12-bit ADC clip to 0..4095.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..io import check_image
+from . import _kernels as K
+from .defects import (
+    Defects,
+    apply_panel_defects,
+    dust_transmission,
+    empty_report,
+    hot_pixels,
+    particle_sources,
+)
+from .geometry import Rig
+
+if TYPE_CHECKING:
+    from ..pattern import DotGridSpec
+
+__all__ = [
+    "Photometry",
+    "SimCapture",
+    "simulate_capture",
+    "render_dot_capture",
+    "vignetting_map",
+    "render_irradiance",
+]
+
+_SPARSE_FRACTION = 0.10
+
+
+@dataclass(frozen=True)
+class Photometry:
+    """Optical and sensor parameters of a simulated capture.
+
+    >>> ph = Photometry()
+    >>> round(ph.gain, 4), ph.adc_max
+    (0.4031, 4095)
+
+    Parameters
+    ----------
+    full_well : float
+        Full-well capacity, electrons.
+    exposure : float
+        Electrons per camera pixel of a flat full-drive panel region at the panel centre (before
+        vignetting), as a fraction of ``full_well``. The default 0.66 puts the peak of a 3×3 dot
+        at ~65 % of the ADC range at the centre.
+    black_level : float
+        ADC offset, DN.
+    read_noise : float
+        Gaussian read noise, DN (RMS).
+    gain_dn_per_e : float or None
+        Conversion gain, DN per electron; None: ``(adc_max - black_level) / full_well``, so that the
+        full well just fills the ADC.
+    bit_depth : int
+        ADC bits (12: 0..4095).
+    vignetting : float
+        Fall-off at the frame corners, ``1 - V(corner) / V(centre)``, 0..0.95 (0 = none).
+    blur_sigma : float
+        Gaussian lens blur, camera px (RMS per axis).
+    fill_factor : float
+        Emitting fraction of each panel pixel's area (0 < f <= 1).
+    subsamples : int or None
+        Sub-apertures per panel pixel per axis; None: 4 for sparse images (≤ 10 % lit), 1 for
+        dense ones.
+    """
+
+    full_well: float = 10000.0
+    exposure: float = 0.66
+    black_level: float = 64.0
+    read_noise: float = 2.0
+    gain_dn_per_e: float | None = None
+    bit_depth: int = 12
+    vignetting: float = 0.55
+    blur_sigma: float = 0.7
+    fill_factor: float = 0.8
+    subsamples: int | None = None
+
+    def __post_init__(self) -> None:
+        def num(name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise InvalidInputError(f"Photometry.{name} must be a number, got {v!r}")
+            bad = (v <= lo if lo_open else v < lo) or v > hi or not math.isfinite(v)
+            if bad:
+                rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+                raise InvalidInputError(f"Photometry.{name} must lie in {rng}, got {v!r}")
+
+        num("full_well", 0, 1e7, lo_open=True)
+        num("exposure", 0, 100)
+        num("black_level", 0, 2**16)
+        num("read_noise", 0, 1e4)
+        num("vignetting", 0, 0.95)
+        num("blur_sigma", 0.2, 20)
+        num("fill_factor", 0, 1, lo_open=True)
+        if self.gain_dn_per_e is not None:
+            num("gain_dn_per_e", 0, 1e4, lo_open=True)
+        if self.bit_depth not in range(8, 17):
+            raise InvalidInputError(f"Photometry.bit_depth must be 8..16, got {self.bit_depth!r}")
+        if self.black_level >= self.adc_max:
+            raise InvalidInputError(
+                f"Photometry.black_level ({self.black_level:g}) must be below the ADC maximum "
+                f"({self.adc_max})"
+            )
+        if self.subsamples is not None and (
+            isinstance(self.subsamples, bool)
+            or not isinstance(self.subsamples, (int, np.integer))
+            or not 1 <= self.subsamples <= 16
+        ):
+            raise InvalidInputError(
+                f"Photometry.subsamples must be None or an int in 1..16, got {self.subsamples!r}"
+            )
+
+    @property
+    def adc_max(self) -> int:
+        """Largest ADC code, ``2**bit_depth - 1``."""
+        return 2**self.bit_depth - 1
+
+    @property
+    def gain(self) -> float:
+        """Conversion gain in DN per electron."""
+        if self.gain_dn_per_e is not None:
+            return float(self.gain_dn_per_e)
+        return (self.adc_max - self.black_level) / self.full_well
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class SimCapture:
+    """A simulated capture and everything needed to check a pipeline against it.
+
+    Attributes
+    ----------
+    image : (H_cam, W_cam) ndarray of uint16
+        The raw capture, 12-bit data (0..4095 for the default ``bit_depth``).
+    rig : Rig
+        The geometry; ``rig(panel_xy)`` is the exact truth.
+    photometry : Photometry
+    defects : Defects
+    defects_applied : dict of str → ndarray
+        What was injected (empty arrays for what was not):
+        ``missing_dots`` and ``saturated_dots`` ``(K, 2)`` int ``(i, j)`` (column, row);
+        ``dust`` ``(K, 4)`` camera ``(x, y, diameter, depth)``; ``hot_pixels`` ``(K, 2)`` int
+        camera ``(x, y)`` with ``hot_pixel_dn`` ``(K,)`` the DN added; ``particles`` ``(K, 2)``
+        camera (x, y) and ``particles_panel`` ``(K, 2)`` panel (x, y) of the bright particles.
+    expected : (H_cam, W_cam) ndarray of float32
+        The noise-free signal in DN before rounding and the ADC clip (black level included).
+    seed : int
+    noise : bool
+    spec : DotGridSpec or None
+        The pattern, when the capture was made from one.
+    """
+
+    image: np.ndarray
+    rig: Rig
+    photometry: Photometry
+    defects: Defects
+    defects_applied: dict[str, np.ndarray]
+    expected: np.ndarray
+    seed: int
+    noise: bool
+    spec: "DotGridSpec | None" = None
+    subsamples: int = 1
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def truth_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(map_x, map_y)`` float64 ``(H_panel, W_panel)``: camera (x, y) of every panel pixel centre."""
+        if "truth" not in self._cache:
+            self._cache["truth"] = self.rig.truth_map()
+        return self._cache["truth"]
+
+    def dot_truth(self) -> np.ndarray:
+        """``(rows * cols, 2)`` camera (x, y) of every dot centre (flattened ``k = j*cols + i``).
+
+        Dots removed as missing are included (they are simply not shown).
+        """
+        if self.spec is None:
+            raise InvalidInputError("this capture was not made from a dot pattern (spec is None)")
+        return self.rig(self.spec.dot_centers())
+
+    def __repr__(self) -> str:
+        h, w = self.image.shape
+        n = {k: len(v) for k, v in self.defects_applied.items() if len(v)}
+        return f"SimCapture({w}x{h} uint16, rig={self.rig.name or 'custom'!r}, seed={self.seed}, defects={n})"
+
+
+# ---------------------------------------------------------------------------------- helpers
+
+
+def vignetting_map(rig: Rig, photometry: Photometry | None = None) -> np.ndarray:
+    """Relative illumination ``V`` on the camera grid, ``(H_cam, W_cam)`` float64, 1 at the principal point.
+
+    >>> from panelrectify.simulate import preset_rig
+    >>> V = vignetting_map(preset_rig("ideal", scale=0.1))
+    >>> bool(V.max() <= 1.0) and bool(V[0, 0] < 0.5)
+    True
+    """
+    ph = Photometry() if photometry is None else photometry
+    H, W = rig.camera_shape
+    if ph.vignetting == 0:
+        return np.ones((H, W))
+    c = 1.0 / math.sqrt(1.0 - ph.vignetting) - 1.0
+    cx, cy = rig.principal_point
+    half_diag2 = (W / 2.0) ** 2 + (H / 2.0) ** 2
+    x2 = ((np.arange(W) - cx) ** 2 / half_diag2)[None, :]
+    y2 = ((np.arange(H) - cy) ** 2 / half_diag2)[:, None]
+    return 1.0 / (1.0 + c * (x2 + y2)) ** 2
+
+
+def _centre_area(rig: Rig) -> float:
+    """Camera area (px²) of one panel pixel at the panel centre, ``|det J|``."""
+    h, w = rig.panel_shape
+    J = rig.jacobian([[(w - 1) / 2, (h - 1) / 2]])[0]
+    return abs(float(np.linalg.det(J)))
+
+
+def _panel_values(panel_image: object, rig: Rig) -> np.ndarray:
+    img = check_image(
+        panel_image,
+        name="panel_image",
+        dtypes=(np.uint8, np.uint16, np.float32, np.float64),
+        shape=rig.panel_shape,
+    )
+    if img.dtype.kind == "u":
+        return img.astype(np.float64) / np.iinfo(img.dtype).max
+    if img.size and float(img.min()) < 0:
+        raise InvalidInputError(
+            f"panel_image holds negative values (min {float(img.min()):g}); a float panel image "
+            f"is drive level relative to 1.0 (full drive) and must be >= 0"
+        )
+    return img.astype(np.float64)  # a copy: never mutate the caller's array
+
+
+def render_irradiance(
+    values: np.ndarray,
+    rig: Rig,
+    *,
+    photometry: Photometry | None = None,
+    extra_sources: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    subsamples: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """Noise-free irradiance on the camera grid, in units of a flat full-drive region at the centre.
+
+    Parameters
+    ----------
+    values : (H_panel, W_panel) ndarray of float64
+        Drive level per panel pixel (1.0 = full drive).
+    extra_sources : tuple of four (K,) arrays, optional
+        Further square emitters ``(u, v, level, side)`` (panel x, y, drive level, side in px).
+
+    Returns
+    -------
+    irradiance : (H_cam, W_cam) ndarray of float64
+        No vignetting applied.
+    m : int
+        Sub-apertures per axis that were used.
+    """
+    ph = Photometry() if photometry is None else photometry
+    rows, cols = np.nonzero(values)
+    lit_fraction = len(rows) / max(values.size, 1)
+    sparse = lit_fraction <= _SPARSE_FRACTION
+    m = subsamples or ph.subsamples or (4 if sparse else 1)
+    area = _centre_area(rig)
+    side0 = math.sqrt(ph.fill_factor)
+    su = cols.astype(np.float64)
+    sv = rows.astype(np.float64)
+    flux = values[rows, cols] * area
+    side = np.full(len(su), side0)
+    if extra_sources is not None and len(extra_sources[0]):
+        eu, ev, elev, eside = (np.asarray(a, dtype=np.float64) for a in extra_sources)
+        su = np.concatenate([su, eu])
+        sv = np.concatenate([sv, ev])
+        flux = np.concatenate([flux, elev * eside**2 * area])
+        side = np.concatenate([side, eside])
+    mag = math.sqrt(area)
+    sigma = math.sqrt(ph.blur_sigma**2 + (side0 * mag / m) ** 2 / 12.0)
+    irr = K.splat(
+        np.ascontiguousarray(su),
+        np.ascontiguousarray(sv),
+        np.ascontiguousarray(flux),
+        np.ascontiguousarray(side),
+        int(m),
+        rig.params,
+        sigma,
+        rig.camera_shape,
+        min(numba.get_num_threads(), 16),
+        tail=5.0 if sparse else 3.5,
+    )
+    return irr, int(m)
+
+
+# ---------------------------------------------------------------------------------- main entry
+
+
+def simulate_capture(
+    panel_image: np.ndarray,
+    rig: Rig,
+    *,
+    seed: int = 0,
+    photometry: Photometry | None = None,
+    defects: Defects | None = None,
+    noise: bool = True,
+    spec: "DotGridSpec | None" = None,
+) -> SimCapture:
+    """Render what the rig's camera records when the panel shows ``panel_image``.
+
+    >>> from panelrectify.simulate import preset_rig
+    >>> rig = preset_rig("paper", scale=0.1)
+    >>> img = np.zeros(rig.panel_shape, np.uint8); img[100:103, 200:203] = 255
+    >>> cap = simulate_capture(img, rig, seed=1)
+    >>> cap.image.shape, cap.image.dtype.name, bool(cap.image.max() > 1000)
+    ((275, 490), 'uint16', True)
+
+    Parameters
+    ----------
+    panel_image : (H_panel, W_panel) ndarray of uint8, uint16, float32 or float64
+        What the panel shows; shape ``rig.panel_shape``. Integer values are relative to the dtype's
+        maximum (uint8 255 = full drive); floats are drive levels relative to 1.0 (>= 0). Never
+        modified.
+    rig : Rig
+        The geometry, e.g. ``preset_rig("paper")``.
+    seed : int
+        Seed of the numpy ``Generator``; the same seed gives the same image and defects.
+    photometry : Photometry, optional
+        Sensor and optics parameters (default ``Photometry()``).
+    defects : Defects, optional
+        Defects to inject (default none). Missing and saturated dots need ``spec``.
+    noise : bool
+        False: no shot or read noise (the image is still rounded and clipped to the ADC range).
+    spec : DotGridSpec, optional
+        The pattern shown, needed for dot defects; kept on the result for :meth:`SimCapture.dot_truth`.
+
+    Returns
+    -------
+    SimCapture
+        ``image`` uint16 ``rig.camera_shape``; the truth via ``truth_map()``.
+
+    Raises
+    ------
+    InvalidInputError
+        Wrong types, shapes, dtypes, negative or non-finite values.
+    """
+    if not isinstance(rig, Rig):
+        raise InvalidInputError(f"rig must be a Rig (see preset_rig), got {type(rig).__name__}")
+    ph = Photometry() if photometry is None else photometry
+    if not isinstance(ph, Photometry):
+        raise InvalidInputError(f"photometry must be a Photometry, got {type(ph).__name__}")
+    df = Defects() if defects is None else defects
+    if not isinstance(df, Defects):
+        raise InvalidInputError(f"defects must be a Defects or None, got {type(df).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError(f"seed must be an int >= 0, got {seed!r}")
+    if spec is not None:
+        _check_spec(spec, rig)
+    values = _panel_values(panel_image, rig)
+
+    names = ("missing_dots", "saturated_dots", "particles", "dust", "hot_pixels", "noise")
+    rngs = dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(len(names)))))
+    report = empty_report()
+    values = apply_panel_defects(values, spec, df, rngs, report)
+    extra = particle_sources(rig, spec, df, rngs["particles"], report)
+
+    irr, m = render_irradiance(values, rig, photometry=ph, extra_sources=extra)
+    e = irr
+    e *= ph.exposure * ph.full_well
+    if ph.vignetting:
+        e *= vignetting_map(rig, ph)
+    t = dust_transmission(rig.camera_shape, df, rngs["dust"], report)
+    if t is not None:
+        e *= t
+    hot_idx, hot_dn = hot_pixels(rig.camera_shape, df, rngs["hot_pixels"], report)
+    gain = ph.gain
+    expected = (e * gain + ph.black_level).astype(np.float32)
+    if len(hot_idx):
+        expected.ravel()[hot_idx] += hot_dn.astype(np.float32)
+
+    g = rngs["noise"]
+    if noise:
+        lit = e > 0
+        e[lit] = g.poisson(e[lit])
+    np.minimum(e, ph.full_well, out=e)
+    dn = e
+    dn *= gain
+    dn += ph.black_level
+    if noise and ph.read_noise:
+        dn += g.normal(0.0, ph.read_noise, size=dn.shape)
+    if len(hot_idx):
+        dn.ravel()[hot_idx] += hot_dn
+    np.rint(dn, out=dn)
+    np.clip(dn, 0, ph.adc_max, out=dn)
+    image = dn.astype(np.uint16)
+    return SimCapture(
+        image=image,
+        rig=rig,
+        photometry=ph,
+        defects=df,
+        defects_applied=report,
+        expected=expected,
+        seed=int(seed),
+        noise=bool(noise),
+        spec=spec,
+        subsamples=m,
+    )
+
+
+def _check_spec(spec: object, rig: Rig) -> None:
+    from ..pattern import DotGridSpec
+
+    if not isinstance(spec, DotGridSpec):
+        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    if spec.unit != "px":
+        raise InvalidInputError(
+            f"spec is a printed target (unit {spec.unit!r}); the simulator shows display patterns "
+            f"(unit 'px') only"
+        )
+    if spec.panel_shape != rig.panel_shape:
+        ph, pw = spec.panel_shape
+        rh, rw = rig.panel_shape
+        raise InvalidInputError(
+            f"the pattern is for a {pw}x{ph} px panel but the rig's panel is {rw}x{rh} px; make the "
+            f"pattern with DotGridSpec.for_panel(width={rw}, height={rh}, ...) or use a rig of "
+            f"another scale"
+        )
+
+
+def render_dot_capture(spec: "DotGridSpec", rig: Rig, **kw: Any) -> SimCapture:
+    """:func:`simulate_capture` of the pattern ``spec`` (rendered by :func:`~panelrectify.pattern.render_pattern`).
+
+    >>> from panelrectify.pattern import DotGridSpec
+    >>> from panelrectify.simulate import preset_rig
+    >>> rig = preset_rig("barrel", scale=0.25)
+    >>> spec = DotGridSpec.for_panel(width=960, height=540, pitch=40, dot=3)
+    >>> cap = render_dot_capture(spec, rig, seed=3)
+    >>> cap.dot_truth().shape
+    (312, 2)
+
+    ``spec`` must match ``rig.panel_shape``; keyword arguments go to :func:`simulate_capture`.
+    """
+    from ..pattern import render_pattern
+
+    _check_spec(spec, rig)
+    if "spec" in kw:
+        raise InvalidInputError("render_dot_capture takes the spec as its first argument only")
+    return simulate_capture(render_pattern(spec), rig, spec=spec, **kw)

@@ -449,6 +449,11 @@ def ucl_laparoscope_spec() -> DotGridSpec:
     25 columns × 18 rows of dark dots, 5 mm pitch, dots 2.5 mm across, four fiducial dots 5 mm
     across at (row, col) = (5, 7), (5, 17), (12, 7), (12, 17). Sizes measured on the upstream
     reference pattern ``circles-25x18-r50-s2.png`` (pitch 50 px, dot area 465 px², fiducial 1911 px²).
+
+    The *photographs* in that folder show a target whose fiducials sit one column further in,
+    at (row, col) = (5, 8), (5, 16), (12, 8), (12, 16) (as upstream's own detector test has them):
+    use :func:`panelrectify.printed.ucl_photographed_spec` for those; with this spec the detector
+    refuses them rather than index them wrongly.
     """
     return DotGridSpec(
         cols=25,

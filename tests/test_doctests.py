@@ -15,6 +15,9 @@ MODULES = [
     "panelrectify.simulate.geometry",
     "panelrectify.simulate.render",
     "panelrectify.simulate.defects",
+    "panelrectify.detect",
+    "panelrectify.grid",
+    "panelrectify.printed",
 ]
 
 

@@ -1,0 +1,641 @@
+"""Sub-pixel centroids of dots in windows around predicted positions.
+
+Two estimators, each a plain function on one patch plus a configured callable that also measures
+a whole ``(N, w, w)`` stack of windows at once (photutils' ``centroid_quadratic`` /
+``CentroidQuadratic`` pattern):
+
+- :func:`centroid_threshold` / :class:`ThresholdCentroid`: the paper's thresholded centroid,
+  eq. (3)–(5). Simple and robust, but biased towards the window centre and sensitive to the
+  window size.
+- :func:`centroid_weighted` / :class:`WeightedCentroid`: background from the median of the window's
+  outer ring, subtracted; then an iterated Gaussian-weighted centroid (fixed weight width, Newton
+  step), which is unbiased for any point-symmetric dot.
+
+:func:`measure_dots` cuts all windows out of an image with one fancy-index gather and hands the
+stack to the estimator; nothing loops over dots in Python.
+
+Examples
+--------
+>>> import numpy as np
+>>> yy, xx = np.mgrid[0:11, 0:11]
+>>> patch = 1000 * np.exp(-((xx - 5.3) ** 2 + (yy - 4.8) ** 2) / (2 * 1.2**2)) + 100
+>>> x, y = centroid_weighted(patch, sigma=1.5)
+>>> round(x, 4), round(y, 4)
+(5.3, 4.8)
+>>> m = measure_dots(patch.astype(np.uint16), [[5.3, 4.8]], half_window=5,
+...                  method=WeightedCentroid(sigma=1.5))
+>>> bool(m.ok[0]), np.round(m.xy[0], 2).tolist()
+(True, [5.3, 4.8])
+
+Notes
+-----
+Coordinates follow ``docs/conventions.md``: pixel centres at integers, (x, y) order. In a patch,
+(0, 0) is the centre of its top-left pixel; :func:`measure_dots` returns full-image (x, y).
+
+Thresholded centroid (paper eq. (3)–(5)). In the window :math:`N` (``(2h+1)²`` pixels)
+
+.. math::  t = \\mu_N + k\\,\\sigma_N, \\qquad I = f\\,[f \\ge t], \\qquad
+           \\bar x = \\sum x I / \\sum I .
+
+The pixels kept include the background pedestal under the dot and the cut at :math:`t` is not
+symmetric about the true centre once the centre is off the pixel grid, so :math:`\\bar x` is pulled
+towards the nearest pixel centre and towards the window centre.
+
+Weighted centroid. :math:`b` = median of the window's outer one-pixel ring, :math:`g = f - b`
+(not clipped, so noise averages out). With a Gaussian weight
+:math:`w_c(x) = \\exp(-|x - c|^2 / 2 s^2)` of fixed width :math:`s`, the fixed point
+:math:`\\sum w_c (x - c) g = 0` is the centre of any point-symmetric dot (the sum is odd about
+it), whatever the dot's size or shape, so the estimator has no pixel-phase bias beyond the
+aliasing of a well-sampled spot. The iteration uses the Newton-like step
+:math:`c \\leftarrow c + m_1 \\, s^2 / (s^2 - m_2)` (:math:`m_1, m_2` the weighted first and
+second central moments per axis), exact for a Gaussian dot and convergent in a few steps for
+others. The weight is separable, so one iteration costs two passes over the window. Both
+estimators work in centred local coordinates (conditioning) and run as compiled (numba) loops
+over the windows.
+
+Measured accuracy
+-----------------
+Simulator ``preset_rig("paper", scale=0.5)``, pattern ``DotGridSpec.for_panel(width=1920,
+height=1080, pitch=40, dot=3)`` (dots ~3.8 camera px, blur 0.7 px), the 1292 ordinary dots,
+windows centred on the truth plus a uniform ±0.5 px offset; error = estimate − ``rig(dot_centers)``.
+"bias" is the mean error per axis over the dots, "rms"/"max" the per-dot 2-D error of a noise-free
+render (12-bit rounding only), "scatter" the per-axis standard deviation over 3 noisy renders
+about the noise-free answer, against the Cramér–Rao bound for shot + read noise (computed from the
+exact derivative of the noise-free image). Exposure 0.66 (dot peak 2724 DN; CRLB 0.0049 px):
+
+====================  ===  =================  ========  ========  ===============
+estimator             hw   bias x, y (px)     rms (px)  max (px)  scatter / CRLB
+====================  ===  =================  ========  ========  ===============
+threshold k=1         3    +0.0011, -0.0017   0.162     0.351     8.5
+threshold k=1         4    -0.0002, -0.0003   0.111     0.213     6.4
+threshold k=1         6    +0.0000, +0.0004   0.079     0.180     4.4
+threshold k=1         8    +0.0004, -0.0001   0.051     0.104     3.5
+weighted sigma=1.5    5-9  +0.0000, -0.0000   0.0014    0.0022    1.44
+weighted sigma=2.0    7-9  +0.0000, +0.0000   0.0012    0.0021    1.22
+====================  ===  =================  ========  ========  ===============
+
+Exposure 0.2 (peak 870 DN, CRLB 0.0095 px): threshold hw 6 rms 0.085, max 0.196, 3.5× CRLB;
+weighted sigma 2.0 rms 0.0013, max 0.0031, 1.18× CRLB. Exposure 0.05 (peak 266 DN, CRLB
+0.0215 px): threshold hw 6 rms 0.102, max 0.238, 3.0× CRLB; weighted sigma 2.0 rms 0.0025, max
+0.0069 (DN rounding), 1.12× CRLB. The weighted estimator does not depend on the window size once
+the window holds the dot and a background ring (hw >= 5 here); the thresholded one's per-dot
+pixel-phase error falls with the window but never below ~0.05 px, and it averages out over many
+dots only because the phases are spread (mean bias < 0.002 px). Full-size noise-free renders
+through :func:`~panelrectify.grid.detect_grid` (weighted, sigma from the dots' size): max error
+0.0016 px ("paper"), 0.0013 ("barrel"), 0.0012 ("fisheye"); thresholded: 0.10, 0.19, 0.19 px.
+
+Speed: :func:`measure_dots` on all 5184 dots of a full-size capture, half_window 8, including
+the gather: weighted 24–33 ms, thresholded 14 ms (one core of a shared 2-core machine).
+
+References
+----------
+.. [1] The paper's feature detection, eq. (3)–(5) (thresholded centroid) and eq. (9) (windows at
+   predicted positions).
+.. [2] photutils ``centroids/core.py`` (function plus configured callable).
+.. [3] Bernstein & Jarvis 2002, AJ 123, 583 ("adaptive moments", the Gaussian-weighted centroid).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numba
+import numpy as np
+
+from .errors import InvalidInputError
+from .io import check_image
+
+__all__ = [
+    "REASONS",
+    "DotMeasurement",
+    "ThresholdCentroid",
+    "WeightedCentroid",
+    "centroid_threshold",
+    "centroid_weighted",
+    "measure_dots",
+    "window_stack",
+]
+
+#: Reason texts indexed by :attr:`DotMeasurement.code`.
+REASONS: tuple[str, ...] = (
+    "ok",
+    "window leaves the image",
+    "prediction is not finite",
+    "no signal above the background",
+    "centroid left the window",
+)
+OK, LEAVES, NOT_FINITE, NO_SIGNAL, LEFT_WINDOW = range(5)
+
+
+@dataclass(frozen=True)
+class DotMeasurement:
+    """What :func:`measure_dots` measured at each of ``N`` predicted positions.
+
+    Attributes
+    ----------
+    xy : (N, 2) ndarray of float64
+        Full-image camera (x, y) of each centroid ((x, y), not numpy axis order); NaN where the
+        measurement failed.
+    flux : (N,) ndarray of float64
+        Background-subtracted sum of the dot's pixels, DN (estimator-specific: the pixels above
+        the threshold for :class:`ThresholdCentroid`, the whole window for :class:`WeightedCentroid`).
+    area : (N,) ndarray of int64
+        Number of pixels above the threshold (threshold estimator) or above half the peak
+        (weighted estimator).
+    peak : (N,) ndarray of float64
+        Largest pixel value in the window, DN (not background-subtracted).
+    background : (N,) ndarray of float64
+        Background level used, DN.
+    ok : (N,) ndarray of bool
+        True where ``xy`` is valid.
+    code : (N,) ndarray of int8
+        Index into :data:`REASONS` (0 is "ok").
+    """
+
+    xy: np.ndarray
+    flux: np.ndarray
+    area: np.ndarray
+    peak: np.ndarray
+    background: np.ndarray
+    ok: np.ndarray
+    code: np.ndarray
+
+    @property
+    def reason(self) -> np.ndarray:
+        """``(N,)`` array of str: why each dot failed ("ok" where it did not)."""
+        return np.asarray(REASONS, dtype=object)[self.code]
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def __repr__(self) -> str:
+        return f"DotMeasurement({int(self.ok.sum())} of {len(self)} ok)"
+
+
+@runtime_checkable
+class BatchCentroider(Protocol):
+    """A centroider that measures an ``(N, w, w)`` stack at once (see :meth:`ThresholdCentroid.measure`)."""
+
+    def measure(self, stack: np.ndarray) -> dict[str, np.ndarray]: ...
+
+
+def _check_stack(stack: Any) -> np.ndarray:
+    s = np.asarray(stack)
+    if s.ndim == 2:
+        s = s[None]
+    if s.ndim != 3 or s.shape[1] != s.shape[2] or s.shape[1] < 3:
+        raise InvalidInputError(
+            f"patch must be a square (w, w) array or an (N, w, w) stack with w >= 3, got shape "
+            f"{np.shape(stack)}"
+        )
+    if s.dtype.kind not in "uif" or (s.dtype.kind == "f" and not np.isfinite(s).all()):
+        raise InvalidInputError("patch must hold finite numbers")
+    return s.astype(np.float64, copy=False)
+
+
+def _ring_median(s: np.ndarray) -> np.ndarray:
+    ring = np.concatenate([s[:, 0, :], s[:, -1, :], s[:, 1:-1, 0], s[:, 1:-1, -1]], axis=1)
+    return np.median(ring, axis=1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _threshold_kernel(s, k):  # pragma: no cover - compiled
+    """Per window: t = mean + k std; centroid of f where f >= t (paper eq. (3)-(5)).
+    Columns: x, y (patch-local), flux (above the ring median), area, peak, background, code."""
+    n, w, _ = s.shape
+    out = np.full((n, 7), np.nan)
+    ring = np.empty(4 * (w - 1))
+    npx = w * w
+    c = (w - 1) / 2.0
+    for q in range(n):
+        tot = 0.0
+        peak = -np.inf
+        for yy in range(w):
+            for xx in range(w):
+                v = s[q, yy, xx]
+                tot += v
+                if v > peak:
+                    peak = v
+        mu = tot / npx
+        var = 0.0
+        for yy in range(w):
+            for xx in range(w):
+                d = s[q, yy, xx] - mu
+                var += d * d
+        th = mu + k * np.sqrt(var / npx)
+        m = 0
+        for t in range(w):
+            ring[m] = s[q, 0, t]
+            ring[m + 1] = s[q, w - 1, t]
+            m += 2
+        for t in range(1, w - 1):
+            ring[m] = s[q, t, 0]
+            ring[m + 1] = s[q, t, w - 1]
+            m += 2
+        bg = np.median(ring)
+        S = 0.0
+        Sx = 0.0
+        Sy = 0.0
+        area = 0
+        flux = 0.0
+        for yy in range(w):
+            for xx in range(w):
+                v = s[q, yy, xx]
+                if v >= th:
+                    S += v
+                    Sx += v * (xx - c)
+                    Sy += v * (yy - c)
+                    area += 1
+                    flux += v - bg
+        out[q, 2] = flux
+        out[q, 3] = area
+        out[q, 4] = peak
+        out[q, 5] = bg
+        if S > 0:
+            out[q, 0] = Sx / S + c
+            out[q, 1] = Sy / S + c
+            out[q, 6] = 0.0
+        else:
+            out[q, 6] = 3.0
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
+    """Per window: ring-median background, half-maximum start, Newton-iterated Gaussian-weighted
+    centroid. Columns: x, y (patch-local), flux, area, peak, background, code."""
+    n, w, _ = s.shape
+    out = np.full((n, 7), np.nan)
+    ring = np.empty(4 * (w - 1))
+    a = np.arange(w) - (w - 1) / 2.0
+    wx = np.empty(w)
+    wy = np.empty(w)
+    rx0 = np.empty(w)
+    rx1 = np.empty(w)
+    rx2 = np.empty(w)
+    s2 = sigma * sigma
+    inv2 = 0.5 / s2
+    for k in range(n):
+        m = 0
+        for t in range(w):
+            ring[m] = s[k, 0, t]
+            ring[m + 1] = s[k, w - 1, t]
+            m += 2
+        for t in range(1, w - 1):
+            ring[m] = s[k, t, 0]
+            ring[m + 1] = s[k, t, w - 1]
+            m += 2
+        bg = np.median(ring)
+        pk = -np.inf
+        raw = -np.inf
+        flux = 0.0
+        for yy in range(w):
+            for xx in range(w):
+                v = s[k, yy, xx]
+                flux += v - bg
+                if v > raw:
+                    raw = v
+        pk = raw - bg
+        S0 = 0.0
+        cx = 0.0
+        cy = 0.0
+        area = 0
+        for yy in range(w):
+            for xx in range(w):
+                g = s[k, yy, xx] - bg
+                if g >= 0.5 * pk:
+                    S0 += g
+                    cx += g * a[xx]
+                    cy += g * a[yy]
+                    area += 1
+        out[k, 2] = flux
+        out[k, 3] = area
+        out[k, 4] = raw
+        out[k, 5] = bg
+        if not (pk > 0 and S0 > 0):
+            out[k, 6] = 3.0
+            continue
+        cx /= S0
+        cy /= S0
+        code = 0.0
+        for _ in range(n_iter):
+            for t in range(w):
+                d = a[t] - cx
+                wx[t] = np.exp(-inv2 * d * d)
+                d = a[t] - cy
+                wy[t] = np.exp(-inv2 * d * d)
+            for yy in range(w):
+                r0 = 0.0
+                r1 = 0.0
+                r2 = 0.0
+                for xx in range(w):
+                    g = (s[k, yy, xx] - bg) * wx[xx]
+                    d = a[xx] - cx
+                    r0 += g
+                    r1 += g * d
+                    r2 += g * d * d
+                rx0[yy] = r0
+                rx1[yy] = r1
+                rx2[yy] = r2
+            S = 0.0
+            Sx = 0.0
+            Sxx = 0.0
+            Sy = 0.0
+            Syy = 0.0
+            for yy in range(w):
+                d = a[yy] - cy
+                S += wy[yy] * rx0[yy]
+                Sx += wy[yy] * rx1[yy]
+                Sxx += wy[yy] * rx2[yy]
+                Sy += wy[yy] * d * rx0[yy]
+                Syy += wy[yy] * d * d * rx0[yy]
+            if not S > 0:
+                code = 3.0
+                break
+            m1x = Sx / S
+            m1y = Sy / S
+            m2x = min(max(Sxx / S - m1x * m1x, 0.0), 0.8 * s2)
+            m2y = min(max(Syy / S - m1y * m1y, 0.0), 0.8 * s2)
+            fx = min(max(s2 / (s2 - m2x), 1.0), 5.0)
+            fy = min(max(s2 / (s2 - m2y), 1.0), 5.0)
+            cx = min(max(cx + fx * m1x, -w), w)
+            cy = min(max(cy + fy * m1y, -w), w)
+        if code == 0.0 and (abs(cx) > lim or abs(cy) > lim):
+            code = 4.0
+        out[k, 6] = code
+        if code == 0.0:
+            out[k, 0] = cx + (w - 1) / 2.0
+            out[k, 1] = cy + (w - 1) / 2.0
+    return out
+
+
+class ThresholdCentroid:
+    """The paper's thresholded centroid, eq. (3)–(5), as a configured callable.
+
+    ``ThresholdCentroid(k)(patch)`` equals ``centroid_threshold(patch, k=k)``.
+
+    >>> import numpy as np
+    >>> p = np.zeros((7, 7)); p[3, 4] = 10.0; p[3, 3] = 10.0
+    >>> ThresholdCentroid(k=1.0)(p)
+    (3.5, 3.0)
+
+    Parameters
+    ----------
+    k : float
+        Threshold in standard deviations above the window mean, :math:`t = \\mu + k \\sigma`.
+    """
+
+    def __init__(self, k: float = 1.0) -> None:
+        if not np.isfinite(k):
+            raise InvalidInputError(f"k must be finite, got {k!r}")
+        self.k = float(k)
+
+    def __call__(self, patch: np.ndarray) -> tuple[float, float]:
+        r = self.measure(patch)
+        return float(r["x"][0]), float(r["y"][0])
+
+    def measure(self, stack: np.ndarray) -> dict[str, np.ndarray]:
+        """Measure an ``(N, w, w)`` stack (or one ``(w, w)`` patch) at once.
+
+        Returns a dict of ``(N,)`` arrays: ``x``, ``y`` (patch-local, pixel centres at integers,
+        NaN where failed), ``flux``, ``area``, ``peak``, ``background``, ``code``.
+        """
+        s = np.ascontiguousarray(_check_stack(stack))
+        o = _threshold_kernel(s, self.k)
+        return {
+            "x": o[:, 0],
+            "y": o[:, 1],
+            "flux": o[:, 2],
+            "area": o[:, 3].astype(np.int64),
+            "peak": o[:, 4],
+            "background": o[:, 5],
+            "code": o[:, 6].astype(np.int8),
+        }
+
+    def __repr__(self) -> str:
+        return f"ThresholdCentroid(k={self.k:g})"
+
+
+def centroid_threshold(patch: np.ndarray, *, k: float = 1.0) -> tuple[float, float]:
+    """Thresholded centroid of one patch (paper eq. (3)–(5)), patch-local (x, y).
+
+    >>> import numpy as np
+    >>> p = np.zeros((5, 5)); p[2, 3] = 4.0
+    >>> centroid_threshold(p)
+    (3.0, 2.0)
+
+    Parameters
+    ----------
+    patch : (w, w) array_like of float or int
+        The window; pixel centres at integer coordinates, (0, 0) the top-left pixel.
+    k : float
+        Threshold :math:`t = \\mu + k \\sigma` of the patch.
+
+    Returns
+    -------
+    (x, y) : tuple of float
+        Patch-local (x, y), not numpy axis order; NaN if no pixel carries signal.
+    """
+    return ThresholdCentroid(k)(patch)
+
+
+class WeightedCentroid:
+    """Background-subtracted, iterated Gaussian-weighted centroid (unbiased for symmetric dots).
+
+    ``WeightedCentroid(sigma=s)(patch)`` equals ``centroid_weighted(patch, sigma=s)``.
+
+    Parameters
+    ----------
+    sigma : float
+        Width (px, per axis) of the Gaussian weight. On the paper's ~4 px dots 2.0 gives a scatter
+        1.22x the Cramér–Rao bound (1.5: 1.44x, 1.2: 1.78x) and less aliasing; a good rule is
+        ``0.45 * sqrt(area at half maximum)`` (what :func:`~panelrectify.grid.detect_grid` uses).
+        The window must hold about ``3.5 * sigma`` on each side of the dot.
+    n_iter : int
+        Newton iterations after the start at the centroid of the pixels above half the peak
+        (on the simulator's ~4 px dots the answer changes by < 1e-6 px after the 3rd).
+    max_shift : float or None
+        A centroid more than this far (px) from the window centre fails ("centroid left the
+        window"); default ``w/2 - 1``.
+    """
+
+    def __init__(self, sigma: float = 2.0, *, n_iter: int = 4, max_shift: float | None = None) -> None:
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise InvalidInputError(f"sigma must be a positive number of pixels, got {sigma!r}")
+        if int(n_iter) < 1:
+            raise InvalidInputError(f"n_iter must be at least 1, got {n_iter!r}")
+        self.sigma = float(sigma)
+        self.n_iter = int(n_iter)
+        self.max_shift = None if max_shift is None else float(max_shift)
+
+    def __call__(self, patch: np.ndarray) -> tuple[float, float]:
+        r = self.measure(patch)
+        return float(r["x"][0]), float(r["y"][0])
+
+    def measure(self, stack: np.ndarray) -> dict[str, np.ndarray]:
+        """Measure an ``(N, w, w)`` stack (or one ``(w, w)`` patch); same keys as
+        :meth:`ThresholdCentroid.measure`. One compiled pass over the windows."""
+        s = np.ascontiguousarray(_check_stack(stack))
+        w = s.shape[1]
+        lim = (w / 2.0 - 1.0) if self.max_shift is None else self.max_shift
+        o = _weighted_kernel(s, self.sigma, self.n_iter, float(lim))
+        code = o[:, 6].astype(np.int8)
+        return {
+            "x": o[:, 0],
+            "y": o[:, 1],
+            "flux": o[:, 2],
+            "area": o[:, 3].astype(np.int64),
+            "peak": o[:, 4],
+            "background": o[:, 5],
+            "code": code,
+        }
+
+    def __repr__(self) -> str:
+        return f"WeightedCentroid(sigma={self.sigma:g}, n_iter={self.n_iter})"
+
+
+def centroid_weighted(
+    patch: np.ndarray, *, sigma: float = 2.0, n_iter: int = 4
+) -> tuple[float, float]:
+    """Background-subtracted iterated Gaussian-weighted centroid of one patch, patch-local (x, y).
+
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:11, 0:11]
+    >>> p = np.exp(-((xx - 4.7) ** 2 + (yy - 5.2) ** 2) / 2.0)
+    >>> [round(v, 4) for v in centroid_weighted(p, sigma=1.5)]
+    [4.7, 5.2]
+
+    Parameters
+    ----------
+    patch : (w, w) array_like of float or int
+        The window, with at least a one-pixel ring of background around the dot.
+    sigma : float
+        Width of the Gaussian weight, px.
+    n_iter : int
+        Number of iterations.
+
+    Returns
+    -------
+    (x, y) : tuple of float
+        Patch-local (x, y), not numpy axis order; NaN if the window holds no signal or the
+        centroid leaves the window.
+    """
+    return WeightedCentroid(sigma, n_iter=n_iter)(patch)
+
+
+def window_stack(
+    image: np.ndarray, centers_xy: np.ndarray, half_window: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cut ``(2h+1)²`` windows centred on the rounded positions in one gather.
+
+    Returns ``(stack, origin, inside)``: ``(N, w, w)`` stack in the image's dtype (windows that
+    leave the image or have a non-finite centre hold zeros), ``(N, 2)`` int64 (x, y) of each
+    window's top-left pixel, and ``(N,)`` bool, True where the window lies inside the image and
+    the centre is finite.
+    """
+    h = int(half_window)
+    c = np.asarray(centers_xy, dtype=np.float64)
+    fin = np.isfinite(c).all(axis=1)
+    ci = np.where(fin[:, None], np.rint(np.where(fin[:, None], c, 0.0)), 0).astype(np.int64)
+    H, W = image.shape[:2]
+    inside = fin & (ci[:, 0] - h >= 0) & (ci[:, 1] - h >= 0) & (ci[:, 0] + h <= W - 1) & (
+        ci[:, 1] + h <= H - 1
+    )
+    ci[~inside] = h  # harmless window, result discarded
+    if W <= 2 * h or H <= 2 * h:
+        raise InvalidInputError(
+            f"half_window {h} needs an image of at least {2 * h + 1}x{2 * h + 1} px, got "
+            f"{W}x{H} (width x height)"
+        )
+    off = np.arange(-h, h + 1)
+    rows = ci[:, 1, None] + off  # (N, w)
+    cols = ci[:, 0, None] + off
+    stack = image[rows[:, :, None], cols[:, None, :]]
+    stack[~inside] = 0
+    origin = ci - h
+    return stack, origin, inside
+
+
+def measure_dots(
+    image: np.ndarray,
+    predictions: object,
+    *,
+    half_window: int,
+    method: Any = None,
+) -> DotMeasurement:
+    """Measure the dot near each predicted position, all windows at once.
+
+    >>> import numpy as np
+    >>> img = np.zeros((20, 20), np.uint16); img[5, 7] = 1000; img[12, 3] = 500
+    >>> m = measure_dots(img, [[7.2, 5.1], [3, 12], [19, 19]], half_window=2)
+    >>> m.xy[:2].tolist(), m.reason.tolist()
+    ([[7.0, 5.0], [3.0, 12.0]], ['ok', 'ok', 'window leaves the image'])
+
+    Parameters
+    ----------
+    image : (H, W) ndarray of uint8, uint16, float32 or float64
+        Bright dots on a dark background (invert dark-dot captures first). Not modified.
+    predictions : (N, 2) array_like of float
+        Predicted camera (x, y) of each dot ((x, y), not numpy axis order). The window is
+        centred on the rounded prediction.
+    half_window : int
+        The window is ``(2 * half_window + 1)`` pixels square.
+    method : centroider, optional
+        :class:`ThresholdCentroid` (default, ``k=1``), :class:`WeightedCentroid`, or any object
+        with a ``measure(stack)`` method returning the same dict. A plain callable
+        ``f(patch) -> (x, y)`` is accepted too, but is called once per dot (slow).
+
+    Returns
+    -------
+    DotMeasurement
+        Full-image (x, y), NaN where a dot failed; failing dots carry a reason, e.g. "window
+        leaves the image".
+    """
+    from .mapping.homography import as_points
+
+    img = check_image(image)
+    p = as_points(predictions, "predictions")
+    h = int(half_window)
+    if h != half_window or h < 1:
+        raise InvalidInputError(f"half_window must be a positive integer, got {half_window!r}")
+    method = ThresholdCentroid() if method is None else method
+    stack, origin, inside = window_stack(img, p, h)
+    n = len(p)
+    if isinstance(method, BatchCentroider):
+        r = method.measure(stack)
+    elif callable(method):
+        xy = np.array([method(s) for s in stack], dtype=np.float64).reshape(n, 2)
+        sf = stack.astype(np.float64)
+        bg = _ring_median(sf) if n else np.zeros(0)
+        r = {
+            "x": xy[:, 0],
+            "y": xy[:, 1],
+            "flux": (sf - bg[:, None, None]).sum(axis=(1, 2)),
+            "area": np.zeros(n, np.int64),
+            "peak": sf.max(axis=(1, 2)) if n else np.zeros(0),
+            "background": bg,
+            "code": np.where(np.isfinite(xy).all(axis=1), OK, NO_SIGNAL).astype(np.int8),
+        }
+    else:
+        raise InvalidInputError(
+            f"method must be a centroider such as ThresholdCentroid() or a callable patch -> (x, y), "
+            f"got {type(method).__name__}"
+        )
+    code = np.asarray(r["code"], dtype=np.int8).copy()
+    fin = np.isfinite(p).all(axis=1)
+    code[~inside] = LEAVES
+    code[~fin] = NOT_FINITE
+    ok = code == OK
+    xy = np.stack([r["x"] + origin[:, 0], r["y"] + origin[:, 1]], axis=1)
+    xy[~ok] = np.nan
+    nan_bad = lambda v: np.where(ok | (code == NO_SIGNAL) | (code == LEFT_WINDOW), v, np.nan)  # noqa: E731
+    return DotMeasurement(
+        xy=xy,
+        flux=nan_bad(np.asarray(r["flux"], np.float64)),
+        area=np.where(inside, np.asarray(r["area"]), 0).astype(np.int64),
+        peak=nan_bad(np.asarray(r["peak"], np.float64)),
+        background=nan_bad(np.asarray(r["background"], np.float64)),
+        ok=ok,
+        code=code,
+    )

@@ -20,6 +20,9 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--out", required=True, type=Path, help="calibration file to write (.npz)")
     p.add_argument("--method", choices=METHODS, default="smooth",
                    help="smooth (default; spline over a lens model), guided (the paper's), local, global")
+    p.add_argument("--centroid", choices=("threshold", "weighted"), default=None,
+                   help="dot centre estimator: the paper's thresholded centroid (default of guided) or "
+                        "the unbiased weighted centroid (default of smooth)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
 
@@ -30,7 +33,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     image = read_image(args.capture)
     if not str(args.out).endswith(".npz"):
         raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
-    calib = Calibration.from_capture(image, spec, method=args.method, k=args.k, half_window=args.window)
+    calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k, half_window=args.window)
     calib.save(args.out)
     print(calib.summary())
     print(f"total {time.perf_counter() - t0:.2f} s -> {args.out}")

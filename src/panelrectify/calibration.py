@@ -8,8 +8,9 @@
 Methods (``method=``):
 
 ``"global"``
-    The paper's global parameters only (eq. (2)): the homography fitted to the dots around the
-    fiducial. Distortion is not modelled.
+    The paper's global parameters only (eq. (2)): one homography, here fitted to every dot found by
+    the guided detection (the paper's few centre dots extrapolate their noise to the panel edges;
+    that homography is kept as ``H_cam_panel``). Distortion is not modelled.
 ``"local"``
     The paper's per-cell bilinear map (eq. (11)–(12)) on dots found *without* global guidance (one
     global threshold, grid ordering by neighbours).
@@ -121,6 +122,7 @@ class Calibration:
         spec: DotGridSpec,
         *,
         method: Method = "smooth",
+        centroid: Literal["threshold", "weighted"] | None = None,
         k: float | None = None,
         half_window: int | None = None,
     ) -> "Calibration":
@@ -133,6 +135,11 @@ class Calibration:
         spec : DotGridSpec
             The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px).
         method : {"smooth", "guided", "local", "global"}
+        centroid : {"threshold", "weighted"}, optional
+            Dot centre estimator of the guided detection: the paper's thresholded centroid
+            (default of ``guided``, ``global``), or the unbiased background-subtracted, iteratively
+            re-centred Gaussian-weighted centroid (default of ``smooth``). ``local`` keeps the
+            connected components' own centroids.
         k : float, optional
             Threshold factor of the paper's centroid (th = μ + k·σ).
         half_window : int, optional
@@ -160,10 +167,11 @@ class Calibration:
             kw["k"] = k
         if half_window is not None:
             kw["half_window"] = half_window
-        if method == "smooth":
-            from .detect import WeightedCentroid
-
-            kw["centroider"] = WeightedCentroid()
+        if centroid not in (None, "threshold", "weighted"):
+            raise InvalidInputError(f"centroid must be 'threshold' or 'weighted', got {centroid!r}")
+        if centroid is None:
+            centroid = "weighted" if method == "smooth" else "threshold"
+        kw["centroider"] = centroid
         det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
         t1 = time.perf_counter()
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
@@ -180,6 +188,7 @@ class Calibration:
         if model_rejected:
             rejected += [dict(r) for r in model_rejected]
         report = {
+            "centroid": centroid,
             "n_expected": int(spec.n_dots),
             "n_found": int(ok.sum()),
             "rejected": rejected,
@@ -386,7 +395,7 @@ class Calibration:
         r = self.report
         res = r.get("in_sample_residual_cam_px", {})
         lines = [
-            f"method {self.method}: {r.get('n_found', '?')} of {r.get('n_expected', '?')} dots found "
+            f"method {self.method} (centroid {r.get('centroid', '?')}): {r.get('n_found', '?')} of {r.get('n_expected', '?')} dots found "
             f"and used, {len(r.get('rejected', []))} rejected",
             f"in-sample residual at the dots (camera px): RMS {res.get('rms', float('nan')):.4f}, "
             f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
@@ -403,7 +412,12 @@ class Calibration:
 
 def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homography) -> Any:
     if method == "global":
-        return H
+        # the best single homography: refitted to every dot the guided detection found (the
+        # fiducial neighbourhood's H alone extrapolates its noise over the whole panel)
+        model = Homography.from_estimate(spec.dot_centers(), camera_xy.reshape(-1, 2))
+        if not model:
+            raise EstimationError(f"the global homography could not be fitted: {model.reason}")
+        return model
     from .mapping import bilinear, smooth
 
     cls = smooth.SmoothMap if method == "smooth" else bilinear.CellBilinearMap

@@ -98,8 +98,10 @@ class Homography:
         sw = np.sqrt(w)
         A[0::2] *= sw[:, None]
         A[1::2] *= sw[:, None]
-        _, sv, vt = np.linalg.svd(A, full_matrices=True)  # 4 pairs: 8x9, the null vector is row 9
-        if len(sv) < 8 or sv[7] < 1e-10 * sv[0]:
+        if len(A) < 9:  # 4 pairs: 8x9; pad so that the reduced SVD holds the null vector
+            A = np.vstack([A, np.zeros((9 - len(A), 9))])
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        if sv[7] < 1e-10 * sv[0]:
             return FailedEstimation("the points are degenerate (collinear or repeated)")
         Hn = vt[-1].reshape(3, 3)
         H = np.linalg.inv(Td) @ Hn @ Ts

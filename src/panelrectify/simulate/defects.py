@@ -217,7 +217,9 @@ def particle_sources(
             g = spec.panel_to_grid(cand)
             near = np.clip(np.rint(g), 0, [spec.cols - 1, spec.rows - 1])
             c = spec.grid_to_panel(near)
-            half = max(spec.dot_size, spec.fiducial_size) / 2
+            ni = near.astype(np.int64)
+            is_fid = spec.fiducial_mask()[ni[:, 1], ni[:, 0]]
+            half = np.where(is_fid, spec.fiducial_size, spec.dot_size) / 2
             ok = np.abs(cand - c).max(axis=1) > half + spec.dot_size + defects.particle_size[1]
             cand = cand[ok]
         pts.append(cand)

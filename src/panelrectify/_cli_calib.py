@@ -19,10 +19,11 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pattern", required=True, type=Path, help="pattern.json written by `panelrectify pattern`")
     p.add_argument("-o", "--out", required=True, type=Path, help="calibration file to write (.npz)")
     p.add_argument("--method", choices=METHODS, default="smooth",
-                   help="smooth (default; spline over a lens model), guided (the paper's), local, global")
+                   help="smooth (default: lens model + C2 spline), parametric (lens model only), guided (the "
+                        "paper's), local (paper's unguided), global (homography only)")
     p.add_argument("--centroid", choices=("threshold", "weighted"), default=None,
                    help="dot centre estimator: the paper's thresholded centroid (default of guided) or "
-                        "the unbiased weighted centroid (default of smooth)")
+                        "the unbiased weighted centroid (default of smooth and parametric)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
 

@@ -17,6 +17,10 @@ Methods (``method=``):
 ``"guided"``
     The paper's method: global H, guided detection grown outwards ring by ring, thresholded
     centroids (eq. (3)–(5)), per-cell bilinear map.
+``"parametric"``
+    Guided detection with the unbiased centroid, then only the global lens model (homography plus
+    OpenCV-style radial, tangential and thin-prism distortion, robustly fitted to every dot): the
+    comparison for lenses that follow the polynomial.
 ``"smooth"`` (default)
     Guided detection with the unbiased centroid estimator, then a global parametric lens model plus a
     smooth (C²) spline residual with cross-validated smoothing; bad dots rejected by their residual.
@@ -43,8 +47,8 @@ from .pattern import DotGridSpec
 __all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
 
 CALIBRATION_SCHEMA_VERSION = 1
-METHODS = ("global", "local", "guided", "smooth")
-Method = Literal["global", "local", "guided", "smooth"]
+METHODS = ("global", "local", "guided", "parametric", "smooth")
+Method = Literal["global", "local", "guided", "parametric", "smooth"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,7 @@ _MODEL_CLASSES = {
     "Homography": ("homography", "Homography"),
     "CellBilinearMap": ("bilinear", "CellBilinearMap"),
     "SmoothMap": ("smooth", "SmoothMap"),
+    "ParametricMap": ("smooth", "ParametricMap"),
 }
 
 
@@ -90,7 +95,7 @@ class Calibration:
     ----------
     spec : DotGridSpec
         The pattern the panel showed.
-    method : {"global", "local", "guided", "smooth"}
+    method : {"global", "local", "guided", "parametric", "smooth"}
     camera_shape : (int, int)
         ``(height, width)`` of the capture.
     model
@@ -134,7 +139,7 @@ class Calibration:
             The capture (mono).
         spec : DotGridSpec
             The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px).
-        method : {"smooth", "guided", "local", "global"}
+        method : {"smooth", "parametric", "guided", "local", "global"}
         centroid : {"threshold", "weighted"}, optional
             Dot centre estimator of the guided detection: the paper's thresholded centroid
             (default of ``guided``, ``global``), or the unbiased background-subtracted, iteratively
@@ -170,7 +175,7 @@ class Calibration:
         if centroid not in (None, "threshold", "weighted"):
             raise InvalidInputError(f"centroid must be 'threshold' or 'weighted', got {centroid!r}")
         if centroid is None:
-            centroid = "weighted" if method == "smooth" else "threshold"
+            centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
         kw["centroider"] = centroid
         det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
         t1 = time.perf_counter()
@@ -420,7 +425,9 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homogra
         return model
     from .mapping import bilinear, smooth
 
-    cls = smooth.SmoothMap if method == "smooth" else bilinear.CellBilinearMap
+    cls = {"smooth": smooth.SmoothMap, "parametric": smooth.ParametricMap}.get(
+        method, bilinear.CellBilinearMap
+    )
     model = cls.from_estimate(spec, camera_xy)
     if not model:
         raise EstimationError(f"the {method} map could not be fitted: {model.reason}")

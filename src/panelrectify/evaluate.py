@@ -223,32 +223,41 @@ def evaluate(
     ys, xs = _grid_region(spec, (ph, pw))
     base: Calibration | None = None
     for name in methods:
-        t0 = time.perf_counter()
-        if name == "none":
-            if base is None:
-                base = Calibration.from_capture(cap.image, spec, method="guided")
-            model = _similarity_map(spec, base.camera_xy)
-            mx, my, valid = model.dense_map((ph, pw))
-            calib = None
-        else:
-            calib = Calibration.from_capture(cap.image, spec, method=name)  # type: ignore[arg-type]
-            if name == "guided":
-                base = calib
-            d = calib.dense_map()
-            mx, my, valid = d.map_x, d.map_y, d.valid
-        t_cal = time.perf_counter() - t0
+        # timed twice, the faster run reported: the first call of a process also pays for imports
+        # and loading numba's cached machine code
+        t_cal = float("inf")
+        for _ in range(2):
+            t0 = time.perf_counter()
+            if name == "none":
+                if base is None:
+                    base = Calibration.from_capture(cap.image, spec, method="guided")
+                model = _similarity_map(spec, base.camera_xy)
+                mx, my, valid = model.dense_map((ph, pw))
+                calib = None
+            else:
+                calib = Calibration.from_capture(cap.image, spec, method=name)  # type: ignore[arg-type]
+                if name == "guided":
+                    base = calib
+                d = calib.dense_map()
+                mx, my, valid = d.map_x, d.map_y, d.valid
+            t_cal = min(t_cal, time.perf_counter() - t0)
         rem = Remapper(mx, my, valid, rig.camera_shape)
         t1 = time.perf_counter()
         rect = rem.apply(cap.image)
         t_rect = time.perf_counter() - t1
         built[name] = _Method(name, calib, mx, my, valid, rem, t_cal)
-        err = truth_error_panel_px(mx[ys, xs], my[ys, xs], truth_x[ys, xs], truth_y[ys, xs])
+        err_all = truth_error_panel_px(mx, my, truth_x, truth_y)
+        in_grid = np.zeros((ph, pw), dtype=bool)
+        in_grid[ys, xs] = True
+        err = err_all[ys, xs]
         cov = float(np.isfinite(err).mean())
         r: dict[str, Any] = {
             "in_sample_dots_panel_px": _stats(_dot_deviation(rect, spec)),
             "held_out_dots_panel_px": _stats(_dot_deviation(rem.apply(held.image), held_spec)),
             "truth_every_pixel_panel_px": _stats(err),
+            "truth_border_strip_panel_px": _stats(err_all[~in_grid]),
             "truth_coverage_of_grid": cov,
+            "truth_coverage_of_border_strip": float(np.isfinite(err_all[~in_grid]).mean()),
             "time_calibrate_s": t_cal,
             "time_rectify_s": t_rect,
             "time_total_s": t_cal + t_rect,
@@ -336,10 +345,13 @@ def format_tables(results: dict[str, Any]) -> str:
         "| method | measured | max | min | mean | RMS | count |",
         "|---|---|---:|---:|---:|---:|---:|",
     ]
+    # (a) and (b) measure dots in a rectified image, so they include the re-detection's own error
+    # (bilinear resampling phase and noise: a floor of about 0.02-0.03 px); (c) does not.
     labels = (
         ("in_sample_dots_panel_px", "(a) dots re-detected in the rectified calibration capture (in-sample)"),
         ("held_out_dots_panel_px", "(b) held-out grid shifted by half a pitch"),
         ("truth_every_pixel_panel_px", "(c) vs truth map, every pixel inside the dot grid"),
+        ("truth_border_strip_panel_px", "(c') vs truth map, beyond the outer dots to the panel edge"),
     )
     for name, m in results["methods"].items():
         for key, label in labels:

@@ -182,19 +182,22 @@ class Calibration:
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
         model = _fit_model(method, spec, camera_xy, det.H_cam_panel)
         t2 = time.perf_counter()
+        rejected = [
+            {"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in getattr(det, "rejected", [])
+        ]
+        n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
+        for r in getattr(model, "rejected", ()):
+            r = dict(r)
+            camera_xy[int(r["j"]), int(r["i"])] = np.nan  # rejected by its residual: not used
+            rejected.append(r)
         panel = spec.dot_centers()
         cam = camera_xy.reshape(-1, 2)
         ok = np.isfinite(cam).all(axis=1)
         res = np.sqrt(((model(panel[ok]) - cam[ok]) ** 2).sum(axis=1)) if ok.any() else np.zeros(0)
-        rejected = [
-            {"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in getattr(det, "rejected", [])
-        ]
-        model_rejected = getattr(model, "rejected", None)
-        if model_rejected:
-            rejected += [dict(r) for r in model_rejected]
         report = {
             "centroid": centroid,
             "n_expected": int(spec.n_dots),
+            "n_detected": n_detected,
             "n_found": int(ok.sum()),
             "rejected": rejected,
             "orientation_deg": float(getattr(det, "orientation_deg", 0.0)),
@@ -400,8 +403,8 @@ class Calibration:
         r = self.report
         res = r.get("in_sample_residual_cam_px", {})
         lines = [
-            f"method {self.method} (centroid {r.get('centroid', '?')}): {r.get('n_found', '?')} of {r.get('n_expected', '?')} dots found "
-            f"and used, {len(r.get('rejected', []))} rejected",
+            f"method {self.method} (centroid {r.get('centroid', '?')}): {r.get('n_found', '?')} of "
+            f"{r.get('n_expected', '?')} dots found and used, {len(r.get('rejected', []))} rejected",
             f"in-sample residual at the dots (camera px): RMS {res.get('rms', float('nan')):.4f}, "
             f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
             f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",

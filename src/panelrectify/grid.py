@@ -28,6 +28,14 @@ Stages of :func:`detect_grid` (``method="guided"``, the default):
 5. **Centroids.** All accepted dots are measured at once by the centroider: the paper's
    thresholded centroid by default, ``centroider="weighted"`` for the unbiased
    :class:`~panelrectify.detect.WeightedCentroid`.
+6. **Dirt.** Dots whose measured centre the production dirt would move are rejected with their
+   reason (``rejected``): a peak at the ADC maximum ("saturated", checked before the centroids),
+   a flux at least 5 % (and 4 robust σ) under the mean of the opposite neighbours' (sensor dust;
+   an enlarged dot 5 % under the other enlarged dots), and a single-pixel spike on the dot's
+   flank whose pull on the centre is estimated above 0.025 px (a hot pixel the growth's spike
+   test misses). Under the issue's dirt (5 % missing dots, 40 dust, 500 hot pixels, 50
+   particles, 20 saturated dots, full well 1500 e-, vignetting 0.8) no accepted dot next to a
+   defect is off by more than ~0.1 camera px (before: up to 0.37 px; tests/test_robustness.py).
 
 ``method="local"`` is the paper's unguided baseline: one global threshold (mean + ``global_k``
 standard deviations of the whole image), connected components at full resolution, thresholded
@@ -1061,6 +1069,15 @@ def detect_grid(
           np.ones((rows, cols), bool), fidmask, max_rings=rows + cols + 4)
     timings["grow"] = time.perf_counter() - t
 
+    if pol == "bright" and np.isfinite(sat):
+        # a clipped dot (a brighter panel pixel, a stuck sub-pixel) has a flat top whose centroid
+        # follows the clipping, not the dot; the rest of the capture is fine (checked above)
+        clip = st.found & ~fidmask & (st.peak >= sat - 0.5)
+        for j_, i_ in np.argwhere(clip):
+            st.rejected.append((int(i_), int(j_), f"saturated: its peak reaches {sat:.0f} DN"))
+        st.found &= ~clip
+        st.xy[clip] = np.nan
+
     t = time.perf_counter()
     _check_beyond(spec, st, blobs, (H, W))
     timings["check"] = time.perf_counter() - t
@@ -1120,6 +1137,13 @@ def detect_grid(
         res_xy[bad] = np.nan
         flat = np.full((n, 2), np.nan)
         flat[k_flat] = res_xy
+        for k in _dim_dots(fields["flux"].reshape(rows, cols), np.isfinite(flat[:, 0]).reshape(rows, cols),
+                           fidmask, st.rejected):
+            flat[k] = np.nan
+        ko = np.flatnonzero(np.isfinite(flat[:, 0]) & ~fidmask.ravel())
+        if pol == "bright" and len(ko):
+            for q in _spike_pull(work, flat[ko], fields["flux"][ko], hw, ko, cols, st.rejected):
+                flat[q] = np.nan
         st.xy = flat.reshape(rows, cols, 2)
         st.found = np.isfinite(st.xy[..., 0])
         measurement = DotMeasurement(
@@ -1168,6 +1192,115 @@ def detect_grid(
         measurement=measurement,
         spec=spec,
     )
+
+
+def _spike_pull(
+    img: np.ndarray, xy: np.ndarray, flux: np.ndarray, half: int, k_flat: np.ndarray, cols: int,
+    rejected: list, *, max_pull: float = 0.025, min_snr: float = 8.0, min_rel: float = 0.4,
+) -> np.ndarray:
+    """Flat indices (from ``k_flat``) of dots with a single-pixel spike that pulls their centre.
+
+    A dot is unimodal: off its peak, no pixel exceeds all of its 4 neighbours by more than the
+    noise. A hot pixel on a dot's flank does, although it may not stand out of the whole window
+    (the growth's spike test compares it with the dot's peak), and it moves the centroid by about
+    ``E r / flux`` (E its excess over the median of its 4 neighbours, r its distance from
+    the centre). The dot is rejected when a pixel at r >= 1 px is a local maximum whose excess E
+    is ``min_snr`` times the background noise (MAD of the window's border) and ``min_rel`` of its
+    own signal (shot noise on a faint dot makes small local maxima; a clean dot's flank is about
+    linear, its core is excluded), and ``E r / flux`` exceeds
+    ``max_pull`` camera px (the weighted centroid moves by 2-4x that estimate). On clean dots,
+    1.9 to 7.5 px across, nothing off the peak is a local maximum by that much.
+    """
+    from .detect import window_stack
+
+    stack, origin, inside = window_stack(img, xy, half)
+    s = stack.astype(np.float32)
+    n, w, _ = s.shape
+    if w < 5:
+        return np.zeros(0, np.int64)
+    c = s[:, 1:-1, 1:-1]
+    up, dn, lf, rt = s[:, :-2, 1:-1], s[:, 2:, 1:-1], s[:, 1:-1, :-2], s[:, 1:-1, 2:]
+    m4 = np.maximum(np.maximum(up, dn), np.maximum(lf, rt))
+    lmax = (c - m4).reshape(n, -1)  # > 0: a local maximum
+    # the excess over the median of the 4 neighbours (a hot pixel on a flank rises above its
+    # 4 neighbours by only part of its DN, the inward neighbour being bright; the median of 4,
+    # the mean of the middle two, is what the pixel would read without it)
+    q4 = np.sort(np.stack([up, dn, lf, rt], axis=-1), axis=-1)
+    exc = (c - 0.5 * (q4[..., 1] + q4[..., 2])).reshape(n, -1)
+    ring = np.concatenate([s[:, 0, :], s[:, -1, :], s[:, 1:-1, 0], s[:, 1:-1, -1]], axis=1)
+    noise = np.maximum(1.4826 * np.median(np.abs(ring - np.median(ring, axis=1, keepdims=True)), axis=1), 0.5)
+    yy, xx = np.divmod(np.arange((w - 2) ** 2), w - 2)
+    gx = origin[:, 0, None] + 1 + xx[None]
+    gy = origin[:, 1, None] + 1 + yy[None]
+    r = np.hypot(gx - xy[:, 0, None], gy - xy[:, 1, None])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bg = np.median(ring, axis=1)[:, None]
+        spike = ((lmax > 0) & (exc > min_snr * noise[:, None]) & (exc > min_rel * (c.reshape(n, -1) - bg))
+                 & (r >= 1.0))
+        pull = np.where(spike, exc * r, 0.0) / flux[:, None]
+    m = np.argmax(np.nan_to_num(pull, nan=0.0), axis=1)
+    pm = pull[np.arange(n), m]
+    bad = np.flatnonzero(inside & np.isfinite(pm) & (pm > max_pull))
+    for q in bad:
+        j_, i_ = divmod(int(k_flat[q]), cols)
+        rejected.append((i_, j_, f"a single-pixel spike of {exc[q, m[q]]:.0f} DN {r[q, m[q]]:.1f} px "
+                         f"from the centre pulls it by ~{pm[q]:.2f} px (hot pixel?)"))
+    return k_flat[bad]
+
+
+def _dim_dots(
+    flux: np.ndarray, found: np.ndarray, fidmask: np.ndarray, rejected: list, *, n_sigma: float = 4.0
+) -> np.ndarray:
+    """Flat indices of ordinary dots much dimmer than their neighbours (sensor dust); appended to
+    ``rejected``.
+
+    Dust on the sensor is a soft dark blob a few to 15 px across: over part of a dot it drags the
+    centroid towards the dot's brighter side by up to ~0.4 camera px while the dot still passes
+    the factor-3 flux test of the growth. Its flux against the mean over the pairs of opposite
+    found neighbours shows it (opposite pairs cancel the slow gradient of vignetting and lens
+    compression, which a one-sided neighbourhood at the grid's edge reads as a 2-4 % dimming; a dot
+    without an opposite pair, i.e. a grid corner, is not tested). On clean dots that ratio scatters
+    by 1-2 % (shot noise at full well 1500 e-, vignetting 0.8); a dust hit that moves the centre by
+    0.1 px dims the dot by ~7 % (simulator, scale 0.5 and 1). A dot is rejected when its ratio is
+    below ``1 - n_sigma`` robust standard deviations (MAD) of all ratios, and at least 5 % below 1
+    (a clean dot at the frame edge under fisheye compression reads 3 % low).
+    Dust only darkens, so the test is one-sided.
+    """
+    ordinary = found & ~fidmask
+    jj, ii = np.nonzero(ordinary)
+    P = _pad(np.where(ordinary, flux, np.nan), np.nan)
+    acc = np.zeros(len(jj))
+    cnt = np.zeros(len(jj))
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        a = _gather(P, jj, ii, di, dj) + _gather(P, jj, ii, -di, -dj)
+        ok = np.isfinite(a)
+        acc[ok] += 0.5 * a[ok]
+        cnt[ok] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = flux[jj, ii] / (acc / cnt)
+    ok = np.isfinite(ratio) & (cnt > 0) & (acc > 0)
+    if ok.sum() < 20:
+        return np.zeros(0, np.int64)
+    r = ratio[ok]
+    sig = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    lim = 1.0 - max(n_sigma * sig, 0.05)
+    bad = np.flatnonzero(ok & (ratio < lim))
+    cols = flux.shape[1]
+    for q in bad:
+        rejected.append((int(ii[q]), int(jj[q]),
+                         f"flux {_ratio_text(float(ratio[q]))} its neighbours' (dust on the sensor?)"))
+    out = list((jj[bad] * cols + ii[bad]).astype(np.int64))
+    # the enlarged dots, against each other (they sit within a few pitches: no gradient to speak of)
+    fj, fi = np.nonzero(found & fidmask)
+    if len(fj) >= 3:
+        ff = flux[fj, fi]
+        for q in range(len(fj)):
+            ref = float(np.median(np.delete(ff, q)))
+            if ref > 0 and ff[q] / ref < 0.95:
+                rejected.append((int(fi[q]), int(fj[q]), f"fiducial flux {_ratio_text(ff[q] / ref)} the "
+                                 f"other fiducials' (dust on the sensor?)"))
+                out.append(int(fj[q] * cols + fi[q]))
+    return np.array(out, dtype=np.int64)
 
 
 def _check_beyond(spec: DotGridSpec, st: _State, blobs: Blobs, shape: tuple[int, int]) -> None:

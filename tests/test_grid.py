@@ -354,3 +354,22 @@ def test_dim_fiducial_not_confused():
     assert abs(det.orientation_deg - 0.2) < 1
     assert det.stats["n_found"] > 200  # the bright middle; the vignetted rest is too faint
     assert np.nanmax(errors(det, truth)) < 1.5  # shot noise at SNR ~5, not an index shift
+
+
+def test_measurement_codes_agree_with_ok():
+    """A dot the grid's checks rejected after its centroid succeeded must not read code 0 ("ok")."""
+    from panelrectify import DotGridSpec, render_pattern
+    from panelrectify.detect import REASONS
+    from panelrectify.grid import detect_grid
+    from panelrectify.simulate import Defects, preset_rig, simulate_capture
+
+    rig = preset_rig("paper", scale=0.5)
+    h, w = rig.panel_shape
+    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
+    cap = simulate_capture(render_pattern(spec), rig, seed=2, spec=spec,
+                           defects=Defects(missing_dots=0.03, saturated_dots=5))
+    det = detect_grid(cap.image, spec, centroider="weighted")
+    m = det.measurement
+    assert np.array_equal(m.ok, m.code == 0)
+    assert (~m.ok).sum() >= 0.03 * spec.n_dots
+    assert set(m.reason[~m.ok]) <= set(REASONS[1:])

@@ -124,8 +124,9 @@ REASONS: tuple[str, ...] = (
     "prediction is not finite",
     "no signal above the background",
     "centroid left the window",
+    "not found or rejected by the grid's checks (see GridDetection.rejected)",
 )
-OK, LEAVES, NOT_FINITE, NO_SIGNAL, LEFT_WINDOW = range(5)
+OK, LEAVES, NOT_FINITE, NO_SIGNAL, LEFT_WINDOW, REJECTED = range(6)
 
 
 @dataclass(frozen=True)

@@ -102,7 +102,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .detect import REASONS, DotMeasurement, ThresholdCentroid, WeightedCentroid, measure_dots
+from .detect import OK, REASONS, REJECTED, DotMeasurement, ThresholdCentroid, WeightedCentroid, measure_dots
 from .errors import InvalidInputError, PatternNotFoundError
 from .io import check_image
 from .mapping.homography import FailedEstimation, Homography
@@ -1148,7 +1148,8 @@ def detect_grid(
         st.found = np.isfinite(st.xy[..., 0])
         measurement = DotMeasurement(
             xy=flat, flux=fields["flux"], area=fields["area"], peak=fields["peak"],
-            background=fields["background"], ok=st.found.ravel().copy(), code=np.where(st.found.ravel(), 0, code).astype(np.int8),
+            background=fields["background"], ok=st.found.ravel().copy(),
+            code=np.where(st.found.ravel(), OK, np.where(code == OK, REJECTED, code)).astype(np.int8),
         )
     else:
         flat = st.xy.reshape(-1, 2).copy()
@@ -1156,7 +1157,7 @@ def detect_grid(
         measurement = DotMeasurement(
             xy=flat, flux=st.flux.ravel().copy(), area=np.nan_to_num(st.area.ravel()).astype(np.int64),
             peak=st.peak.ravel().copy(), background=np.full(n, blobs.background),
-            ok=st.found.ravel().copy(), code=np.where(st.found.ravel(), 0, 1).astype(np.int8),
+            ok=st.found.ravel().copy(), code=np.where(st.found.ravel(), OK, REJECTED).astype(np.int8),
         )
         st.xy = flat.reshape(rows, cols, 2)
     timings["centroid"] = time.perf_counter() - t

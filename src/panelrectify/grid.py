@@ -1195,6 +1195,51 @@ def detect_grid(
     )
 
 
+@numba.njit(cache=True, parallel=True)
+def _spike_kernel(stack, off, flux, min_snr, min_rel):  # type: ignore[no-untyped-def]
+    """Per window: the largest pull ``E r / flux`` of a spike (see :func:`_spike_pull`)."""
+    n, w = stack.shape[0], stack.shape[1]
+    pm = np.zeros(n)
+    e_at = np.zeros(n)
+    r_at = np.zeros(n)
+    for d in numba.prange(n):
+        ring = np.empty(4 * w - 4)
+        m = 0
+        for t in range(w):
+            ring[m] = stack[d, 0, t]
+            ring[m + 1] = stack[d, w - 1, t]
+            m += 2
+        for t in range(1, w - 1):
+            ring[m] = stack[d, t, 0]
+            ring[m + 1] = stack[d, t, w - 1]
+            m += 2
+        bg = np.median(ring)
+        noise = max(1.4826 * np.median(np.abs(ring - bg)), 0.5)
+        best = 0.0
+        for y in range(1, w - 1):
+            for x in range(1, w - 1):
+                c = np.float64(stack[d, y, x])
+                up = np.float64(stack[d, y - 1, x])
+                dn = np.float64(stack[d, y + 1, x])
+                lf = np.float64(stack[d, y, x - 1])
+                rt = np.float64(stack[d, y, x + 1])
+                hi = max(max(up, dn), max(lf, rt))
+                if c <= hi:
+                    continue  # not a local maximum
+                lo = min(min(up, dn), min(lf, rt))
+                exc = c - 0.5 * (up + dn + lf + rt - hi - lo)  # over the mean of the middle two
+                r = np.hypot(x - off[d, 0], y - off[d, 1])
+                if r < 1.0 or exc <= min_snr * noise or exc <= min_rel * (c - bg):
+                    continue
+                pull = exc * r / flux[d]
+                if pull > best:
+                    best = pull
+                    e_at[d] = exc
+                    r_at[d] = r
+        pm[d] = best
+    return pm, e_at, r_at
+
+
 def _spike_pull(
     img: np.ndarray, xy: np.ndarray, flux: np.ndarray, half: int, k_flat: np.ndarray, cols: int,
     rejected: list, *, max_pull: float = 0.025, min_snr: float = 8.0, min_rel: float = 0.4,
@@ -1215,36 +1260,14 @@ def _spike_pull(
     from .detect import window_stack
 
     stack, origin, inside = window_stack(img, xy, half)
-    s = stack.astype(np.float32)
-    n, w, _ = s.shape
-    if w < 5:
+    if stack.shape[1] < 5:
         return np.zeros(0, np.int64)
-    c = s[:, 1:-1, 1:-1]
-    up, dn, lf, rt = s[:, :-2, 1:-1], s[:, 2:, 1:-1], s[:, 1:-1, :-2], s[:, 1:-1, 2:]
-    m4 = np.maximum(np.maximum(up, dn), np.maximum(lf, rt))
-    lmax = (c - m4).reshape(n, -1)  # > 0: a local maximum
-    # the excess over the median of the 4 neighbours (a hot pixel on a flank rises above its
-    # 4 neighbours by only part of its DN, the inward neighbour being bright; the median of 4,
-    # the mean of the middle two, is what the pixel would read without it)
-    q4 = np.sort(np.stack([up, dn, lf, rt], axis=-1), axis=-1)
-    exc = (c - 0.5 * (q4[..., 1] + q4[..., 2])).reshape(n, -1)
-    ring = np.concatenate([s[:, 0, :], s[:, -1, :], s[:, 1:-1, 0], s[:, 1:-1, -1]], axis=1)
-    noise = np.maximum(1.4826 * np.median(np.abs(ring - np.median(ring, axis=1, keepdims=True)), axis=1), 0.5)
-    yy, xx = np.divmod(np.arange((w - 2) ** 2), w - 2)
-    gx = origin[:, 0, None] + 1 + xx[None]
-    gy = origin[:, 1, None] + 1 + yy[None]
-    r = np.hypot(gx - xy[:, 0, None], gy - xy[:, 1, None])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        bg = np.median(ring, axis=1)[:, None]
-        spike = ((lmax > 0) & (exc > min_snr * noise[:, None]) & (exc > min_rel * (c.reshape(n, -1) - bg))
-                 & (r >= 1.0))
-        pull = np.where(spike, exc * r, 0.0) / flux[:, None]
-    m = np.argmax(np.nan_to_num(pull, nan=0.0), axis=1)
-    pm = pull[np.arange(n), m]
+    off = np.ascontiguousarray(xy - origin, dtype=np.float64)  # the centre in window coordinates
+    pm, e_at, r_at = _spike_kernel(stack, off, np.asarray(flux, np.float64), min_snr, min_rel)
     bad = np.flatnonzero(inside & np.isfinite(pm) & (pm > max_pull))
     for q in bad:
         j_, i_ = divmod(int(k_flat[q]), cols)
-        rejected.append((i_, j_, f"a single-pixel spike of {exc[q, m[q]]:.0f} DN {r[q, m[q]]:.1f} px "
+        rejected.append((i_, j_, f"a single-pixel spike of {e_at[q]:.0f} DN {r_at[q]:.1f} px "
                          f"from the centre pulls it by ~{pm[q]:.2f} px (hot pixel?)"))
     return k_flat[bad]
 

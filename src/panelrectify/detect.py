@@ -200,6 +200,23 @@ def _ring_median(s: np.ndarray) -> np.ndarray:
     return np.median(ring, axis=1)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def window_ring(s, q, ring):  # type: ignore[no-untyped-def]
+    """Fill ``ring`` (length ``4 (w - 1)``) with the border pixels of window ``q`` of the
+    ``(N, w, w)`` stack ``s`` (numba; the background estimate of every window statistic here)."""
+    w = s.shape[1]
+    m = 0
+    for t in range(w):
+        ring[m] = s[q, 0, t]
+        ring[m + 1] = s[q, w - 1, t]
+        m += 2
+    for t in range(1, w - 1):
+        ring[m] = s[q, t, 0]
+        ring[m + 1] = s[q, t, w - 1]
+        m += 2
+    return ring
+
+
 @numba.njit(cache=True, nogil=True)
 def _threshold_kernel(s, k):  # pragma: no cover - compiled
     """Per window: t = mean + k std; centroid of f where f >= t (paper eq. (3)-(5)).
@@ -225,15 +242,7 @@ def _threshold_kernel(s, k):  # pragma: no cover - compiled
                 d = s[q, yy, xx] - mu
                 var += d * d
         th = mu + k * np.sqrt(var / npx)
-        m = 0
-        for t in range(w):
-            ring[m] = s[q, 0, t]
-            ring[m + 1] = s[q, w - 1, t]
-            m += 2
-        for t in range(1, w - 1):
-            ring[m] = s[q, t, 0]
-            ring[m + 1] = s[q, t, w - 1]
-            m += 2
+        window_ring(s, q, ring)
         bg = np.median(ring)
         S = 0.0
         Sx = 0.0
@@ -278,15 +287,7 @@ def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
     s2 = sigma * sigma
     inv2 = 0.5 / s2
     for k in range(n):
-        m = 0
-        for t in range(w):
-            ring[m] = s[k, 0, t]
-            ring[m + 1] = s[k, w - 1, t]
-            m += 2
-        for t in range(1, w - 1):
-            ring[m] = s[k, t, 0]
-            ring[m + 1] = s[k, t, w - 1]
-            m += 2
+        window_ring(s, k, ring)
         bg = np.median(ring)
         pk = -np.inf
         raw = -np.inf

@@ -102,7 +102,16 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .detect import OK, REASONS, REJECTED, DotMeasurement, ThresholdCentroid, WeightedCentroid, measure_dots
+from .detect import (
+    OK,
+    REASONS,
+    REJECTED,
+    DotMeasurement,
+    ThresholdCentroid,
+    WeightedCentroid,
+    measure_dots,
+    window_ring,
+)
 from .errors import InvalidInputError, PatternNotFoundError
 from .io import check_image
 from .mapping.homography import FailedEstimation, Homography
@@ -1203,16 +1212,7 @@ def _spike_kernel(stack, off, flux, min_snr, min_rel):  # type: ignore[no-untype
     e_at = np.zeros(n)
     r_at = np.zeros(n)
     for d in numba.prange(n):
-        ring = np.empty(4 * w - 4)
-        m = 0
-        for t in range(w):
-            ring[m] = stack[d, 0, t]
-            ring[m + 1] = stack[d, w - 1, t]
-            m += 2
-        for t in range(1, w - 1):
-            ring[m] = stack[d, t, 0]
-            ring[m + 1] = stack[d, t, w - 1]
-            m += 2
+        ring = window_ring(stack, d, np.empty(4 * w - 4))
         bg = np.median(ring)
         noise = max(1.4826 * np.median(np.abs(ring - bg)), 0.5)
         best = 0.0

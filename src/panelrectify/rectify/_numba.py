@@ -79,32 +79,33 @@ def _to_u16(v: float) -> np.uint16:
     return np.uint16(np.rint(v))
 
 
+@njit(cache=True, inline="always")
+def _lerp2(a, b, p, q, gx, gy):  # type: ignore[no-untyped-def]
+    """Bilinear blend in float64, in the reference's order (no FMA contraction)."""
+    t = np.float64(a) + gx * (np.float64(b) - np.float64(a))
+    u = np.float64(p) + gx * (np.float64(q) - np.float64(p))
+    return t + gy * (u - t)
+
+
+@njit(cache=True, inline="always")
+def _sample_mono(flat, w, i, gx, gy):  # type: ignore[no-untyped-def]
+    a, b = _load_pair(flat, i)
+    p, q = _load_pair(flat, i + w)
+    return _lerp2(a, b, p, q, np.float64(gx), np.float64(gy))
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def _remap_mono_f32(flat, w, idx, fx, fy, out):  # type: ignore[no-untyped-def]
     for r in prange(idx.shape[0]):
         for c in range(idx.shape[1]):
-            i = idx[r, c]
-            a, b = _load_pair(flat, i)
-            p, q = _load_pair(flat, i + w)
-            gx = np.float64(fx[r, c])
-            gy = np.float64(fy[r, c])
-            t = np.float64(a) + gx * (np.float64(b) - np.float64(a))
-            u = np.float64(p) + gx * (np.float64(q) - np.float64(p))
-            out[r, c] = np.float32(t + gy * (u - t))
+            out[r, c] = np.float32(_sample_mono(flat, w, idx[r, c], fx[r, c], fy[r, c]))
 
 
 @njit(parallel=True, cache=True, nogil=True)
 def _remap_mono_u16(flat, w, idx, fx, fy, out):  # type: ignore[no-untyped-def]
     for r in prange(idx.shape[0]):
         for c in range(idx.shape[1]):
-            i = idx[r, c]
-            a, b = _load_pair(flat, i)
-            p, q = _load_pair(flat, i + w)
-            gx = np.float64(fx[r, c])
-            gy = np.float64(fy[r, c])
-            t = np.float64(a) + gx * (np.float64(b) - np.float64(a))
-            u = np.float64(p) + gx * (np.float64(q) - np.float64(p))
-            out[r, c] = _to_u16(t + gy * (u - t))
+            out[r, c] = _to_u16(_sample_mono(flat, w, idx[r, c], fx[r, c], fy[r, c]))
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -117,13 +118,7 @@ def _remap_colour(flat, w, idx, fx, fy, out, to_int):  # type: ignore[no-untyped
             gx = np.float64(fx[r, c])
             gy = np.float64(fy[r, c])
             for k in range(nch):
-                a = np.float64(flat[i, k])
-                b = np.float64(flat[i + 1, k])
-                p = np.float64(flat[i + w, k])
-                q = np.float64(flat[i + w + 1, k])
-                t = a + gx * (b - a)
-                u = p + gx * (q - p)
-                v = t + gy * (u - t)
+                v = _lerp2(flat[i, k], flat[i + 1, k], flat[i + w, k], flat[i + w + 1, k], gx, gy)
                 if to_int:
                     out[r, c, k] = _to_u16(v)
                 else:

@@ -412,3 +412,29 @@ def test_lens_plane_model_recovers_a_distorted_view():
     # noise 0.1 px per axis: the residual RMS is about 0.1 * sqrt(2)
     assert np.sqrt(np.mean(fit.residuals(X, Y) ** 2)) < 0.16
     assert np.abs(fit(X) - true(X)).max() < 0.1
+
+
+@pytest.mark.realdata
+def test_cli_calibrates_a_real_photograph_of_a_printed_target(tmp_path, capsys):
+    """`panelrectify calibrate` takes a printed-target spec (mm) and a colour photograph."""
+    from panelrectify.calibration import Calibration
+    from panelrectify.cli import main
+
+    _need(UCL)
+    spec = ucl_photographed_spec()
+    spec.save(tmp_path / "ucl.json")
+    photo = UCL / "calib.left.images.0.png"
+    assert main(["calibrate", str(photo), "--pattern", str(tmp_path / "ucl.json"),
+                 "-o", str(tmp_path / "c.npz")]) == 0
+    c = Calibration.load(tmp_path / "c.npz")
+    assert c.report["n_found"] >= 340  # 347 of the 450 dots (the rest are out of the frame)
+    res = c.report["in_sample_residual_cam_px"]
+    assert res["rms"] < 0.5 and res["max"] < 3.0  # camera px (a paper sheet that is not flat)
+    # target mm -> camera px -> target mm
+    p = np.array([[40.0, 30.0], [62.5, 41.25]])
+    assert np.abs(c.to_panel(c.to_camera(p)) - p).max() < 1e-4
+    capsys.readouterr()
+    # a printed target has no panel pixel grid: export-map says so and writes nothing
+    assert main(["export-map", str(tmp_path / "c.npz"), "-o", str(tmp_path / "m.npz")]) == 2
+    assert "no panel pixel grid" in capsys.readouterr().err
+    assert not (tmp_path / "m.npz").exists()

@@ -31,7 +31,14 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
 def run_calibrate(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     spec = DotGridSpec.load(args.pattern)
-    image = read_image(args.capture)
+    if spec.unit == "px":
+        image = read_image(args.capture)
+    else:  # photographs of printed targets are often colour: use their grey level
+        image = read_image(args.capture, mono=False)
+        if image.ndim == 3:
+            import cv2
+
+            image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
     if not str(args.out).endswith(".npz"):
         raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
     calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k, half_window=args.window)

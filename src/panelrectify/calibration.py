@@ -139,6 +139,9 @@ class Calibration:
             The capture (mono).
         spec : DotGridSpec
             The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px).
+            A printed target (any other unit) is found by :func:`panelrectify.printed.detect_printed_grid`
+            (dark dots on paper); its calibration maps target units → camera px
+            (``to_camera`` / ``to_panel``) and has no dense map.
         method : {"smooth", "parametric", "guided", "local", "global"}
         centroid : {"threshold", "weighted"}, optional
             Dot centre estimator of the guided detection: the paper's thresholded centroid
@@ -177,14 +180,24 @@ class Calibration:
         if centroid is None:
             centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
         kw["centroider"] = centroid
-        det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
+        if spec.unit == "px":
+            det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
+            H_seed, orientation = det.H_cam_panel, float(getattr(det, "orientation_deg", 0.0))
+            det_rejected, det_stats = list(det.rejected), dict(det.stats)
+        else:  # a photograph of a printed target (dark dots on paper, clutter, partial view)
+            from .printed import detect_printed_grid
+
+            det = detect_printed_grid(image, spec)
+            H_seed = Homography.from_estimate(spec.dot_centers(), det.camera_xy.reshape(-1, 2))
+            if not H_seed:
+                raise EstimationError(f"no homography through the printed target's dots: {H_seed.reason}")
+            orientation, det_rejected = float(det.rotation_deg), []
+            det_stats = {"n_blobs": det.n_blobs, "pitch_px": det.pitch_px, "notes": list(det.notes)}
         t1 = time.perf_counter()
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
-        model = _fit_model(method, spec, camera_xy, det.H_cam_panel)
+        model = _fit_model(method, spec, camera_xy, H_seed)
         t2 = time.perf_counter()
-        rejected = [
-            {"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in getattr(det, "rejected", [])
-        ]
+        rejected = [{"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in det_rejected]
         n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
         for r in getattr(model, "rejected", ()):
             r = dict(r)
@@ -200,9 +213,9 @@ class Calibration:
             "n_detected": n_detected,
             "n_found": int(ok.sum()),
             "rejected": rejected,
-            "orientation_deg": float(getattr(det, "orientation_deg", 0.0)),
+            "orientation_deg": orientation,
             "in_sample_residual_cam_px": _stats(res),
-            "detection_stats": _jsonable(getattr(det, "stats", {})),
+            "detection_stats": _jsonable(det_stats),
             "time_detect_s": t1 - t0,
             "time_fit_s": t2 - t1,
         }
@@ -211,7 +224,7 @@ class Calibration:
             method=method,
             camera_shape=tuple(int(s) for s in image.shape[:2]),  # type: ignore[arg-type]
             model=model,
-            H_cam_panel=det.H_cam_panel,
+            H_cam_panel=H_seed,
             camera_xy=camera_xy,
             report=report,
         )

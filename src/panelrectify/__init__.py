@@ -14,8 +14,20 @@ from .pattern import DotGridSpec, render_pattern
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> object:
+    # Calibration pulls in scipy and numba; import it only when asked for
+    if name in ("Calibration", "DenseMap"):
+        from . import calibration
+
+        return getattr(calibration, name)
+    raise AttributeError(f"module 'panelrectify' has no attribute {name!r}")
+
+
 __all__ = [
+    "Calibration",
     "CalibrationFileError",
+    "DenseMap",
     "DotGridSpec",
     "EstimationError",
     "InvalidInputError",

@@ -200,6 +200,19 @@ def _ring_median(s: np.ndarray) -> np.ndarray:
     return np.median(ring, axis=1)
 
 
+def _kernel_columns(o: np.ndarray) -> dict[str, np.ndarray]:
+    """The ``(N, 7)`` output of a centroid kernel as the dict :meth:`ThresholdCentroid.measure` returns."""
+    return {
+        "x": o[:, 0],
+        "y": o[:, 1],
+        "flux": o[:, 2],
+        "area": o[:, 3].astype(np.int64),
+        "peak": o[:, 4],
+        "background": o[:, 5],
+        "code": o[:, 6].astype(np.int8),
+    }
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def window_ring(s, q, ring):  # type: ignore[no-untyped-def]
     """Fill ``ring`` (length ``4 (w - 1)``) with the border pixels of window ``q`` of the
@@ -404,16 +417,7 @@ class ThresholdCentroid:
         NaN where failed), ``flux``, ``area``, ``peak``, ``background``, ``code``.
         """
         s = np.ascontiguousarray(_check_stack(stack))
-        o = _threshold_kernel(s, self.k)
-        return {
-            "x": o[:, 0],
-            "y": o[:, 1],
-            "flux": o[:, 2],
-            "area": o[:, 3].astype(np.int64),
-            "peak": o[:, 4],
-            "background": o[:, 5],
-            "code": o[:, 6].astype(np.int8),
-        }
+        return _kernel_columns(_threshold_kernel(s, self.k))
 
     def __repr__(self) -> str:
         return f"ThresholdCentroid(k={self.k:g})"
@@ -481,17 +485,7 @@ class WeightedCentroid:
         s = np.ascontiguousarray(_check_stack(stack))
         w = s.shape[1]
         lim = (w / 2.0 - 1.0) if self.max_shift is None else self.max_shift
-        o = _weighted_kernel(s, self.sigma, self.n_iter, float(lim))
-        code = o[:, 6].astype(np.int8)
-        return {
-            "x": o[:, 0],
-            "y": o[:, 1],
-            "flux": o[:, 2],
-            "area": o[:, 3].astype(np.int64),
-            "peak": o[:, 4],
-            "background": o[:, 5],
-            "code": code,
-        }
+        return _kernel_columns(_weighted_kernel(s, self.sigma, self.n_iter, float(lim)))
 
     def __repr__(self) -> str:
         return f"WeightedCentroid(sigma={self.sigma:g}, n_iter={self.n_iter})"

@@ -158,10 +158,11 @@ def _dot_deviation(rectified: np.ndarray, spec: DotGridSpec) -> np.ndarray:
     # a window that holds NaN (outside the valid map) is not a measurement
     bad = ~np.isfinite(rectified)
     if bad.any():
-        for k in np.flatnonzero(inside):
-            x, y = int(pts[k, 0]), int(pts[k, 1])
-            if bad[y - half : y + half + 1, x - half : x + half + 1].any():
-                d[k] = np.nan
+        from scipy.ndimage import maximum_filter
+
+        near_bad = maximum_filter(bad, size=2 * half + 1, mode="constant", cval=False)
+        k = np.flatnonzero(inside)
+        d[k[near_bad[pts[k, 1].astype(int), pts[k, 0].astype(int)]]] = np.nan
     return d
 
 
@@ -221,23 +222,19 @@ def evaluate(
     }
     built: dict[str, _Method] = {}
     ys, xs = _grid_region(spec, (ph, pw))
-    base: Calibration | None = None
     for name in methods:
         # timed twice, the faster run reported: the first call of a process also pays for imports
         # and loading numba's cached machine code
         t_cal = float("inf")
         for _ in range(2):
             t0 = time.perf_counter()
-            if name == "none":
-                if base is None:
-                    base = Calibration.from_capture(cap.image, spec, method="guided")
+            if name == "none":  # the dots still have to be found to align the resize
+                base = Calibration.from_capture(cap.image, spec, method="guided")
                 model = _similarity_map(spec, base.camera_xy)
                 mx, my, valid = model.dense_map((ph, pw))
                 calib = None
             else:
                 calib = Calibration.from_capture(cap.image, spec, method=name)  # type: ignore[arg-type]
-                if name == "guided":
-                    base = calib
                 d = calib.dense_map()
                 mx, my, valid = d.map_x, d.map_y, d.valid
             t_cal = min(t_cal, time.perf_counter() - t0)

@@ -93,7 +93,7 @@ def run_rectify(args: argparse.Namespace) -> int:
         fill = np.nan if args.dtype == "float32" else 0
     t0 = time.perf_counter()
     rectify_files(
-        calib.remapper(), list(args.images), args.out, dtype=args.dtype, fill=fill,
+        calib.compact_map(), list(args.images), args.out, dtype=args.dtype, fill=fill,
         progress=args.progress, camera_shape=calib.camera_shape,
     )
     dt = time.perf_counter() - t0

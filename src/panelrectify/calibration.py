@@ -116,7 +116,7 @@ class Calibration:
     H_cam_panel: Homography
     camera_xy: np.ndarray
     report: dict[str, Any] = field(default_factory=dict)
-    _dense: DenseMap | None = field(default=None, repr=False, compare=False)
+    _compact: Any = field(default=None, repr=False, compare=False)
     _remapper: Any = field(default=None, repr=False, compare=False)
 
     # ------------------------------------------------------------------ building
@@ -230,26 +230,34 @@ class Calibration:
         )
 
     # ------------------------------------------------------------------ maps and points
-    def dense_map(self, *, with_uncertainty: bool = False) -> DenseMap:
-        """The dense map panel → camera on the panel pixel grid (cached).
+    def compact_map(self) -> Any:
+        """The map as the rectify kernels evaluate it (:class:`~panelrectify.rectify.CompactMap`:
+        bicubic patches plus per-row valid spans, a few MB), built on first use and cached."""
+        if self._compact is None:
+            from .rectify.build import compact_map
 
-        Pixels whose camera position falls outside the capture are marked invalid as well as those
-        the model does not support.
+            self._compact = compact_map(self.model, self.spec, self.camera_shape)
+        return self._compact
+
+    def dense_map(self, *, with_uncertainty: bool = False) -> DenseMap:
+        """The dense map panel → camera on the panel pixel grid, for export (built on demand).
+
+        The compact map evaluated at every panel pixel, float32 (so it is the map
+        :meth:`rectify` samples, up to float32 rounding). ``valid``: where the model has support
+        and the camera position lies in the capture (``-0.5 <= x <= W - 0.5``, same for y).
+        Not cached: ~75 MB at full size, never needed to rectify.
         """
-        if self._dense is not None and (not with_uncertainty or self._dense.uncertainty is not None):
-            return self._dense
-        shape = self.spec.panel_shape
-        mx, my, valid = self.model.dense_map(shape, dtype=np.float32)
+        mx, my, valid = self.compact_map().dense_map(dtype=np.float32)
         h, w = self.camera_shape
-        inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
-        valid = valid & inside
-        mx = np.where(valid, mx, np.float32(np.nan)).astype(np.float32, copy=False)
-        my = np.where(valid, my, np.float32(np.nan)).astype(np.float32, copy=False)
+        with np.errstate(invalid="ignore"):
+            inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
+        valid &= inside
+        mx[~valid] = np.nan
+        my[~valid] = np.nan
         unc = None
         if with_uncertainty and hasattr(self.model, "map_uncertainty"):
-            unc = np.asarray(self.model.map_uncertainty(shape), dtype=np.float32)
-        self._dense = DenseMap(mx, my, valid, self.camera_shape, unc)
-        return self._dense
+            unc = np.asarray(self.model.map_uncertainty(self.spec.panel_shape), dtype=np.float32)
+        return DenseMap(mx, my, valid, self.camera_shape, unc)
 
     def to_camera(self, points: object) -> np.ndarray:
         """Panel (x, y) → camera (x, y); ``(N, 2)`` float64, (x, y), not numpy axis order."""
@@ -260,7 +268,8 @@ class Calibration:
         return self.model.inverse(as_points(points))
 
     def remapper(self) -> Any:
-        """The precomputed resampler for this calibration's dense map (cached)."""
+        """A :class:`~panelrectify.rectify.Remapper` on the dense map (cached; ~180 MB at full
+        size): for backends that resample dense maps only, such as ``"opencv"``."""
         if self._remapper is None:
             from .rectify import Remapper
 
@@ -272,24 +281,48 @@ class Calibration:
         self,
         image: np.ndarray,
         *,
+        out: np.ndarray | None = None,
         dtype: Literal["float32", "uint16"] = "float32",
         fill: float | None = None,
         backend: str = "auto",
     ) -> np.ndarray:
         """Resample a capture onto the panel grid with exact bilinear interpolation.
 
-        ``image``: ``(H_cam, W_cam)`` (or ``(H, W, C)``) uint8, uint16 or float32. Returns
-        ``(H_panel, W_panel)`` float32 (default; ``fill`` NaN outside ``valid``) or uint16 (rounded,
-        ``fill`` 0).
+        The map is evaluated inside the kernel from :meth:`compact_map` (no dense tables).
+
+        Parameters
+        ----------
+        image : (H_cam, W_cam) or (H_cam, W_cam, C) ndarray of uint8, uint16 or float32
+        out : (H_panel, W_panel[, C]) ndarray of ``dtype``, optional
+            Where to write the result.
+        dtype : {"float32", "uint16"}
+        fill : float, optional
+            Value outside the valid map: NaN for float32, 0 for uint16 by default.
+        backend : {"auto", "numba", "reference", "opencv"}
+            ``"opencv"`` (dense maps only) goes through :meth:`remapper`.
+
+        Returns
+        -------
+        (H_panel, W_panel[, C]) ndarray of float32 or uint16
         """
+        from .rectify import get_backend
+        from .rectify.checks import as_out_dtype
+
+        if self.spec.unit != "px":
+            raise InvalidInputError(
+                "this calibration is of a printed target (unit "
+                f"{self.spec.unit!r}): it maps target units to camera px and has no panel grid to "
+                "rectify onto; use to_camera / to_panel"
+            )
         image = check_image(
             image, name="image", dtypes=(np.uint8, np.uint16, np.float32), allow_color=True,
             shape=self.camera_shape,
         )
-        out_dtype = np.float32 if dtype == "float32" else np.uint16
-        if fill is None:
-            fill = np.nan if out_dtype == np.float32 else 0
-        return self.remapper().apply(image, fill=fill, dtype=out_dtype, backend=backend)
+        out_dtype = as_out_dtype(dtype)
+        if hasattr(get_backend(backend), "remap_compact"):
+            return self.compact_map().apply(image, out=out, fill=fill, dtype=out_dtype,
+                                            backend=backend)
+        return self.remapper().apply(image, out=out, fill=fill, dtype=out_dtype, backend=backend)
 
     # ------------------------------------------------------------------ files
     def to_metadata(self) -> dict[str, Any]:

@@ -1,24 +1,31 @@
-"""Resampling: push camera pixels onto the panel grid through a dense map.
+"""Resampling: push camera pixels onto the panel grid.
 
-* :class:`Remapper` — built once from a dense map ``(map_x, map_y, valid, camera_shape)``;
-  :meth:`Remapper.apply` rectifies one capture.
+* :class:`CompactMap` — a calibration's map as bicubic patches plus per-row valid spans
+  (:func:`compact_map` builds it from a model); its kernel evaluates the map where the pixels are.
+  What :meth:`Calibration.rectify <panelrectify.calibration.Calibration.rectify>` uses.
+* :class:`Remapper` — built once from any dense map ``(map_x, map_y, valid, camera_shape)``.
 * Backends by name (:func:`get_backend`): ``"reference"`` (float64 numpy, the truth),
-  ``"numba"`` (the exact fast path, the default), ``"opencv"`` (``cv2.remap``).
+  ``"numba"`` (the exact fast path, the default), ``"opencv"`` (``cv2.remap``, dense maps only).
 * :func:`rectify_files` — read, rectify and write many captures with I/O overlapped with compute.
 
-See ``docs/backends.md`` for each backend's measured accuracy and speed.
+See ``docs/backends.md`` for each backend's measured accuracy and speed and the compact layout.
 """
 
 from __future__ import annotations
 
 from .backends import Backend, available_backends, get_backend, register_backend
+from .build import compact_map
+from .compact import CompactMap, Spans
 from .remapper import Remapper
 from .stream import rectify_files
 
 __all__ = [
     "Backend",
+    "CompactMap",
     "Remapper",
+    "Spans",
     "available_backends",
+    "compact_map",
     "get_backend",
     "rectify_files",
     "register_backend",

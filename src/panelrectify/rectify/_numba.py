@@ -29,69 +29,18 @@ from typing import Any
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import njit, prange, types
-from numba.extending import intrinsic
+from numba import njit, prange
+
+from ._pixel import lerp2, load_pair, to_u16
 
 __all__ = ["NumbaBackend"]
 
 
-@intrinsic
-def _load_pair(typingctx: Any, arr: Any, i: Any) -> Any:
-    """``(arr[i], arr[i + 1])`` with one unaligned load.
-
-    ``arr`` is 1-D contiguous with 1-, 2- or 4-byte items; ``i + 1`` must be in bounds.
-    """
-    if not (
-        isinstance(arr, types.Array)
-        and arr.ndim == 1
-        and isinstance(i, types.Integer)
-        and arr.dtype.bitwidth in (8, 16, 32)
-    ):
-        return None
-    sig = types.UniTuple(arr.dtype, 2)(arr, i)
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        idx = context.cast(builder, args[1], signature.args[1], types.intp)
-        elem = context.get_data_type(signature.args[0].dtype)
-        bits = signature.args[0].dtype.bitwidth
-        # one integer load of twice the element width (little-endian: element i in the low half);
-        # faster than a <2 x T> vector load + extractelement, which LLVM lowers poorly here
-        wide = ir.IntType(2 * bits)
-        ptr = builder.bitcast(builder.gep(ary.data, [idx]), wide.as_pointer())
-        v = builder.load(ptr, align=bits // 8)
-        lo = builder.trunc(v, ir.IntType(bits))
-        hi = builder.trunc(builder.lshr(v, ir.Constant(wide, bits)), ir.IntType(bits))
-        if not isinstance(elem, ir.IntType):
-            lo, hi = builder.bitcast(lo, elem), builder.bitcast(hi, elem)
-        return context.make_tuple(builder, signature.return_type, [lo, hi])
-
-    return sig, codegen
-
-
-@njit(cache=True, inline="always")
-def _to_u16(v: float) -> np.uint16:
-    if not v >= 0.0:  # negative or NaN
-        return np.uint16(0)
-    if v > 65535.0:
-        return np.uint16(65535)
-    return np.uint16(np.rint(v))
-
-
-@njit(cache=True, inline="always")
-def _lerp2(a, b, p, q, gx, gy):  # type: ignore[no-untyped-def]
-    """Bilinear blend in float64, in the reference's order (no FMA contraction)."""
-    t = np.float64(a) + gx * (np.float64(b) - np.float64(a))
-    u = np.float64(p) + gx * (np.float64(q) - np.float64(p))
-    return t + gy * (u - t)
-
-
 @njit(cache=True, inline="always")
 def _sample_mono(flat, w, i, gx, gy):  # type: ignore[no-untyped-def]
-    a, b = _load_pair(flat, i)
-    p, q = _load_pair(flat, i + w)
-    return _lerp2(a, b, p, q, np.float64(gx), np.float64(gy))
+    a, b = load_pair(flat, i)
+    p, q = load_pair(flat, i + w)
+    return lerp2(a, b, p, q, np.float64(gx), np.float64(gy))
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -105,7 +54,7 @@ def _remap_mono_f32(flat, w, idx, fx, fy, out):  # type: ignore[no-untyped-def]
 def _remap_mono_u16(flat, w, idx, fx, fy, out):  # type: ignore[no-untyped-def]
     for r in prange(idx.shape[0]):
         for c in range(idx.shape[1]):
-            out[r, c] = _to_u16(_sample_mono(flat, w, idx[r, c], fx[r, c], fy[r, c]))
+            out[r, c] = to_u16(_sample_mono(flat, w, idx[r, c], fx[r, c], fy[r, c]))
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -118,9 +67,9 @@ def _remap_colour(flat, w, idx, fx, fy, out, to_int):  # type: ignore[no-untyped
             gx = np.float64(fx[r, c])
             gy = np.float64(fy[r, c])
             for k in range(nch):
-                v = _lerp2(flat[i, k], flat[i + 1, k], flat[i + w, k], flat[i + w + 1, k], gx, gy)
+                v = lerp2(flat[i, k], flat[i + 1, k], flat[i + w, k], flat[i + w + 1, k], gx, gy)
                 if to_int:
-                    out[r, c, k] = _to_u16(v)
+                    out[r, c, k] = to_u16(v)
                 else:
                     out[r, c, k] = v
 
@@ -142,6 +91,21 @@ class NumbaBackend:
             kernel(flat, wc, *args)
         else:
             _remap_colour(image.reshape(hc * wc, image.shape[2]), wc, *args, out.dtype == np.uint16)
+
+    def remap_compact(self, cmap: Any, image: np.ndarray, out: np.ndarray, fill: float) -> None:
+        """Rectify through a :class:`~panelrectify.rectify.CompactMap`: the map is evaluated in the
+        kernel, row by row, and ``fill`` written outside its spans."""
+        from ._compact_kernels import rectify_colour, rectify_mono
+
+        hc, wc = cmap.camera_shape
+        sp = cmap.spans
+        to_int = out.dtype == np.uint16
+        if image.ndim == 2:
+            rectify_mono(image.reshape(-1), hc, wc, *cmap.kernel_args(), sp.ptr, sp.spans, out,
+                         fill, to_int)
+        else:
+            rectify_colour(image.reshape(hc * wc, image.shape[2]), hc, wc, *cmap.kernel_args(),
+                           sp.ptr, sp.spans, out, fill, to_int)
 
     @staticmethod
     def threads() -> int:

@@ -152,6 +152,41 @@ class ReferenceBackend:
             block[...] = v.reshape(block.shape)
 
 
+    def remap_compact(self, cmap: Any, image: np.ndarray, out: np.ndarray, fill: float) -> None:
+        """Rectify through a :class:`~panelrectify.rectify.CompactMap`: positions evaluated
+        directly (Horner, float64, :meth:`CompactMap.points`) at every pixel of its spans, then
+        the float64 bilinear sample; ``fill`` elsewhere."""
+        hc, wc = cmap.camera_shape
+        nch = 1 if image.ndim == 2 else image.shape[2]
+        flat = image.reshape(hc * wc, nch)
+        hp, wp = cmap.panel_shape
+        sp = cmap.spans
+        out[...] = round_to_uint16(np.float64(fill)) if out.dtype == np.uint16 else fill
+        for r0 in range(0, hp, self.rows_per_block):
+            r1 = min(hp, r0 + self.rows_per_block)
+            seg = sp.spans[sp.ptr[r0] : sp.ptr[r1]]
+            if len(seg) == 0:
+                continue
+            rows = np.repeat(np.arange(r0, r1), np.diff(sp.ptr[r0 : r1 + 1]))
+            lens = seg[:, 1] - seg[:, 0]
+            rr = np.repeat(rows, lens)
+            cc = np.repeat(seg[:, 0] - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
+            xy = cmap.points(np.stack([cc, rr], axis=1).astype(np.float64))
+            x0 = np.clip(np.floor(xy[:, 0]), 0, wc - 2)
+            y0 = np.clip(np.floor(xy[:, 1]), 0, hc - 2)
+            fx = (xy[:, 0] - x0)[:, None]
+            fy = (xy[:, 1] - y0)[:, None]
+            idx = y0.astype(np.intp) * wc + x0.astype(np.intp)
+            a, b = flat[idx].astype(np.float64), flat[idx + 1].astype(np.float64)
+            c, d = flat[idx + wc].astype(np.float64), flat[idx + wc + 1].astype(np.float64)
+            t = a + fx * (b - a)
+            u = c + fx * (d - c)
+            v = t + fy * (u - t)
+            if out.dtype == np.uint16:
+                v = round_to_uint16(v)
+            out[rr, cc] = v.reshape((len(rr),) + out.shape[2:])
+
+
 def round_to_uint16(v: np.ndarray) -> np.ndarray:
     """Round to the nearest integer (ties to even), clip to [0, 65535], NaN → 0; as uint16."""
     v = np.rint(v)

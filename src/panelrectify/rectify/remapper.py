@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, Literal
 
 import numpy as np
@@ -10,12 +9,11 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from ..errors import InvalidInputError
 from .backends import get_backend, resolve_backend_name
+from .checks import as_fill, as_out_dtype, check_camera_image, check_out
 
 __all__ = ["Remapper"]
 
 BackendName = Literal["auto", "numba", "reference", "opencv"]
-_IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
-_OUT_DTYPES = (np.float32, np.uint16)
 
 
 class Remapper:
@@ -188,14 +186,14 @@ class Remapper:
         InvalidInputError
             Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``.
         """
-        out_dtype = _as_out_dtype(dtype)
-        img = self._check_image(image)
-        fill_value = _as_fill(fill, out_dtype)
+        out_dtype = as_out_dtype(dtype)
+        img = check_camera_image(image, self.camera_shape, what="Remapper")
+        fill_value = as_fill(fill, out_dtype)
         shape = self.panel_shape + img.shape[2:]
         if out is None:
             out = np.empty(shape, dtype=out_dtype)
         else:
-            _check_out(out, shape, out_dtype, img)
+            check_out(out, shape, out_dtype, img)
         name = resolve_backend_name(backend)
         impl = get_backend(name)
         if name not in self._states:
@@ -204,27 +202,6 @@ class Remapper:
         if self._fill_rows.size:
             out[self._fill_rows, self._fill_cols] = fill_value
         return out
-
-    def _check_image(self, image: object) -> np.ndarray:
-        if not isinstance(image, np.ndarray):
-            raise InvalidInputError(f"image must be a numpy array, got {type(image).__name__}")
-        if image.dtype.type not in _IMAGE_DTYPES:
-            hint = "; convert it with image.astype(np.float32)" if image.dtype.kind in "fiu" else ""
-            raise InvalidInputError(
-                f"image has dtype {image.dtype}, expected uint8, uint16 or float32{hint}"
-            )
-        if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] < 1):
-            raise InvalidInputError(
-                f"image has shape {image.shape}, expected a mono (H, W) or a colour (H, W, C) image"
-            )
-        hc, wc = self.camera_shape
-        if image.shape[:2] != (hc, wc):
-            raise InvalidInputError(
-                f"image is {image.shape[1]}x{image.shape[0]} px (width x height), expected "
-                f"{wc}x{hc} px, the camera_shape of this Remapper; is it from the same camera as "
-                f"the map?"
-            )
-        return np.ascontiguousarray(image)
 
 
 def _as_map(a: ArrayLike, name: str) -> np.ndarray:
@@ -249,49 +226,3 @@ def _as_shape(shape: object) -> tuple[int, int]:
             f"camera_shape must be (height, width) of at least 2x2 px, got {shape!r}"
         )
     return h, w
-
-
-def _as_out_dtype(dtype: DTypeLike) -> np.dtype:
-    try:
-        dt = np.dtype(dtype)
-    except TypeError:
-        dt = None
-    if dt is None or dt.type not in _OUT_DTYPES:
-        raise InvalidInputError(f"dtype must be numpy.float32 or numpy.uint16, got {dtype!r}")
-    return dt
-
-
-def _as_fill(fill: float | None, dt: np.dtype) -> float | int:
-    if dt == np.float32:
-        if fill is None:
-            return math.nan
-        try:
-            return float(fill)
-        except (TypeError, ValueError):
-            raise InvalidInputError(f"fill must be a number, got {fill!r}") from None
-    if fill is None:
-        return 0
-    try:
-        f = float(fill)
-    except (TypeError, ValueError):
-        f = math.nan
-    if not (math.isfinite(f) and f == int(f) and 0 <= f <= 65535):
-        raise InvalidInputError(
-            f"fill={fill!r} cannot be stored in a uint16 image; for dtype=uint16 pass an integer "
-            f"in [0, 65535] (default 0)"
-        )
-    return int(f)
-
-
-def _check_out(out: object, shape: tuple[int, ...], dt: np.dtype, image: np.ndarray) -> None:
-    if not isinstance(out, np.ndarray):
-        raise InvalidInputError(f"out must be a numpy array, got {type(out).__name__}")
-    if out.shape != shape or out.dtype != dt:
-        raise InvalidInputError(
-            f"out must have shape {shape} and dtype {dt}, got shape {out.shape} and dtype "
-            f"{out.dtype}"
-        )
-    if not out.flags.writeable:
-        raise InvalidInputError("out is read-only; pass a writeable array")
-    if np.may_share_memory(out, image):
-        raise InvalidInputError("out shares memory with image; pass a separate output array")

@@ -8,20 +8,24 @@ import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Literal, TextIO
+from typing import TYPE_CHECKING, Literal, TextIO
 
 import numpy as np
 
 from ..errors import InvalidInputError
 from ..io import check_image, read_image, write_image
 from .backends import get_backend
-from .remapper import BackendName, Remapper, _as_fill, _as_out_dtype
+from .checks import as_fill, as_out_dtype
+from .remapper import BackendName, Remapper
+
+if TYPE_CHECKING:
+    from .compact import CompactMap
 
 __all__ = ["rectify_files"]
 
 
 def rectify_files(
-    remapper: Remapper,
+    remapper: Remapper | CompactMap,
     inputs: list[str | os.PathLike[str]],
     outdir: str | os.PathLike[str],
     *,
@@ -40,8 +44,9 @@ def rectify_files(
 
     Parameters
     ----------
-    remapper : Remapper
-        The prepared map.
+    remapper : Remapper or CompactMap
+        The prepared map (:meth:`Calibration.compact_map
+        <panelrectify.calibration.Calibration.compact_map>` for a calibration).
     inputs : list of path
         Mono captures (TIFF, PNG, ``.npy``, …, read with :func:`panelrectify.io.read_image`).
     outdir : path
@@ -80,7 +85,7 @@ def rectify_files(
             f"camera_shape {shape} differs from the remapper's camera_shape "
             f"{remapper.camera_shape}; the map samples images of the latter size"
         )
-    out_dtype = _as_out_dtype(dtype)
+    out_dtype = as_out_dtype(dtype)
     if prefetch < 1:
         raise InvalidInputError(f"prefetch must be >= 1, got {prefetch}")
     paths = [Path(p) for p in inputs]
@@ -92,7 +97,7 @@ def rectify_files(
         _precheck(p, shape)
     outdir.mkdir(parents=True, exist_ok=True)
     # a bad fill or backend fails here, before any file is read or written
-    _as_fill(fill, out_dtype)
+    as_fill(fill, out_dtype)
     get_backend(backend)
 
     bar = _Progress(len(paths), enabled=sys.stderr.isatty() if progress is None else progress)

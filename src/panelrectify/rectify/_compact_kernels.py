@@ -1,0 +1,284 @@
+"""numba kernels that evaluate a :class:`~panelrectify.rectify.CompactMap` where the pixels are.
+
+A panel row is processed in chunks of at most ``CH`` pixels, in three passes over small buffers
+that stay in the L1 cache:
+
+1. *positions* — cell by cell, the cell's bicubic patch restricted to the row
+   (:func:`~._pixel.row_poly`) is evaluated at every pixel (:func:`~._pixel.cubic`, float64
+   Horner, no FMA contraction), and turned into the flat index of the 2×2 neighbourhood and the
+   fractional offsets. Independent per pixel, so LLVM vectorises it (AVX2/AVX-512);
+2. *gather* — the four neighbours of each pixel (one 64-bit word per pixel for uint16 images), the
+   lines prefetched during pass 1;
+3. *blend* — the float64 bilinear blend in the reference's order, rounded once to the output
+   dtype; vectorised.
+
+Measured on the 2-core test machine (``docs/backends.md``): forward differences along the row
+(three additions per coordinate and pixel, the issue's first idea) are a loop-carried chain that
+cannot be vectorised and ran 2.4× slower than this; direct evaluation also has no drift to
+re-anchor. Every kernel computes positions with the same expression, so the sample spans found by
+:func:`count_inside` / :func:`fill_inside` are exactly the pixels the rectify kernels find inside.
+
+Arguments shared by all kernels (the compact form's arrays, see ``docs/backends.md``):
+``coef (ncy, ncx, 2, 4, 4) float64``, ``ox (ncx,)``, ``oy (ncy,)`` float64 cell origins,
+``col_start (ncx + 1,) int64`` first panel column of each cell column, ``col_cell (W,) int64`` and
+``row_cell (H,) int64`` the cell of each panel column / row, ``ptr (H + 1,) int64`` and
+``spans (n, 2) int64`` the CSR list of ``[lo, hi)`` column spans of each row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange, types
+from numba.extending import overload
+
+from ._pixel import cubic, lerp2, load_pair, load_quad, prefetch, row_poly, to_u16
+
+__all__ = ["count_inside", "dense_rows", "fill_inside", "rectify_colour", "rectify_mono"]
+
+CH = 464  # pixels per chunk: ~14 KB of buffers (not a multiple of 4 KB: no 4K aliasing)
+RB = 8  # panel rows per parallel task
+
+
+@njit(cache=True, inline="always")
+def _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy):  # pragma: no cover
+    """Pass 1 for pixels ``[c, e)`` of one row: ``idx[m]`` (flat index of the top-left neighbour),
+    ``fx[m]``, ``fy[m]`` (fractional offsets) for ``m = k - c``."""
+    k = c
+    while k < e:
+        i = col_cell[k]
+        ke = min(e, col_start[i + 1])
+        a0, a1, a2, a3 = row_poly(coef, j, i, 0, ty)
+        b0, b1, b2, b3 = row_poly(coef, j, i, 1, ty)
+        o = ox[i]
+        kk = np.float64(k)
+        m0 = np.uint64(k - c)  # unsigned offsets: no negative-index fix-up in the vector loop
+        for m in range(np.uint64(ke - k)):
+            t = (kk + np.float64(m)) - o
+            x = cubic(a0, a1, a2, a3, t)
+            y = cubic(b0, b1, b2, b3, t)
+            x0 = min(max(np.int64(x), 0), xmax)
+            y0 = min(max(np.int64(y), 0), ymax)
+            idx[m0 + m] = y0 * wc + x0
+            fx[m0 + m] = x - np.float64(x0)
+            fy[m0 + m] = y - np.float64(y0)
+        k = ke
+
+
+def _new_buffer(flat):  # type: ignore[no-untyped-def]  # pragma: no cover - replaced by overload
+    raise NotImplementedError
+
+
+@overload(_new_buffer)
+def _new_buffer_impl(flat):  # type: ignore[no-untyped-def]
+    if flat.dtype == types.uint16:  # one word per pixel: the whole 2×2 neighbourhood
+        return lambda flat: np.empty((1, CH), np.uint64)
+    return lambda flat: np.empty((4, CH), flat.dtype)
+
+
+def _gather_blend(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]  # pragma: no cover
+    raise NotImplementedError
+
+
+@overload(_gather_blend)
+def _gather_blend_impl(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]
+    """Passes 2 and 3 for ``n`` pixels: ``orow[c + m]`` from ``idx``, ``fx``, ``fy``."""
+    if flat.dtype == types.uint16:
+        def quad(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]
+            q = buf[0]
+            for m in range(n):
+                q[m] = load_quad(flat, idx[m], wc)
+            base = np.uint64(c)
+            mask = np.uint64(0xFFFF)
+            for m in range(np.uint64(n)):
+                v = q[m]
+                t = lerp2(np.int64(v & mask), np.int64((v >> np.uint64(16)) & mask),
+                          np.int64((v >> np.uint64(32)) & mask), np.int64(v >> np.uint64(48)),
+                          fx[m], fy[m])
+                if to_int:
+                    orow[base + m] = to_u16(t)
+                else:
+                    orow[base + m] = t
+
+        return quad
+
+    def pairs(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]
+        a, b, p, q = buf[0], buf[1], buf[2], buf[3]
+        for m in range(n):
+            a[m], b[m] = load_pair(flat, idx[m])
+            p[m], q[m] = load_pair(flat, idx[m] + wc)
+        base = np.uint64(c)
+        for m in range(np.uint64(n)):
+            t = lerp2(a[m], b[m], p[m], q[m], fx[m], fy[m])
+            if to_int:
+                orow[base + m] = to_u16(t)
+            else:
+                orow[base + m] = t
+
+    return pairs
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def rectify_mono(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, out, fill,
+                 to_int):  # pragma: no cover - compiled
+    """Rectify a mono image: ``out[r, c]`` is the bilinear sample at the patch position where
+    ``c`` lies in one of row ``r``'s spans, else ``fill``. ``flat`` is the ``(hc * wc,)`` image;
+    ``to_int`` rounds to uint16 (``out`` uint16), else float32 (``out`` float32)."""
+    hp, wp = out.shape
+    xmax, ymax = wc - 2, hc - 2
+    fill_out = np.float64(to_u16(fill)) if to_int else fill
+    for blk in prange((hp + RB - 1) // RB):
+        idx = np.empty(CH, np.int64)
+        fx = np.empty(CH)
+        fy = np.empty(CH)
+        buf = _new_buffer(flat)
+        for r in range(blk * RB, min(hp, blk * RB + RB)):
+            j = row_cell[r]
+            ty = np.float64(r) - oy[j]
+            orow = out[r]
+            c = 0
+            for s in range(ptr[r], ptr[r + 1]):
+                lo, hi = spans[s, 0], spans[s, 1]
+                for k in range(c, lo):
+                    orow[k] = fill_out
+                c = lo
+                while c < hi:
+                    e = min(hi, c + CH)
+                    _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
+                    for m in range(0, e - c, 16):  # one line of uint16 covers ~25 panel px
+                        prefetch(flat, idx[m])
+                        prefetch(flat, idx[m] + wc)
+                    _gather_blend(flat, wc, idx, fx, fy, e - c, buf, orow, c, to_int)
+                    c = e
+            for k in range(c, wp):
+                orow[k] = fill_out
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def rectify_colour(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, out,
+                   fill, to_int):  # pragma: no cover - compiled
+    """As :func:`rectify_mono` for a ``(hc * wc, C)`` image and a ``(H, W, C)`` output."""
+    hp, wp, nch = out.shape
+    xmax, ymax = wc - 2, hc - 2
+    fill_out = np.float64(to_u16(fill)) if to_int else fill
+    for blk in prange((hp + RB - 1) // RB):
+        idx = np.empty(CH, np.int64)
+        fx = np.empty(CH)
+        fy = np.empty(CH)
+        for r in range(blk * RB, min(hp, blk * RB + RB)):
+            j = row_cell[r]
+            ty = np.float64(r) - oy[j]
+            orow = out[r]
+            orow[:, :] = fill_out
+            for s in range(ptr[r], ptr[r + 1]):
+                c, hi = spans[s, 0], spans[s, 1]
+                while c < hi:
+                    e = min(hi, c + CH)
+                    _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
+                    for m in range(e - c):
+                        q = idx[m]
+                        for ch in range(nch):
+                            v = lerp2(flat[q, ch], flat[q + 1, ch], flat[q + wc, ch],
+                                      flat[q + wc + 1, ch], fx[m], fy[m])
+                            if to_int:
+                                orow[c + m, ch] = to_u16(v)
+                            else:
+                                orow[c + m, ch] = v
+                    c = e
+
+
+@njit(cache=True, inline="always")
+def _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys):  # pragma: no cover
+    """Camera (x, y) of pixels ``[lo, hi)`` of one row into ``xs[k]``, ``ys[k]`` (same expression
+    as :func:`_positions`)."""
+    k = lo
+    while k < hi:
+        i = col_cell[k]
+        ke = min(hi, col_start[i + 1])
+        a0, a1, a2, a3 = row_poly(coef, j, i, 0, ty)
+        b0, b1, b2, b3 = row_poly(coef, j, i, 1, ty)
+        o = ox[i]
+        kk = np.float64(k)
+        for m in range(ke - k):
+            t = (kk + np.float64(m)) - o
+            xs[k + m] = cubic(a0, a1, a2, a3, t)
+            ys[k + m] = cubic(b0, b1, b2, b3, t)
+        k = ke
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def dense_rows(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, map_x, map_y,
+               valid):  # pragma: no cover - compiled
+    """The patch positions at every pixel of the spans (``map_x``, ``map_y``, float32 or float64;
+    NaN and ``valid`` False elsewhere): the dense map, for export only."""
+    hp, wp = map_x.shape
+    for r in prange(hp):
+        xs = np.full(wp, np.nan)
+        ys = np.full(wp, np.nan)
+        vr = valid[r]
+        vr[:] = False
+        j = row_cell[r]
+        ty = np.float64(r) - oy[j]
+        for s in range(ptr[r], ptr[r + 1]):
+            lo, hi = spans[s, 0], spans[s, 1]
+            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
+            vr[lo:hi] = True
+        for k in range(wp):
+            map_x[r, k] = xs[k]
+            map_y[r, k] = ys[k]
+
+
+@njit(cache=True)
+def _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi, yhi, xs, ys,
+                 out, n0):  # pragma: no cover - compiled
+    """Runs of row ``r``'s support spans whose position lies in ``[0, xhi] × [0, yhi]``.
+
+    Writes them to ``out[n0:]`` when ``out`` has rows (else only counts); returns the count.
+    """
+    j = row_cell[r]
+    ty = np.float64(r) - oy[j]
+    n = 0
+    for s in range(ptr[r], ptr[r + 1]):
+        lo, hi = spans[s, 0], spans[s, 1]
+        _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
+        start = -1
+        for k in range(lo, hi):
+            ins = xs[k] >= 0.0 and xs[k] <= xhi and ys[k] >= 0.0 and ys[k] <= yhi  # NaN: False
+            if ins and start < 0:
+                start = k
+            elif not ins and start >= 0:
+                if out.shape[0] > 0:
+                    out[n0 + n, 0] = start
+                    out[n0 + n, 1] = k
+                n += 1
+                start = -1
+        if start >= 0:  # a run ends with its span
+            if out.shape[0] > 0:
+                out[n0 + n, 0] = start
+                out[n0 + n, 1] = hi
+            n += 1
+    return n
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def count_inside(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yhi,
+                 counts):  # pragma: no cover - compiled
+    """``counts[r]``: the number of runs of row ``r`` whose positions lie inside the camera."""
+    wp = col_cell.shape[0]
+    empty = np.empty((0, 2), np.int64)
+    for r in prange(counts.shape[0]):
+        xs = np.empty(wp)
+        ys = np.empty(wp)
+        counts[r] = _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi,
+                                 yhi, xs, ys, empty, 0)
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def fill_inside(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yhi, new_ptr,
+                out):  # pragma: no cover - compiled
+    """Write the runs counted by :func:`count_inside` at ``out[new_ptr[r]:new_ptr[r + 1]]``."""
+    wp = col_cell.shape[0]
+    for r in prange(new_ptr.shape[0] - 1):
+        xs = np.empty(wp)
+        ys = np.empty(wp)
+        _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi, yhi, xs, ys,
+                     out, new_ptr[r])

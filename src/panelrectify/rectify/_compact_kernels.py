@@ -16,7 +16,7 @@ Measured on the 2-core test machine (``docs/backends.md``): forward differences 
 (three additions per coordinate and pixel, the issue's first idea) are a loop-carried chain that
 cannot be vectorised and ran 2.4× slower than this; direct evaluation also has no drift to
 re-anchor. Every kernel computes positions with the same expression, so the sample spans found by
-:func:`count_inside` / :func:`fill_inside` are exactly the pixels the rectify kernels find inside.
+:func:`inside_runs` are exactly the pixels the rectify kernels find inside.
 
 Arguments shared by all kernels (the compact form's arrays, see ``docs/backends.md``):
 ``coef (ncy, ncx, 2, 4, 4) float64``, ``ox (ncx,)``, ``oy (ncy,)`` float64 cell origins,
@@ -33,7 +33,7 @@ from numba.extending import overload
 
 from ._pixel import cubic, lerp2, load_pair, load_quad, prefetch, row_poly, to_u16
 
-__all__ = ["count_inside", "dense_rows", "fill_inside", "rectify_colour", "rectify_mono"]
+__all__ = ["dense_rows", "inside_runs", "rectify_colour", "rectify_mono"]
 
 CH = 464  # pixels per chunk: ~14 KB of buffers (not a multiple of 4 KB: no 4K aliasing)
 RB = 8  # panel rows per parallel task
@@ -198,10 +198,11 @@ def _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys):  # pra
         b0, b1, b2, b3 = row_poly(coef, j, i, 1, ty)
         o = ox[i]
         kk = np.float64(k)
-        for m in range(ke - k):
+        m0 = np.uint64(k)
+        for m in range(np.uint64(ke - k)):
             t = (kk + np.float64(m)) - o
-            xs[k + m] = cubic(a0, a1, a2, a3, t)
-            ys[k + m] = cubic(b0, b1, b2, b3, t)
+            xs[m0 + m] = cubic(a0, a1, a2, a3, t)
+            ys[m0 + m] = cubic(b0, b1, b2, b3, t)
         k = ke
 
 
@@ -227,58 +228,48 @@ def dense_rows(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, map_x, m
             map_y[r, k] = ys[k]
 
 
-@njit(cache=True)
-def _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi, yhi, xs, ys,
-                 out, n0):  # pragma: no cover - compiled
-    """Runs of row ``r``'s support spans whose position lies in ``[0, xhi] × [0, yhi]``.
+@njit(cache=True, inline="always")
+def _all_inside(xs, ys, lo, hi, xhi, yhi):  # pragma: no cover - compiled
+    """Whether every position of ``[lo, hi)`` lies in ``[0, xhi] × [0, yhi]`` (NaN: no)."""
+    bad = 0
+    for k in range(np.uint64(lo), np.uint64(hi)):
+        bad += not (xs[k] >= 0.0 and xs[k] <= xhi and ys[k] >= 0.0 and ys[k] <= yhi)
+    return bad == 0
 
-    Writes them to ``out[n0:]`` when ``out`` has rows (else only counts); returns the count.
-    """
-    j = row_cell[r]
-    ty = np.float64(r) - oy[j]
-    n = 0
-    for s in range(ptr[r], ptr[r + 1]):
-        lo, hi = spans[s, 0], spans[s, 1]
-        _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
-        start = -1
-        for k in range(lo, hi):
-            ins = xs[k] >= 0.0 and xs[k] <= xhi and ys[k] >= 0.0 and ys[k] <= yhi  # NaN: False
-            if ins and start < 0:
-                start = k
-            elif not ins and start >= 0:
-                if out.shape[0] > 0:
-                    out[n0 + n, 0] = start
-                    out[n0 + n, 1] = k
+
+@njit(parallel=True, cache=True, nogil=True)
+def inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yhi, runs,
+                counts):  # pragma: no cover - compiled
+    """Per row ``r``, the runs of its support spans whose positions lie in ``[0, xhi] × [0, yhi]``:
+    ``runs[r, :counts[r]]`` (``[lo, hi)`` pairs). A row with more runs than ``runs`` has room for
+    gets ``counts[r] = -1`` (the caller retries with more room)."""
+    hp = row_cell.shape[0]
+    wp = col_cell.shape[0]
+    room = runs.shape[1]
+    for r in prange(hp):
+        xs = np.empty(wp)
+        ys = np.empty(wp)
+        j = row_cell[r]
+        ty = np.float64(r) - oy[j]
+        n = 0
+        for s in range(ptr[r], ptr[r + 1]):
+            lo, hi = spans[s, 0], spans[s, 1]
+            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
+            if _all_inside(xs, ys, lo, hi, xhi, yhi):  # the common case: one run, no scan
+                if n < room:
+                    runs[r, n, 0] = lo
+                    runs[r, n, 1] = hi
                 n += 1
-                start = -1
-        if start >= 0:  # a run ends with its span
-            if out.shape[0] > 0:
-                out[n0 + n, 0] = start
-                out[n0 + n, 1] = hi
-            n += 1
-    return n
-
-
-@njit(parallel=True, cache=True, nogil=True)
-def count_inside(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yhi,
-                 counts):  # pragma: no cover - compiled
-    """``counts[r]``: the number of runs of row ``r`` whose positions lie inside the camera."""
-    wp = col_cell.shape[0]
-    empty = np.empty((0, 2), np.int64)
-    for r in prange(counts.shape[0]):
-        xs = np.empty(wp)
-        ys = np.empty(wp)
-        counts[r] = _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi,
-                                 yhi, xs, ys, empty, 0)
-
-
-@njit(parallel=True, cache=True, nogil=True)
-def fill_inside(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yhi, new_ptr,
-                out):  # pragma: no cover - compiled
-    """Write the runs counted by :func:`count_inside` at ``out[new_ptr[r]:new_ptr[r + 1]]``."""
-    wp = col_cell.shape[0]
-    for r in prange(new_ptr.shape[0] - 1):
-        xs = np.empty(wp)
-        ys = np.empty(wp)
-        _inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, r, xhi, yhi, xs, ys,
-                     out, new_ptr[r])
+                continue
+            start = -1
+            for k in range(lo, hi + 1):
+                ins = k < hi and xs[k] >= 0.0 and xs[k] <= xhi and ys[k] >= 0.0 and ys[k] <= yhi
+                if ins and start < 0:
+                    start = k
+                elif not ins and start >= 0:
+                    if n < room:
+                        runs[r, n, 0] = start
+                        runs[r, n, 1] = k
+                    n += 1
+                    start = -1
+        counts[r] = n if n <= room else -1

@@ -7,7 +7,8 @@
   not-a-knot cubic spline through the model's values on a knot grid every ``step`` panel px, aligned
   with the dot centres, turned into one bicubic polynomial per knot cell. On the dot-aligned grid
   the smooth model's residual spline is reproduced exactly; what remains is the lens part's
-  interpolation error, ≤ 1e-5 px at the default step (measured: ``bench/bench_rectify.py``).
+  interpolation error, checked at build time against ``tol`` (1e-5 px; at full size the knots at
+  the dot centres pass, worst 4.9e-6 px over every pixel: ``bench/bench_rectify.py``).
 
 Only the model's public API is used: ``__call__``, ``coefficients``, ``cell_ok``, ``valid_points``,
 ``measured``, ``matrix``.
@@ -22,16 +23,15 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..pattern import DotGridSpec
-from .compact import CompactMap, Spans
+from .compact import CompactMap, Spans, eval_patches
 
-__all__ = ["DEFAULT_STEP_PITCHES", "compact_map", "support_spans"]
+__all__ = ["TOL_PX", "compact_map", "support_spans"]
 
-# knot spacing of the spline patches in dot pitches: the knots are the dot centres (40 px)
-DEFAULT_STEP_PITCHES = 1.0
+TOL_PX = 1e-5  # the spline patches' agreement with the model, camera px (checked at build time)
 
 
 def compact_map(model: Any, spec: DotGridSpec, camera_shape: tuple[int, int], *,
-                step: float | None = None) -> CompactMap:
+                step: float | None = None, tol: float = TOL_PX) -> CompactMap:
     """The compact form of ``model`` on ``spec``'s panel, for captures of ``camera_shape``.
 
     Parameters
@@ -44,8 +44,13 @@ def compact_map(model: Any, spec: DotGridSpec, camera_shape: tuple[int, int], *,
     camera_shape : (int, int)
         ``(height, width)`` of the captures.
     step : float, optional
-        Knot spacing of the spline patches in panel px (default the dot pitch); ignored for
-        ``CellBilinearMap``, whose cells are exact.
+        Knot spacing of the spline patches in panel px. Default: the dot pitch, halved until the
+        patches agree with the model to ``tol`` at the centre of every knot cell (where a cubic
+        spline's error peaks). Ignored for ``CellBilinearMap``, whose cells
+        are exact.
+    tol : float
+        Camera px; the default 1e-5 px is 10× below the 1e-4 px the rectification needs (it
+        moves a sample by 1e-5 px: < 0.02 DN on the steepest 12-bit edges, ~1700 DN/px).
 
     Returns
     -------
@@ -67,14 +72,31 @@ def compact_map(model: Any, spec: DotGridSpec, camera_shape: tuple[int, int], *,
         coef, ox, oy, bx, by = _bilinear_cells(model, spec)
         source = "the per-cell bilinear map (exact)"
     else:
-        if step is None:
-            step = DEFAULT_STEP_PITCHES * min(spec.pitch_x, spec.pitch_y)
-        if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        if step is not None and not (isinstance(step, (int, float)) and math.isfinite(step)
+                                     and step > 0):
             raise InvalidInputError(f"step must be a positive number of panel px, got {step!r}")
-        coef, ox, oy, bx, by = _spline_patches(model, spec, float(step))
-        source = f"bicubic spline patches every {step:g} px through {type(model).__name__}"
+        pitch = min(spec.pitch_x, spec.pitch_y)
+        steps = [float(step)] if step is not None else [pitch / 2**k for k in range(4)]
+        for st in steps:
+            coef, ox, oy, bx, by = _spline_patches(model, spec, st)
+            err = _check_error(model, spec, coef, ox, oy, bx, by)
+            if err <= tol:
+                break
+        source = (f"bicubic spline patches every {st:g} px through {type(model).__name__} (max "
+                  f"{err:.1e} px off it at the cell centres)")
     return CompactMap(coef, ox, oy, bx, by, support_spans(model, spec), panel_shape, camera_shape,
                       source=source)
+
+
+def _check_error(model: Any, spec: DotGridSpec, *patches: np.ndarray) -> float:
+    """Max |patches - model| (camera px) at the centres of the knot cells that hold panel pixels,
+    where a cubic spline's interpolation error peaks."""
+    coef, ox, oy, bx, by = patches
+    h, w = spec.panel_shape
+    px, py = _cell_centres(bx, ox, w), _cell_centres(by, oy, h)
+    X, Y = np.meshgrid(px, py)
+    P = np.stack([X.ravel(), Y.ravel()], axis=1)
+    return float(np.abs(eval_patches(coef, ox, oy, bx, by, P) - model(P)).max())
 
 
 # ---------------------------------------------------------------------------------- patches
@@ -133,6 +155,15 @@ def _spline_patches(model: Any, spec: DotGridSpec, step: float) -> tuple[np.ndar
     bx = np.concatenate([[-np.inf], ox[1:], [np.inf]])
     by = np.concatenate([[-np.inf], oy[1:], [np.inf]])
     return coef, ox, oy, bx, by
+
+
+def _cell_centres(b: np.ndarray, o: np.ndarray, n: int) -> np.ndarray:
+    """Centres of the cells along one axis that hold panel pixels (clipped to ``[0, n - 1]``)."""
+    half = 0.5 * (o[1] - o[0]) if len(o) > 1 else 0.5
+    with np.errstate(invalid="ignore"):
+        mid = 0.5 * (b[:-1] + b[1:])
+    mid = np.where(np.isfinite(mid), mid, o + half)  # the outer cells extend to infinity
+    return np.unique(np.clip(mid, 0, n - 1))
 
 
 # ---------------------------------------------------------------------------------- support

@@ -20,7 +20,7 @@ from ..errors import InvalidInputError
 from .backends import get_backend, resolve_backend_name
 from .checks import as_fill, as_out_dtype, check_camera_image, check_out
 
-__all__ = ["CompactMap", "Spans"]
+__all__ = ["CompactMap", "Spans", "eval_patches"]
 
 
 class Spans:
@@ -160,17 +160,22 @@ class CompactMap:
         return (self.coef, self.ox, self.oy, self.col_start, self.col_cell, self.row_cell)
 
     def _inside_spans(self, xhi: float, yhi: float) -> Spans:
-        from ._compact_kernels import count_inside, fill_inside
+        from ._compact_kernels import inside_runs
 
         hp, wp = self.panel_shape
         sup = self.support
         counts = np.zeros(hp, dtype=np.int64)
-        count_inside(*self.kernel_args(), sup.ptr, sup.spans, xhi, yhi, counts)
+        room = 8
+        while True:  # rows rarely hold more than a few runs; retry with more room if one does
+            runs = np.empty((hp, room, 2), dtype=np.int64)
+            inside_runs(*self.kernel_args(), sup.ptr, sup.spans, xhi, yhi, runs, counts)
+            if (counts >= 0).all():
+                break
+            room = min(8 * room, wp + 1)
         ptr = np.zeros(hp + 1, dtype=np.int64)
         np.cumsum(counts, out=ptr[1:])
-        out = np.empty((int(ptr[-1]), 2), dtype=np.int64)
-        fill_inside(*self.kernel_args(), sup.ptr, sup.spans, xhi, yhi, ptr, out)
-        return Spans(ptr, out, wp)
+        keep = np.arange(room)[None, :] < counts[:, None]
+        return Spans(ptr, runs[keep], wp)
 
     @property
     def nbytes(self) -> int:
@@ -189,37 +194,17 @@ class CompactMap:
 
     # ------------------------------------------------------------------ points
     def _cells(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = np.searchsorted(self.bx[1:-1], p[:, 0], side="right")
-        j = np.searchsorted(self.by[1:-1], p[:, 1], side="right")
-        return i, j
+        return _cells(self.bx, self.by, p)
 
     def points(self, points: Any, *, chunk: int = 65536) -> np.ndarray:
         """Camera (x, y) of panel points ``(N, 2)`` (x, y), not numpy axis order; float64.
 
         Evaluated directly (Horner) in float64 from the cell that holds each point (the outer
-        cells extend outwards); NaN for NaN input and in cells without support.
+        cells extend outwards), with the kernels' expression, so that at pixel centres it is
+        bit-identical to what they sample; NaN for NaN input and in cells without support.
         """
-        p = _as_points(points)
-        out = np.full((len(p), 2), np.nan)
-        for s in range(0, len(p), chunk):
-            q = p[s : s + chunk]
-            ok = np.isfinite(q).all(axis=1)
-            qq = np.where(ok[:, None], q, 0.0)
-            i, j = self._cells(qq)
-            tx = qq[:, 0] - self.ox[i]
-            ty = qq[:, 1] - self.oy[j]
-            c = self.coef[j, i]  # (n, 2, 4, 4)
-            b = c[..., 3] * ty[:, None, None]
-            for m in (2, 1):
-                b = (b + c[..., m]) * ty[:, None, None]
-            b = b + c[..., 0]  # (n, 2, 4): the row polynomial in tx
-            v = b[..., 3] * tx[:, None]
-            for m in (2, 1):
-                v = (v + b[..., m]) * tx[:, None]
-            v = v + b[..., 0]
-            v[~ok] = np.nan
-            out[s : s + chunk] = v
-        return out
+        return eval_patches(self.coef, self.ox, self.oy, self.bx, self.by, _as_points(points),
+                            chunk=chunk)
 
     def jacobian(self, points: Any) -> np.ndarray:
         """``(N, 2, 2)`` d(camera)/d(panel) at panel points (x, y), from the patches (analytic)."""
@@ -324,6 +309,37 @@ class CompactMap:
             )
         impl.remap_compact(self, img, out, float(fill_value))
         return out
+
+
+def _cells(bx: np.ndarray, by: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    i = np.searchsorted(bx[1:-1], p[:, 0], side="right")
+    j = np.searchsorted(by[1:-1], p[:, 1], side="right")
+    return i, j
+
+
+def eval_patches(coef: np.ndarray, ox: np.ndarray, oy: np.ndarray, bx: np.ndarray, by: np.ndarray,
+                 p: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
+    """The patches (layout of :class:`CompactMap`) at points ``p (N, 2)`` (x, y): ``(N, 2)``."""
+    out = np.full((len(p), 2), np.nan)
+    for s in range(0, len(p), chunk):
+        q = p[s : s + chunk]
+        ok = np.isfinite(q).all(axis=1)
+        qq = np.where(ok[:, None], q, 0.0)
+        i, j = _cells(bx, by, qq)
+        tx = qq[:, 0] - ox[i]
+        ty = qq[:, 1] - oy[j]
+        c = coef[j, i]  # (n, 2, 4, 4)
+        b = c[..., 3] * ty[:, None, None]
+        for m in (2, 1):
+            b = (b + c[..., m]) * ty[:, None, None]
+        b = b + c[..., 0]  # (n, 2, 4): the row polynomial in tx
+        v = b[..., 3] * tx[:, None]
+        for m in (2, 1):
+            v = (v + b[..., m]) * tx[:, None]
+        v = v + b[..., 0]
+        v[~ok] = np.nan
+        out[s : s + chunk] = v
+    return out
 
 
 def _as_points(points: Any) -> np.ndarray:

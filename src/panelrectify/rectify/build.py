@@ -28,6 +28,7 @@ from .compact import CompactMap, Spans, eval_patches
 __all__ = ["TOL_PX", "compact_map", "support_spans"]
 
 TOL_PX = 1e-5  # the spline patches' agreement with the model, camera px (checked at build time)
+MAX_ERR_PX = 1e-4  # worse than this after the finest knots: refused
 
 
 def compact_map(model: Any, spec: DotGridSpec, camera_shape: tuple[int, int], *,
@@ -82,6 +83,12 @@ def compact_map(model: Any, spec: DotGridSpec, camera_shape: tuple[int, int], *,
             err = _check_error(model, spec, coef, ox, oy, bx, by)
             if err <= tol:
                 break
+        if not err <= MAX_ERR_PX:
+            raise InvalidInputError(
+                f"the {type(model).__name__} model cannot be represented by cubic patches to "
+                f"{MAX_ERR_PX:g} camera px (off by {err:.3g} px with knots every {st:g} px); is it "
+                f"singular on the panel, e.g. a homography that maps part of it behind the camera?"
+            )
         source = (f"bicubic spline patches every {st:g} px through {type(model).__name__} (max "
                   f"{err:.1e} px off it at the cell centres)")
     return CompactMap(coef, ox, oy, bx, by, support_spans(model, spec), panel_shape, camera_shape,
@@ -141,8 +148,12 @@ def _spline_patches(model: Any, spec: DotGridSpec, step: float) -> tuple[np.ndar
     xs = _knots(spec.origin_x, step, w)
     ys = _knots(spec.origin_y, step, h)
     X, Y = np.meshgrid(xs, ys)
-    vals = np.asarray(model(np.stack([X.ravel(), Y.ravel()], axis=1)), dtype=np.float64)
-    if vals.shape != (X.size, 2) or not np.isfinite(vals).all():
+    P = np.stack([X.ravel(), Y.ravel()], axis=1)
+    M = getattr(model, "matrix", None)
+    in_front = M is None or bool((P @ M[2, :2] + M[2, 2] > 0).all())
+    with np.errstate(all="ignore"):
+        vals = np.asarray(model(P), dtype=np.float64)
+    if not in_front or vals.shape != (X.size, 2) or not np.isfinite(vals).all():
         raise InvalidInputError(
             f"the {type(model).__name__} model is not finite everywhere on the panel (and the "
             f"knots {step:g} px beyond it), so it cannot be represented by patches; is part of the "

@@ -3,16 +3,25 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+WARM := $(VENV)/.numba-warm
+SOURCES := $(shell find src -name '*.py')
 
 .PHONY: install demo test test-slow bench clean
 
-install: $(STAMP)
+install: $(WARM)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --upgrade pip
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
+
+# compile every numba kernel into its on-disk cache (src/**/__pycache__), so that the first demo,
+# CLI call and test run at warm speed; redone when a source file changes (numba's cache is keyed
+# by the source file's timestamp)
+$(WARM): $(STAMP) $(SOURCES)
+	$(BIN)/python -m panelrectify._warm
+	touch $(WARM)
 
 demo: install
 	$(BIN)/panelrectify demo
@@ -25,6 +34,7 @@ test-slow: install
 
 bench: install
 	$(BIN)/python bench/run_bench.py
+	$(BIN)/python bench/bench_rectify.py
 	$(BIN)/python bench/bench_accuracy.py
 
 clean:

@@ -1,12 +1,18 @@
-"""Benchmark of panelrectify.rectify backends against ``cv2.remap``, measured in one process.
+"""Rectify benchmark: the compact map against ``cv2.remap``, on real full-size calibrations.
 
-``bench_rectify(repeats=10)`` returns one dict per row; ``python bench/bench_rectify.py`` prints
-the Markdown table (and OpenCV's measured limits). Every timed call is warmed up first, then the
-calls are interleaved round-robin ``repeats`` times and each row reports the median, so that load
-from other processes on the machine hits all rows alike.
+``python bench/bench_rectify.py [--repeats N] [--lenses paper,barrel,...]`` (part of ``make
+bench``) prints Markdown tables:
 
-The scene: a 3840×2160 panel seen by a 4896×2752 camera through a homography plus a barrel-like
-radial term (map built here with numpy), and a smooth random 12-bit uint16 capture.
+1. speed per calibration — simulated full-size captures of the lens presets ``paper``, ``barrel``,
+   ``mustache``, ``fisheye``, each calibrated by ``smooth`` and ``guided`` as a user would; every
+   timed call warmed up, then interleaved round-robin and reported as the median, beside
+   ``cv2.remap`` with float32 maps of the same calibration, the dense-table ``Remapper`` and the
+   memory floor (a numba kernel that reads the capture and writes the output once);
+2. exactness — the compact map against the model at every valid panel pixel, the kernel against
+   the float64 reference;
+3. a fresh process: ``Calibration.load`` + first ``rectify``, memory (tracemalloc, RSS);
+4. whole CLI processes (``--help``, ``calibrate``, ``rectify``);
+5. ``rectify_files`` streaming and OpenCV's measured limits (``opencv_limits``).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ import numpy as np
 
 PANEL_SHAPE = (2160, 3840)
 CAMERA_SHAPE = (2752, 4896)
+LENSES = ("paper", "barrel", "mustache", "fisheye")
+METHODS = ("smooth", "guided")
 
 
 def make_bench_map(
@@ -82,71 +90,217 @@ def _median_ms(samples: list[float]) -> float:
     return statistics.median(samples) * 1e3
 
 
-def bench_rectify(repeats: int = 10) -> list[dict[str, Any]]:
-    """Time each backend on the full-size scene; the ratio is against ``cv2.remap`` float32 maps.
-
-    Returns
-    -------
-    list of dict
-        Keys: ``backend`` (what ran), ``ms`` (median ms per frame), ``fps``, ``ratio`` (ms over
-        the ms of ``cv2.remap`` float32 maps, uint16 in/out, measured in the same loop),
-        ``max_err_dn`` (max |output - float64 reference| over valid pixels), ``runs``,
-        ``threads``.
-    """
-    import cv2
-    import numba
-
-    from panelrectify.rectify import Remapper
-
-    map_x, map_y, valid = make_bench_map()
-    image = make_bench_image()
-    remapper = Remapper(map_x, map_y, valid, CAMERA_SHAPE)
-    truth64 = np.empty(PANEL_SHAPE, np.float64)  # the reference's float64 values, unrounded
-    _reference_f64(remapper, image, truth64)
-    m1, m2 = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
-    out_f32 = np.empty(PANEL_SHAPE, np.float32)
-    out_u16 = np.empty(PANEL_SHAPE, np.uint16)
-    nthr_cv, nthr_nb = cv2.getNumThreads(), numba.get_num_threads()
-    flags = dict(interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-
-    cases: list[tuple[str, Callable[[], np.ndarray], int]] = [
-        ("cv2.remap float32 maps, uint16→uint16 (baseline)",
-         lambda: cv2.remap(image, map_x, map_y, **flags), nthr_cv),
-        ("cv2.remap fixed-point maps (convertMaps CV_16SC2), uint16→uint16",
-         lambda: cv2.remap(image, m1, m2, **flags), nthr_cv),
-        ("numba → float32 (exact; new output array)",
-         lambda: remapper.apply(image, backend="numba"), nthr_nb),
-        ("numba → float32 (exact; out= reused)",
-         lambda: remapper.apply(image, backend="numba", out=out_f32), nthr_nb),
-        ("numba → uint16 (rounded; out= reused)",
-         lambda: remapper.apply(image, backend="numba", dtype=np.uint16, out=out_u16), nthr_nb),
-        ("opencv backend → float32 (image converted to float32)",
-         lambda: remapper.apply(image, backend="opencv"), nthr_cv),
-    ]
-    times: list[list[float]] = [[] for _ in cases]
-    errs: list[float] = []
-    for _, fn, _ in cases:  # warm-up (numba compile / cache load, OpenCV pools)
-        res = fn()
+def _interleave(cases: list[tuple[str, Callable[[], Any]]], repeats: int) -> dict[str, float]:
+    """Median ms per case: every case warmed up twice, then run round-robin ``repeats`` times."""
+    for _, fn in cases:
         fn()
-        errs.append(float(np.nanmax(np.abs(res.astype(np.float64) - truth64)[valid])))
+        fn()
+    times: dict[str, list[float]] = {name: [] for name, _ in cases}
     for _ in range(repeats):
-        for i, (_, fn, _) in enumerate(cases):
+        for name, fn in cases:
             t0 = time.perf_counter()
             fn()
-            times[i].append(time.perf_counter() - t0)
-    t_ref0 = time.perf_counter()
-    ref32 = remapper.apply(image, backend="reference")
-    t_ref = time.perf_counter() - t_ref0
-    base = _median_ms(times[0])
+            times[name].append(time.perf_counter() - t0)
+    return {name: _median_ms(ts) for name, ts in times.items()}
+
+
+def _floor_kernel():
+    """A numba kernel that reads every byte of the capture once and writes every output pixel
+    once, in parallel: the memory-bandwidth floor of any rectify."""
+    import numba
+
+    @numba.njit(parallel=True, nogil=True)
+    def floor_copy(img, out):  # pragma: no cover - compiled
+        hp, wp = out.shape
+        hc, wc = img.shape
+        for r in numba.prange(hp):
+            y0, y1 = (r * hc) // hp, ((r + 1) * hc) // hp
+            s = 0.0
+            for y in range(y0, y1):
+                for x in range(wc):
+                    s += img[y, x]
+            for k in range(wp):
+                out[r, k] = img[y0, (k * wc) // wp] + 0.0 * s
+
+    return floor_copy
+
+
+def calibrations(lenses: tuple[str, ...] = LENSES, methods: tuple[str, ...] = METHODS):
+    """Yield ``(lens, method, calibration, capture)`` for full-size simulated captures, each
+    calibrated as a user would (``Calibration.from_capture``)."""
+    from panelrectify import DotGridSpec, render_pattern
+    from panelrectify.calibration import Calibration
+    from panelrectify.simulate import preset_rig, simulate_capture
+
+    for lens in lenses:
+        rig = preset_rig(lens)
+        spec = DotGridSpec.for_panel(width=rig.panel_shape[1], height=rig.panel_shape[0])
+        cap = simulate_capture(render_pattern(spec), rig, seed=0).image
+        for method in methods:
+            yield lens, method, Calibration.from_capture(cap, spec, method=method), cap
+
+
+def bench_rectify(repeats: int = 10, lenses: tuple[str, ...] = LENSES,
+                  methods: tuple[str, ...] = METHODS) -> list[dict[str, Any]]:
+    """Per full-size calibration, interleaved in one process: ``Calibration.rectify`` (the compact
+    map) against ``cv2.remap`` with float32 maps of the same calibration, the dense-table
+    :class:`Remapper` and the memory floor. Ratios are against ``cv2.remap`` uint16→uint16.
+
+    Returns one dict per calibration: ``lens``, ``method``, ``source`` (what the compact map
+    holds), ``mb`` (its size), ``ms`` (dict of median ms per case), ``ratio`` (same over the
+    baseline), ``floor_ratio`` (rectify float32 over the floor).
+    """
+    import cv2
+
+    image = make_bench_image()
+    image_f32 = image.astype(np.float32)
+    floor = _floor_kernel()
+    flags = dict(interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     rows = []
-    for (name, _, nthr), ts, err in zip(cases, times, errs):
-        ms = _median_ms(ts)
-        rows.append(dict(backend=name, ms=ms, fps=1e3 / ms, ratio=ms / base, max_err_dn=err,
-                         runs=len(ts), threads=nthr))
-    rows.append(dict(backend="reference → float32 (float64 numpy; 1 run)", ms=t_ref * 1e3,
-                     fps=1 / t_ref, ratio=t_ref * 1e3 / base,
-                     max_err_dn=float(np.abs(ref32 - truth64)[valid].max()), runs=1, threads=1))
+    for lens, method, calib, _ in calibrations(lenses, methods):
+        cm = calib.compact_map()
+        d = calib.dense_map()
+        mx = np.where(d.valid, d.map_x, -16).astype(np.float32)
+        my = np.where(d.valid, d.map_y, -16).astype(np.float32)
+        rem = _remapper_of(d)
+        del d
+        out32 = np.empty(PANEL_SHAPE, np.float32)
+        out16 = np.empty(PANEL_SHAPE, np.uint16)
+        cases = [
+            ("cv2.remap float32 maps, uint16→uint16 (baseline)", lambda: cv2.remap(image, mx, my, **flags)),
+            ("cv2.remap float32 maps, float32→float32", lambda: cv2.remap(image_f32, mx, my, **flags)),
+            ("Calibration.rectify uint16→float32 (new output)", lambda: calib.rectify(image)),
+            ("compact map uint16→float32, out= reused", lambda: cm.apply(image, out=out32)),
+            ("compact map uint16→uint16, out= reused", lambda: cm.apply(image, out=out16, dtype=np.uint16)),
+            ("dense-table Remapper uint16→float32, out= reused", lambda: rem.apply(image, out=out32)),
+            ("memory floor: read the capture, write the output (numba)", lambda: floor(image, out32)),
+        ]
+        ms = _interleave(cases, repeats)
+        base = ms[cases[0][0]]
+        rows.append(dict(lens=lens, method=method, source=cm.source, mb=cm.nbytes / 1e6, ms=ms,
+                         ratio={k: v / base for k, v in ms.items()},
+                         floor_ratio=ms[cases[3][0]] / ms[cases[-1][0]]))
+        del rem, mx, my
     return rows
+
+
+def _remapper_of(d: Any) -> Any:
+    from panelrectify.rectify import Remapper
+
+    return Remapper(d.map_x, d.map_y, d.valid, d.camera_shape)
+
+
+def exactness(lenses: tuple[str, ...] = LENSES, methods: tuple[str, ...] = METHODS,
+              row_step: int = 1) -> list[dict[str, Any]]:
+    """Per calibration: the compact map against the model at every valid panel pixel (every
+    ``row_step``-th row; max and p99, camera px), and the kernel against the float64 reference
+    (``backend="reference"``: the same positions, float64 bilinear) on the dot capture and on the
+    smooth random image (max DN over valid pixels)."""
+    rows = []
+    smooth_img = make_bench_image()
+    for lens, method, calib, cap in calibrations(lenses, methods):
+        cm = calib.compact_map()
+        t0 = time.perf_counter()
+        mask = cm.support.mask()[::row_step]
+        yy, xx = np.nonzero(mask)
+        P = np.stack([xx, yy * row_step], axis=1).astype(np.float64)
+        err = np.empty(len(P))
+        for s in range(0, len(P), 1 << 19):
+            q = P[s : s + (1 << 19)]
+            err[s : s + len(q)] = np.hypot(*(cm.points(q) - calib.model(q)).T)
+        t_pos = time.perf_counter() - t0
+        dn = {}
+        for label, img in (("dots", cap), ("smooth", smooth_img)):
+            ref = cm.apply(img, backend="reference")
+            res = cm.apply(img)
+            ok = np.isfinite(ref)
+            dn[label] = float(np.abs(res[ok].astype(np.float64) - ref[ok]).max())
+            assert np.array_equal(ok, np.isfinite(res))
+        rows.append(dict(lens=lens, method=method, n=int(len(P)), pos_max=float(err.max()),
+                         pos_p99=float(np.percentile(err, 99)), dn=dn, valid=cm.n_valid,
+                         t_pos=t_pos))
+    return rows
+
+
+_FIRST_CALL = """
+import json, resource, sys, time, tracemalloc
+import numpy as np
+from panelrectify.calibration import Calibration
+import panelrectify.rectify
+img = np.load(sys.argv[2])
+rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
+t0 = time.perf_counter()
+cal = Calibration.load(sys.argv[1])
+t1 = time.perf_counter()
+out = cal.rectify(img)
+t2 = time.perf_counter()
+cur, peak = tracemalloc.get_traced_memory()
+rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t3 = time.perf_counter(); cal.rectify(img); t4 = time.perf_counter()
+print(json.dumps(dict(load_s=t1 - t0, first_rectify_s=t2 - t1, second_rectify_s=t4 - t3,
+                      held_mb=(cur - out.nbytes) / 1e6, peak_mb=peak / 1e6, out_mb=out.nbytes / 1e6,
+                      rss_growth_mb=(rss1 - rss0) / 1e3)))
+"""
+
+
+def first_call(lens: str = "barrel", method: str = "smooth", runs: int = 3) -> dict[str, Any]:
+    """In fresh processes (median of ``runs``): ``Calibration.load`` then the first and second
+    ``rectify``, tracemalloc's peak and what the calibration holds after it (beyond the output),
+    and the growth of the peak RSS over the process before the load."""
+    import json
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    _, _, calib, cap = next(calibrations((lens,), (method,)))
+    with tempfile.TemporaryDirectory() as tmp:
+        cal_path, img_path = Path(tmp) / "cal.npz", Path(tmp) / "img.npy"
+        calib.save(cal_path)
+        np.save(img_path, cap)
+        res = [json.loads(subprocess.run([sys.executable, "-c", _FIRST_CALL, str(cal_path),
+                                          str(img_path)], check=True, capture_output=True,
+                                         text=True).stdout) for _ in range(runs)]
+    return {k: statistics.median(r[k] for r in res) for k in res[0]} | {"lens": lens, "method": method}
+
+
+def cli_times(runs: int = 5) -> dict[str, float]:
+    """Whole-process wall times (median of ``runs``, after one warm-up run each) of
+    ``panelrectify --help``, ``calibrate`` and ``rectify`` on a full-size capture, and of a
+    process that only imports numpy and cv2 and calls ``cv2.remap`` on the same data."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    from panelrectify import DotGridSpec, render_pattern
+    from panelrectify.io import write_image
+    from panelrectify.simulate import preset_rig, simulate_capture
+
+    exe = str(Path(sys.executable).with_name("panelrectify"))
+    rig = preset_rig("barrel")
+    spec = DotGridSpec.for_panel(width=rig.panel_shape[1], height=rig.panel_shape[0])
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        spec.save(t / "pattern.json")
+        write_image(t / "cap.tiff", simulate_capture(render_pattern(spec), rig, seed=0).image)
+        cmds = {
+            "panelrectify --help": [exe, "--help"],
+            "panelrectify calibrate (full size, smooth)": [exe, "calibrate", str(t / "cap.tiff"),
+                                                           "--pattern", str(t / "pattern.json"),
+                                                           "-o", str(t / "cal.npz")],
+            "panelrectify rectify (1 full-size capture, float32 TIFF out)": [
+                exe, "rectify", str(t / "cal.npz"), str(t / "cap.tiff"), "-o", str(t / "r")],
+        }
+        for name, cmd in cmds.items():
+            subprocess.run(cmd, check=True, capture_output=True)
+            ts = []
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                ts.append(time.perf_counter() - t0)
+            out[name] = statistics.median(ts)
+    return out
 
 
 def bench_stream(n_images: int = 6, repeats: int = 3) -> dict[str, Any]:
@@ -248,28 +402,69 @@ def opencv_limits() -> dict[str, Any]:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| backend | ms / frame | frames/s | ratio vs cv2.remap float maps | max abs error vs "
-             "float64 reference (DN) | runs | threads |", "|---|---:|---:|---:|---:|---:|---:|"]
+    """Markdown: one row per calibration, one column per case (ms and ratio to the baseline)."""
+    names = list(rows[0]["ms"])
+    short = ["cv2 u16→u16", "cv2 f32→f32", "rectify u16→f32", "compact u16→f32 out=",
+             "compact u16→u16 out=", "Remapper u16→f32 out=", "floor"]
+    lines = ["| lens | method | compact map | " + " | ".join(short) + " | rectify / floor |",
+             "|---|---|---|" + "---:|" * (len(short) + 1)]
     for r in rows:
-        lines.append(f"| {r['backend']} | {r['ms']:.1f} | {r['fps']:.1f} | {r['ratio']:.2f} | "
-                     f"{r['max_err_dn']:.3g} | {r['runs']} | {r['threads']} |")
+        cells = [f"{r['ms'][n]:.1f} ms ({r['ratio'][n]:.2f})" for n in names]
+        lines.append(f"| {r['lens']} | {r['method']} | {r['mb']:.1f} MB | " + " | ".join(cells)
+                     + f" | {r['floor_ratio']:.2f} |")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    repeats = int(args[0]) if args else 10
-    rows = bench_rectify(repeats)
-    print(f"### rectify: 4896x2752 uint16 → 3840x2160, median of {repeats} interleaved runs\n")
-    print(format_table(rows))
-    st = bench_stream()
-    print(f"\nrectify_files on {st['images']} full-size uint16 TIFFs (float32 out), median of "
-          f"{st['repeats']}: {st['rectify_files_s']:.2f} s; read → apply → write one after "
-          f"another: {st['sequential_s']:.2f} s (disk-bound: writing 33 MB float32 TIFFs)")
-    print("\n### cv2.remap limits (measured)\n")
-    print("| measurement | value |\n|---|---|")
-    for key, val in opencv_limits().items():
-        print(f"| {key} | {val} |")
+    import argparse
+    import os
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--lenses", default=",".join(LENSES))
+    ap.add_argument("--row-step", type=int, default=1,
+                    help="exactness: compare the model at every ROW_STEP-th row (1: every pixel)")
+    ap.add_argument("--skip", default="", help="comma-separated sections to skip: "
+                    "speed,exact,first,cli,stream,limits")
+    args = ap.parse_args(argv)
+    lenses = tuple(args.lenses.split(","))
+    skip = set(args.skip.split(","))
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start "
+          f"(timings are medians of interleaved runs in one process; compare ratios)\n")
+    if "speed" not in skip:
+        print(f"### rectify one 4896x2752 uint16 capture to 3840x2160, median of {args.repeats} "
+              f"interleaved runs (ratio to cv2.remap uint16→uint16 with float32 maps)\n")
+        rows = bench_rectify(args.repeats, lenses)
+        print(format_table(rows))
+        print("\ncompact maps: " + "; ".join(f"{r['lens']}/{r['method']}: {r['source']}" for r in rows))
+    if "exact" not in skip:
+        print("\n### exactness\n")
+        print("| lens | method | pixels compared | compact vs model: max / p99 (camera px) | kernel vs "
+              "float64 reference, dot capture / smooth image: max (DN) |\n|---|---|---:|---|---|")
+        for r in exactness(lenses, row_step=args.row_step):
+            print(f"| {r['lens']} | {r['method']} | {r['n']} | {r['pos_max']:.2e} / {r['pos_p99']:.2e} | "
+                  f"{r['dn']['dots']:.3g} / {r['dn']['smooth']:.3g} |")
+    if "first" not in skip:
+        f = first_call()
+        print(f"\n### fresh process, {f['lens']}/{f['method']} (median of 3): Calibration.load "
+              f"{f['load_s']:.3f} s, first rectify {f['first_rectify_s']:.3f} s, second "
+              f"{f['second_rectify_s'] * 1e3:.1f} ms; tracemalloc peak {f['peak_mb']:.0f} MB "
+              f"(output {f['out_mb']:.0f} MB), held after it beyond the output {f['held_mb']:.1f} MB; "
+              f"peak RSS growth {f['rss_growth_mb']:.0f} MB")
+    if "cli" not in skip:
+        print("\n### whole processes (median of 5, warm numba cache)\n")
+        for name, sec in cli_times().items():
+            print(f"- {name}: {sec:.2f} s")
+    if "stream" not in skip:
+        st = bench_stream()
+        print(f"\nrectify_files (dense Remapper) on {st['images']} full-size uint16 TIFFs (float32 out), "
+              f"median of {st['repeats']}: {st['rectify_files_s']:.2f} s; one after another: "
+              f"{st['sequential_s']:.2f} s")
+    if "limits" not in skip:
+        print("\n### cv2.remap limits (measured)\n")
+        print("| measurement | value |\n|---|---|")
+        for key, val in opencv_limits().items():
+            print(f"| {key} | {val} |")
     return 0
 
 

@@ -3,8 +3,9 @@
 Prints Markdown tables:
 1. calibrate, per stage (detection, fit, dense map) and in all, per method, against the issue's
    budgets (calibrate ≤ 1.0 s, detection ≤ 0.2 s, dense map ≤ 0.3 s) and the paper's i5-6500 time;
-2. rectify per frame and frames/s per backend, as a ratio against `cv2.remap` with float32 maps
-   run in the same process (see bench/bench_rectify.py);
+2. rectify per frame (the compact map, the dense Remapper, the memory floor) as a ratio against
+   `cv2.remap` with float32 maps of the same calibration, run in the same process
+   (bench/bench_rectify.py has every lens and method);
 3. the whole job (calibrate + rectify one image) against the paper's Table II.
 
 Usage: ``.venv/bin/python bench/run_bench.py [--repeats N] [--lens paper|barrel|...]``
@@ -85,15 +86,11 @@ def main(argv: list[str] | None = None) -> int:
         paper = f"{22.37 / r['s']:.0f}x faster" if "in all" in r["what"] else ""
         print(f"| {r['what']} | {r['s']:.3f} | {b if b else ''} | {ratio} | {paper} |")
 
-    from bench_rectify import bench_rectify
+    from bench_rectify import bench_rectify, format_table
 
-    print("\n## Rectify one 4896x2752 uint16 frame to 3840x2160 (same process, same map)\n")
-    rect = bench_rectify(repeats=max(10, args.repeats))
-    keys = list(rect[0].keys())
-    print("| " + " | ".join(keys) + " |")
-    print("|" + "---|" * len(keys))
-    for r in rect:
-        print("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in r.values()) + " |")
+    print("\n## Rectify one 4896x2752 uint16 frame to 3840x2160 (same process; every lens and "
+          "method: bench/bench_rectify.py)\n")
+    print(format_table(bench_rectify(max(10, args.repeats), (args.lens,), ("smooth",))))
 
     print("\n## Whole job: calibrate + rectify one image (paper's Table II)\n")
     calib = Calibration.from_capture(cap.image, spec, method="smooth")

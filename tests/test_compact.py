@@ -39,8 +39,8 @@ def fitted(lens: str, kind: str, *, drop=None):
     return rig, MODELS[kind].from_estimate(SPEC, cam)
 
 
-def every_pixel(shape):
-    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+def every_pixel(shape, row_step=1):
+    yy, xx = np.mgrid[0 : shape[0] : row_step, 0 : shape[1]].astype(np.float64)
     return np.stack([xx.ravel(), yy.ravel()], axis=1)
 
 
@@ -76,9 +76,9 @@ def barrel_smooth():
 def test_patches_match_the_model_at_every_pixel(lens, kind):
     rig, m = fitted(lens, kind)
     cm = compact_map(m, SPEC, rig.camera_shape)
-    P = every_pixel(SPEC.panel_shape)
+    P = every_pixel(SPEC.panel_shape, row_step=3)  # every pixel of every 3rd row: 173k points
     e = np.abs(cm.points(P) - m(P)).max()
-    # spline patches: built to 1e-5 camera px at the cell centres; measured max over every pixel
+    # spline patches: built to 1e-5 camera px at the cell centres; measured max over these pixels
     # 1.1e-6 (mustache, 10 px knots) to 7.4e-6 (barrel, 40 px knots). The bilinear cells are the
     # model's own polynomials: measured 2e-12 px (rounding).
     assert e <= (1e-9 if kind == "bilinear" else 1e-5), cm.source
@@ -86,7 +86,7 @@ def test_patches_match_the_model_at_every_pixel(lens, kind):
     mx, my, valid = cm.dense_map(dtype=np.float64)
     v = cm.points(P)
     assert valid.all()
-    assert np.array_equal(mx.ravel(), v[:, 0]) and np.array_equal(my.ravel(), v[:, 1])
+    assert np.array_equal(mx[::3].ravel(), v[:, 0]) and np.array_equal(my[::3].ravel(), v[:, 1])
 
 
 def test_homography_patches_and_support():

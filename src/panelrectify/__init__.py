@@ -10,17 +10,19 @@ from .errors import (
     PatternNotFoundError,
     PatternSpecError,
 )
-from .pattern import DotGridSpec, render_pattern
-
 __version__ = "0.1.0"
+
+# imported on first use, so that `panelrectify --help` does not pay for numpy (pattern) or
+# scipy and numba (calibration)
+_LAZY = {"DotGridSpec": "pattern", "render_pattern": "pattern", "Calibration": "calibration",
+         "DenseMap": "calibration"}
 
 
 def __getattr__(name: str) -> object:
-    # Calibration pulls in scipy and numba; import it only when asked for
-    if name in ("Calibration", "DenseMap"):
-        from . import calibration
+    if name in _LAZY:
+        import importlib
 
-        return getattr(calibration, name)
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module 'panelrectify' has no attribute {name!r}")
 
 

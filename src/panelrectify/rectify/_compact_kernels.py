@@ -33,7 +33,7 @@ from numba.extending import overload
 
 from ._pixel import cubic, lerp2, load_pair, load_quad, prefetch, row_poly, to_u16
 
-__all__ = ["dense_rows", "inside_runs", "rectify_colour", "rectify_mono"]
+__all__ = ["dense_rows", "inside_runs", "rectify"]
 
 CH = 464  # pixels per chunk: ~14 KB of buffers (not a multiple of 4 KB: no 4K aliasing)
 RB = 8  # panel rows per parallel task
@@ -118,14 +118,21 @@ def _gather_blend_impl(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type:
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def rectify_mono(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, out, fill,
-                 to_int):  # pragma: no cover - compiled
-    """Rectify a mono image: ``out[r, c]`` is the bilinear sample at the patch position where
-    ``c`` lies in one of row ``r``'s spans, else ``fill``. ``flat`` is the ``(hc * wc,)`` image;
-    ``to_int`` rounds to uint16 (``out`` uint16), else float32 (``out`` float32)."""
-    hp, wp = out.shape
+def rectify(image, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, out, fill,
+            to_int):  # pragma: no cover - compiled
+    """Rectify: ``out[r, c, :]`` is the bilinear sample at the patch position where ``c`` lies in
+    one of row ``r``'s spans, else ``fill``. ``image`` is ``(hc * wc, C)``, ``out`` ``(H, W, C)``
+    (mono: C = 1); ``to_int`` rounds to uint16 (``out`` uint16), else float32. One kernel for mono
+    and colour halves the signatures to compile."""
+    hp, wp, nch = out.shape
     xmax, ymax = wc - 2, hc - 2
     fill_out = np.float64(to_u16(fill)) if to_int else fill
+    if nch == 1:
+        flat = image.reshape(hc * wc)
+        out2 = out.reshape(hp, wp)
+    else:  # unused placeholders of the same types
+        flat = image[:1, 0].copy()
+        out2 = out[:, :, 0].copy()
     for blk in prange((hp + RB - 1) // RB):
         idx = np.empty(CH, np.int64)
         fx = np.empty(CH)
@@ -134,7 +141,11 @@ def rectify_mono(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr,
         for r in range(blk * RB, min(hp, blk * RB + RB)):
             j = row_cell[r]
             ty = np.float64(r) - oy[j]
-            orow = out[r]
+            if nch > 1:
+                _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, xmax,
+                            ymax, idx, fx, fy, out[r], fill_out, to_int)
+                continue
+            orow = out2[r]
             c = 0
             for s in range(ptr[r], ptr[r + 1]):
                 lo, hi = spans[s, 0], spans[s, 1]
@@ -153,37 +164,27 @@ def rectify_mono(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr,
                 orow[k] = fill_out
 
 
-@njit(parallel=True, cache=True, nogil=True)
-def rectify_colour(flat, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, out,
-                   fill, to_int):  # pragma: no cover - compiled
-    """As :func:`rectify_mono` for a ``(hc * wc, C)`` image and a ``(H, W, C)`` output."""
-    hp, wp, nch = out.shape
-    xmax, ymax = wc - 2, hc - 2
-    fill_out = np.float64(to_u16(fill)) if to_int else fill
-    for blk in prange((hp + RB - 1) // RB):
-        idx = np.empty(CH, np.int64)
-        fx = np.empty(CH)
-        fy = np.empty(CH)
-        for r in range(blk * RB, min(hp, blk * RB + RB)):
-            j = row_cell[r]
-            ty = np.float64(r) - oy[j]
-            orow = out[r]
-            orow[:, :] = fill_out
-            for s in range(ptr[r], ptr[r + 1]):
-                c, hi = spans[s, 0], spans[s, 1]
-                while c < hi:
-                    e = min(hi, c + CH)
-                    _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
-                    for m in range(e - c):
-                        q = idx[m]
-                        for ch in range(nch):
-                            v = lerp2(flat[q, ch], flat[q + 1, ch], flat[q + wc, ch],
-                                      flat[q + wc + 1, ch], fx[m], fy[m])
-                            if to_int:
-                                orow[c + m, ch] = to_u16(v)
-                            else:
-                                orow[c + m, ch] = v
-                    c = e
+@njit(cache=True)
+def _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, xmax, ymax, idx,
+                fx, fy, orow, fill_out, to_int):  # pragma: no cover - compiled
+    """One row of :func:`rectify` for a colour image: ``orow (W, C)``."""
+    nch = orow.shape[1]
+    orow[:, :] = fill_out
+    for s in range(ptr[r], ptr[r + 1]):
+        c, hi = spans[s, 0], spans[s, 1]
+        while c < hi:
+            e = min(hi, c + CH)
+            _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
+            for m in range(e - c):
+                q = idx[m]
+                for ch in range(nch):
+                    v = lerp2(image[q, ch], image[q + 1, ch], image[q + wc, ch],
+                              image[q + wc + 1, ch], fx[m], fy[m])
+                    if to_int:
+                        orow[c + m, ch] = to_u16(v)
+                    else:
+                        orow[c + m, ch] = v
+            c = e
 
 
 @njit(cache=True, inline="always")

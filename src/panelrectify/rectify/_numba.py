@@ -1,14 +1,16 @@
-"""The ``"numba"`` backend: the exact fast path.
+"""The ``"numba"`` backend: the exact fast path, for a :class:`~panelrectify.rectify.CompactMap`
+(:meth:`NumbaBackend.remap_compact`, kernels in ``_compact_kernels``) and for a dense-map
+:class:`~panelrectify.rectify.Remapper` (:meth:`NumbaBackend.remap`, below).
 
-How it is fast
---------------
+How the dense-map path is fast
+------------------------------
 * The :class:`~panelrectify.rectify.Remapper` precomputes, once, an integer base index into the
   flattened camera image (the top-left pixel of each sample's 2×2 neighbourhood) and the exact
   float32 fractional offsets ``fx, fy`` (``x - floor(x)`` is exact in float32). Invalid pixels point
   at sample 0 with zero weights, so the inner loop has no branch; the remapper writes the fill
   value afterwards.
 * The two horizontally adjacent pixels of each neighbourhood row are read with **one** unaligned
-  integer load of twice the element width (``_load_pair``): two loads per
+  integer load of twice the element width (``load_pair``): two loads per
   output pixel instead of four. On the 2-core test machine this halves the time of the kernel;
   the scalar gathers, not arithmetic or memory bandwidth, are what cost.
 * ``prange`` over output rows (numba's thread pool, ``nogil=True`` so I/O threads keep running).
@@ -95,17 +97,16 @@ class NumbaBackend:
     def remap_compact(self, cmap: Any, image: np.ndarray, out: np.ndarray, fill: float) -> None:
         """Rectify through a :class:`~panelrectify.rectify.CompactMap`: the map is evaluated in the
         kernel, row by row, and ``fill`` written outside its spans."""
-        from ._compact_kernels import rectify_colour, rectify_mono
+        from ._compact_kernels import rectify
 
         hc, wc = cmap.camera_shape
+        nch = 1 if image.ndim == 2 else image.shape[2]
         sp = cmap.spans
-        to_int = out.dtype == np.uint16
-        if image.ndim == 2:
-            rectify_mono(image.reshape(-1), hc, wc, *cmap.kernel_args(), sp.ptr, sp.spans, out,
-                         fill, to_int)
-        else:
-            rectify_colour(image.reshape(hc * wc, image.shape[2]), hc, wc, *cmap.kernel_args(),
-                           sp.ptr, sp.spans, out, fill, to_int)
+        dst = out if out.flags.c_contiguous else np.empty(out.shape, out.dtype)
+        rectify(image.reshape(hc * wc, nch), hc, wc, *cmap.kernel_args(), sp.ptr, sp.spans,
+                dst.reshape(out.shape[0], out.shape[1], nch), fill, out.dtype == np.uint16)
+        if dst is not out:
+            out[...] = dst
 
     @staticmethod
     def threads() -> int:

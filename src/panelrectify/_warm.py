@@ -1,0 +1,98 @@
+"""Compile every numba kernel into the on-disk cache on tiny inputs (``make install`` runs this).
+
+numba compiles on first use and caches the machine code beside the source (``__pycache__``,
+``cache=True``); a cache entry is per argument type signature, so this runs the public API with
+every dtype and layout that the CLI, the demo and the tests use: simulation, detection and every
+calibration method, the models' dense maps, the compact and dense rectify kernels for uint8,
+uint16 and float32 images, mono and colour, float32 and uint16 out, and the evaluation. Two parts
+run in two processes (numba compiles on one core). ``NUMBA_DEBUG_CACHE=1`` on a later run shows
+the cache being loaded and nothing saved.
+
+Usage: ``python -m panelrectify._warm [--part detect|rectify]``.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+PARTS = ("detect", "rectify")
+
+
+def _small():
+    from .pattern import DotGridSpec
+    from .simulate import preset_rig
+
+    return DotGridSpec.for_panel(width=960, height=540, pitch=40, dot=3), preset_rig("paper", scale=0.25)
+
+
+def warm_detect() -> None:
+    """Simulation, detection (uint8, uint16, float32, float64 captures), every method, the demo."""
+    import numpy as np
+
+    from .calibration import METHODS, Calibration
+    from .evaluate import evaluate
+    from .pattern import render_pattern
+    from .simulate import simulate_capture
+
+    spec, rig = _small()
+    cap = simulate_capture(render_pattern(spec), rig, seed=0)
+    img = cap.image
+    for method in METHODS:
+        Calibration.from_capture(img, spec, method=method)
+    Calibration.from_capture(img, spec, method="guided", centroid="weighted")
+    for other in (img.astype(np.float32), img.astype(np.float64), (img >> 4).astype(np.uint8)):
+        Calibration.from_capture(other, spec, method="guided")
+    evaluate(lens="barrel", scale=0.5)  # the demo (full size) and tests/test_evaluate.py
+
+
+def warm_rectify() -> None:
+    """Compact and dense rectify kernels for every image dtype, mono and colour, both outputs;
+    the dense maps of the models (float32 and float64)."""
+    import numpy as np
+
+    from .mapping import CellBilinearMap, SmoothMap
+    from .rectify import Remapper, compact_map
+
+    spec, rig = _small()
+    cam = rig(spec.dot_centers()).reshape(spec.rows, spec.cols, 2)
+    rng = np.random.default_rng(0)
+    images = []
+    for channels in (0, 3):
+        shape = rig.camera_shape + ((channels,) if channels else ())
+        base = rng.random(shape) * 4095
+        images += [base.astype(np.uint16), (base / 16).astype(np.uint8), base.astype(np.float32)]
+    for model in (SmoothMap.from_estimate(spec, cam), CellBilinearMap.from_estimate(spec, cam)):
+        for dt in (np.float32, np.float64):
+            model.dense_map(spec.panel_shape, dtype=dt)
+        cm = compact_map(model, spec, rig.camera_shape)
+        for dt in (np.float32, np.float64):
+            cm.dense_map(dtype=dt)
+        mx, my, valid = cm.dense_map()
+        rem = Remapper(mx, my, valid, rig.camera_shape)
+        for img in images:
+            for out in (np.float32, np.uint16):
+                cm.apply(img, dtype=out)
+                rem.apply(img, dtype=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["--part"] and len(args) == 2 and args[1] in PARTS:
+        {"detect": warm_detect, "rectify": warm_rectify}[args[1]]()
+        return 0
+    if args:
+        print(f"usage: python -m panelrectify._warm [--part {'|'.join(PARTS)}], got {args}",
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-m", "panelrectify._warm", "--part", p])
+             for p in PARTS]
+    codes = [p.wait() for p in procs]
+    print(f"numba kernels compiled into the cache in {time.perf_counter() - t0:.0f} s")
+    return max(codes)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -38,6 +38,7 @@ def warm_detect() -> None:
 
     spec, rig = _small()
     cap = simulate_capture(render_pattern(spec), rig, seed=0)
+    rig.inverse(rig(spec.dot_centers()[:3]))
     img = cap.image
     for method in METHODS:
         Calibration.from_capture(img, spec, method=method)

@@ -40,28 +40,37 @@ RB = 8  # panel rows per parallel task
 
 
 @njit(cache=True, inline="always")
-def _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy):  # pragma: no cover
-    """Pass 1 for pixels ``[c, e)`` of one row: ``idx[m]`` (flat index of the top-left neighbour),
-    ``fx[m]``, ``fy[m]`` (fractional offsets) for ``m = k - c``."""
-    k = c
-    while k < e:
+def _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys, base):  # pragma: no cover
+    """Camera (x, y) of pixels ``[lo, hi)`` of one row into ``xs[k - base]``, ``ys[k - base]``:
+    cell by cell, the patch restricted to the row, evaluated per pixel (vectorised)."""
+    k = lo
+    while k < hi:
         i = col_cell[k]
-        ke = min(e, col_start[i + 1])
+        ke = min(hi, col_start[i + 1])
         a0, a1, a2, a3 = row_poly(coef, j, i, 0, ty)
         b0, b1, b2, b3 = row_poly(coef, j, i, 1, ty)
         o = ox[i]
         kk = np.float64(k)
-        m0 = np.uint64(k - c)  # unsigned offsets: no negative-index fix-up in the vector loop
+        m0 = np.uint64(k - base)  # unsigned offsets: no negative-index fix-up in the vector loop
         for m in range(np.uint64(ke - k)):
             t = (kk + np.float64(m)) - o
-            x = cubic(a0, a1, a2, a3, t)
-            y = cubic(b0, b1, b2, b3, t)
-            x0 = min(max(np.int64(x), 0), xmax)
-            y0 = min(max(np.int64(y), 0), ymax)
-            idx[m0 + m] = y0 * wc + x0
-            fx[m0 + m] = x - np.float64(x0)
-            fy[m0 + m] = y - np.float64(y0)
+            xs[m0 + m] = cubic(a0, a1, a2, a3, t)
+            ys[m0 + m] = cubic(b0, b1, b2, b3, t)
         k = ke
+
+
+@njit(cache=True, inline="always")
+def _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, xs, ys, idx, fx,
+               fy):  # pragma: no cover
+    """Pass 1 for pixels ``[c, e)`` of one row: ``idx[m]`` (flat index of the top-left neighbour),
+    ``fx[m]``, ``fy[m]`` (fractional offsets) for ``m = k - c``."""
+    _row_positions(coef, ox, col_start, col_cell, j, ty, c, e, xs, ys, c)
+    for m in range(e - c):
+        x0 = min(max(np.int64(xs[m]), 0), xmax)
+        y0 = min(max(np.int64(ys[m]), 0), ymax)
+        idx[m] = y0 * wc + x0
+        fx[m] = xs[m] - np.float64(x0)
+        fy[m] = ys[m] - np.float64(y0)
 
 
 def _new_buffer(flat):  # type: ignore[no-untyped-def]  # pragma: no cover - replaced by overload
@@ -75,12 +84,12 @@ def _new_buffer_impl(flat):  # type: ignore[no-untyped-def]
     return lambda flat: np.empty((4, CH), flat.dtype)
 
 
-def _gather_blend(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]  # pragma: no cover
+def _gather_blend(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore  # pragma: no cover
     raise NotImplementedError
 
 
 @overload(_gather_blend)
-def _gather_blend_impl(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]
+def _gather_blend_impl(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore
     """Passes 2 and 3 for ``n`` pixels: ``orow[c + m]`` from ``idx``, ``fx``, ``fy``."""
     if flat.dtype == types.uint16:
         def quad(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type: ignore[no-untyped-def]
@@ -134,6 +143,8 @@ def rectify(image, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spa
         flat = image[:1, 0].copy()
         out2 = out[:, :, 0].copy()
     for blk in prange((hp + RB - 1) // RB):
+        xs = np.empty(CH)
+        ys = np.empty(CH)
         idx = np.empty(CH, np.int64)
         fx = np.empty(CH)
         fy = np.empty(CH)
@@ -143,7 +154,7 @@ def rectify(image, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spa
             ty = np.float64(r) - oy[j]
             if nch > 1:
                 _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, xmax,
-                            ymax, idx, fx, fy, out[r], fill_out, to_int)
+                            ymax, xs, ys, idx, fx, fy, out[r], fill_out, to_int)
                 continue
             orow = out2[r]
             c = 0
@@ -154,7 +165,8 @@ def rectify(image, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spa
                 c = lo
                 while c < hi:
                     e = min(hi, c + CH)
-                    _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
+                    _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, xs, ys,
+                               idx, fx, fy)
                     for m in range(0, e - c, 16):  # one line of uint16 covers ~25 panel px
                         prefetch(flat, idx[m])
                         prefetch(flat, idx[m] + wc)
@@ -165,8 +177,8 @@ def rectify(image, hc, wc, coef, ox, oy, col_start, col_cell, row_cell, ptr, spa
 
 
 @njit(cache=True)
-def _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, xmax, ymax, idx,
-                fx, fy, orow, fill_out, to_int):  # pragma: no cover - compiled
+def _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, xmax, ymax, xs,
+                ys, idx, fx, fy, orow, fill_out, to_int):  # pragma: no cover - compiled
     """One row of :func:`rectify` for a colour image: ``orow (W, C)``."""
     nch = orow.shape[1]
     orow[:, :] = fill_out
@@ -174,7 +186,8 @@ def _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, 
         c, hi = spans[s, 0], spans[s, 1]
         while c < hi:
             e = min(hi, c + CH)
-            _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, idx, fx, fy)
+            _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, xs, ys, idx,
+                       fx, fy)
             for m in range(e - c):
                 q = idx[m]
                 for ch in range(nch):
@@ -185,26 +198,6 @@ def _colour_row(image, wc, coef, ox, col_start, col_cell, ptr, spans, r, j, ty, 
                     else:
                         orow[c + m, ch] = v
             c = e
-
-
-@njit(cache=True, inline="always")
-def _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys):  # pragma: no cover
-    """Camera (x, y) of pixels ``[lo, hi)`` of one row into ``xs[k]``, ``ys[k]`` (same expression
-    as :func:`_positions`)."""
-    k = lo
-    while k < hi:
-        i = col_cell[k]
-        ke = min(hi, col_start[i + 1])
-        a0, a1, a2, a3 = row_poly(coef, j, i, 0, ty)
-        b0, b1, b2, b3 = row_poly(coef, j, i, 1, ty)
-        o = ox[i]
-        kk = np.float64(k)
-        m0 = np.uint64(k)
-        for m in range(np.uint64(ke - k)):
-            t = (kk + np.float64(m)) - o
-            xs[m0 + m] = cubic(a0, a1, a2, a3, t)
-            ys[m0 + m] = cubic(b0, b1, b2, b3, t)
-        k = ke
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -222,7 +215,7 @@ def dense_rows(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, map_x, m
         ty = np.float64(r) - oy[j]
         for s in range(ptr[r], ptr[r + 1]):
             lo, hi = spans[s, 0], spans[s, 1]
-            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
+            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys, 0)
             vr[lo:hi] = True
         for k in range(wp):
             map_x[r, k] = xs[k]
@@ -255,7 +248,7 @@ def inside_runs(coef, ox, oy, col_start, col_cell, row_cell, ptr, spans, xhi, yh
         n = 0
         for s in range(ptr[r], ptr[r + 1]):
             lo, hi = spans[s, 0], spans[s, 1]
-            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys)
+            _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys, 0)
             if _all_inside(xs, ys, lo, hi, xhi, yhi):  # the common case: one run, no scan
                 if n < room:
                     runs[r, n, 0] = lo

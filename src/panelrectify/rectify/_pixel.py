@@ -96,21 +96,19 @@ def sample_mono(flat, w, xmax, ymax, x, y):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
+def cubic(b0, b1, b2, b3, t):  # type: ignore[no-untyped-def]
+    """``b0 + t (b1 + t (b2 + t b3))`` (Horner, float64, no FMA contraction)."""
+    return b0 + t * (b1 + t * (b2 + t * b3))
+
+
+@njit(cache=True, inline="always")
 def row_poly(coef, j, i, c, ty):  # type: ignore[no-untyped-def]
     """Cell ``(j, i)``'s polynomial for coordinate ``c`` restricted to one panel row
     (``ty = y - oy[j]``): ``(b0, b1, b2, b3)`` with value ``b0 + b1 t + b2 t² + b3 t³`` at
     ``t = x - ox[i]``."""
-    b0 = coef[j, i, c, 0, 0] + ty * (coef[j, i, c, 0, 1] + ty * (coef[j, i, c, 0, 2] + ty * coef[j, i, c, 0, 3]))
-    b1 = coef[j, i, c, 1, 0] + ty * (coef[j, i, c, 1, 1] + ty * (coef[j, i, c, 1, 2] + ty * coef[j, i, c, 1, 3]))
-    b2 = coef[j, i, c, 2, 0] + ty * (coef[j, i, c, 2, 1] + ty * (coef[j, i, c, 2, 2] + ty * coef[j, i, c, 2, 3]))
-    b3 = coef[j, i, c, 3, 0] + ty * (coef[j, i, c, 3, 1] + ty * (coef[j, i, c, 3, 2] + ty * coef[j, i, c, 3, 3]))
-    return b0, b1, b2, b3
-
-
-@njit(cache=True, inline="always")
-def cubic(b0, b1, b2, b3, t):  # type: ignore[no-untyped-def]
-    """``b0 + t (b1 + t (b2 + t b3))`` (Horner, float64, no FMA contraction)."""
-    return b0 + t * (b1 + t * (b2 + t * b3))
+    k = coef[j, i, c]  # (4, 4): k[p, q] multiplies t**p ty**q
+    return (cubic(k[0, 0], k[0, 1], k[0, 2], k[0, 3], ty), cubic(k[1, 0], k[1, 1], k[1, 2], k[1, 3], ty),
+            cubic(k[2, 0], k[2, 1], k[2, 2], k[2, 3], ty), cubic(k[3, 0], k[3, 1], k[3, 2], k[3, 3], ty))
 
 
 @njit(cache=True, inline="always")

@@ -10,7 +10,7 @@ from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError
 
-__all__ = ["IMAGE_DTYPES", "as_fill", "as_out_dtype", "check_camera_image", "check_out"]
+__all__ = ["IMAGE_DTYPES", "as_fill", "as_out_dtype", "check_apply", "check_camera_image", "check_out"]
 
 IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
 _OUT_DTYPES = (np.float32, np.uint16)
@@ -87,3 +87,19 @@ def check_camera_image(image: object, camera_shape: tuple[int, int], *, what: st
             f"the map?"
         )
     return np.ascontiguousarray(image)
+
+
+def check_apply(image: object, out: np.ndarray | None, fill: float | None, dtype: DTypeLike, *,
+                camera_shape: tuple[int, int], panel_shape: tuple[int, int],
+                what: str) -> tuple[np.ndarray, np.ndarray, float | int]:
+    """The arguments of a resampler's ``apply``, checked: ``(image, out, fill)`` with ``image``
+    C-contiguous, ``out`` allocated if None, ``fill`` defaulted for the output dtype."""
+    out_dtype = as_out_dtype(dtype)
+    img = check_camera_image(image, camera_shape, what=what)
+    fill_value = as_fill(fill, out_dtype)
+    shape = tuple(panel_shape) + img.shape[2:]
+    if out is None:
+        out = np.empty(shape, dtype=out_dtype)
+    else:
+        check_out(out, shape, out_dtype, img)
+    return img, out, fill_value

@@ -9,7 +9,7 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from ..errors import InvalidInputError
 from .backends import get_backend, resolve_backend_name
-from .checks import as_fill, as_out_dtype, check_camera_image, check_out
+from .checks import check_apply
 
 __all__ = ["Remapper"]
 
@@ -186,14 +186,8 @@ class Remapper:
         InvalidInputError
             Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``.
         """
-        out_dtype = as_out_dtype(dtype)
-        img = check_camera_image(image, self.camera_shape, what="Remapper")
-        fill_value = as_fill(fill, out_dtype)
-        shape = self.panel_shape + img.shape[2:]
-        if out is None:
-            out = np.empty(shape, dtype=out_dtype)
-        else:
-            check_out(out, shape, out_dtype, img)
+        img, out, fill_value = check_apply(image, out, fill, dtype, camera_shape=self.camera_shape,
+                                           panel_shape=self.panel_shape, what="Remapper")
         name = resolve_backend_name(backend)
         impl = get_backend(name)
         if name not in self._states:

@@ -110,19 +110,22 @@ def _floor_kernel():
     import numba
 
     @numba.njit(parallel=True, nogil=True)
-    def floor_copy(img, out):  # pragma: no cover - compiled
+    def floor_copy(img, out, cols):  # pragma: no cover - compiled
         hp, wp = out.shape
         hc, wc = img.shape
         for r in numba.prange(hp):
             y0, y1 = (r * hc) // hp, ((r + 1) * hc) // hp
-            s = 0.0
-            for y in range(y0, y1):
+            s = 0  # an integer sum: vectorised, so the read runs at memory speed
+            for y in range(y0 + 1, y1):
                 for x in range(wc):
                     s += img[y, x]
+            t = np.float32(s & 1)
+            row = img[y0]
             for k in range(wp):
-                out[r, k] = img[y0, (k * wc) // wp] + 0.0 * s
+                out[r, k] = row[cols[k]] + t
 
-    return floor_copy
+    cols = (np.arange(PANEL_SHAPE[1]) * CAMERA_SHAPE[1]) // PANEL_SHAPE[1]
+    return lambda img, out: floor_copy(img, out, cols)
 
 
 def calibrations(lenses: tuple[str, ...] = LENSES, methods: tuple[str, ...] = METHODS):

@@ -268,7 +268,7 @@ class Calibration:
         return self.model.inverse(as_points(points))
 
     def remapper(self) -> Any:
-        """A :class:`~panelrectify.rectify.Remapper` on the dense map (cached; ~180 MB at full
+        """A :class:`~panelrectify.rectify.Remapper` on the dense map (cached; ~110 MB at full
         size): for backends that resample dense maps only, such as ``"opencv"``."""
         if self._remapper is None:
             from .rectify import Remapper

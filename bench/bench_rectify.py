@@ -226,12 +226,20 @@ def exactness(lenses: tuple[str, ...] = LENSES, methods: tuple[str, ...] = METHO
 
 
 _FIRST_CALL = """
-import json, resource, sys, time, tracemalloc
+import json, sys, time, tracemalloc
 import numpy as np
 from panelrectify.calibration import Calibration
 import panelrectify.rectify
 img = np.load(sys.argv[2])
-rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if sys.argv[3] == "numba-initialised":  # numba's one-time process set-up done by anything else
+    import numba
+    numba.njit(lambda x: x + 1)(1)
+def status(key):
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith(key))
+with open("/proc/self/clear_refs", "w") as fh:
+    fh.write("5")  # reset the peak RSS (VmHWM) to the current RSS
+rss0 = status("VmRSS")
 tracemalloc.start()
 t0 = time.perf_counter()
 cal = Calibration.load(sys.argv[1])
@@ -239,32 +247,36 @@ t1 = time.perf_counter()
 out = cal.rectify(img)
 t2 = time.perf_counter()
 cur, peak = tracemalloc.get_traced_memory()
-rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rss_peak = status("VmHWM")
 t3 = time.perf_counter(); cal.rectify(img); t4 = time.perf_counter()
 print(json.dumps(dict(load_s=t1 - t0, first_rectify_s=t2 - t1, second_rectify_s=t4 - t3,
                       held_mb=(cur - out.nbytes) / 1e6, peak_mb=peak / 1e6, out_mb=out.nbytes / 1e6,
-                      rss_growth_mb=(rss1 - rss0) / 1e3)))
+                      rss_peak_growth_mb=(rss_peak - rss0) / 1e3)))
 """
 
 
 def first_call(lens: str = "barrel", method: str = "smooth", runs: int = 3) -> dict[str, Any]:
-    """In fresh processes (median of ``runs``): ``Calibration.load`` then the first and second
-    ``rectify``, tracemalloc's peak and what the calibration holds after it (beyond the output),
-    and the growth of the peak RSS over the process before the load."""
+    """In fresh processes (median of ``runs``), cold (the first numba call of the process pays
+    numba's one-time set-up) and with numba already initialised: ``Calibration.load`` then the first
+    and second ``rectify``, tracemalloc's peak and what the calibration holds after it (beyond the
+    output), and the growth of the peak RSS (``VmHWM``) over the RSS before the load."""
     import json
     import subprocess
     import tempfile
     from pathlib import Path
 
     _, _, calib, cap = next(calibrations((lens,), (method,)))
+    res: dict[str, Any] = {"lens": lens, "method": method}
     with tempfile.TemporaryDirectory() as tmp:
         cal_path, img_path = Path(tmp) / "cal.npz", Path(tmp) / "img.npy"
         calib.save(cal_path)
         np.save(img_path, cap)
-        res = [json.loads(subprocess.run([sys.executable, "-c", _FIRST_CALL, str(cal_path),
-                                          str(img_path)], check=True, capture_output=True,
-                                         text=True).stdout) for _ in range(runs)]
-    return {k: statistics.median(r[k] for r in res) for k in res[0]} | {"lens": lens, "method": method}
+        for mode in ("cold", "numba-initialised"):
+            runs_ = [json.loads(subprocess.run(
+                [sys.executable, "-c", _FIRST_CALL, str(cal_path), str(img_path), mode], check=True,
+                capture_output=True, text=True).stdout) for _ in range(runs)]
+            res[mode] = {k: statistics.median(r[k] for r in runs_) for k in runs_[0]}
+    return res
 
 
 def cli_times(runs: int = 5) -> dict[str, float]:
@@ -449,11 +461,14 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['dn']['dots']:.3g} / {r['dn']['smooth']:.3g} |")
     if "first" not in skip:
         f = first_call()
-        print(f"\n### fresh process, {f['lens']}/{f['method']} (median of 3): Calibration.load "
-              f"{f['load_s']:.3f} s, first rectify {f['first_rectify_s']:.3f} s, second "
-              f"{f['second_rectify_s'] * 1e3:.1f} ms; tracemalloc peak {f['peak_mb']:.0f} MB "
-              f"(output {f['out_mb']:.0f} MB), held after it beyond the output {f['held_mb']:.1f} MB; "
-              f"peak RSS growth {f['rss_growth_mb']:.0f} MB")
+        print(f"\n### fresh process, {f['lens']}/{f['method']} (median of 3)\n")
+        print("| process | Calibration.load (s) | first rectify (s) | second (ms) | tracemalloc peak "
+              "(MB) | held beyond the output (MB) | peak RSS growth (MB) |\n|---|---:|---:|---:|---:|---:|---:|")
+        for mode in ("cold", "numba-initialised"):
+            g = f[mode]
+            print(f"| {mode} | {g['load_s']:.3f} | {g['first_rectify_s']:.3f} | "
+                  f"{g['second_rectify_s'] * 1e3:.1f} | {g['peak_mb']:.0f} (output {g['out_mb']:.0f}) | "
+                  f"{g['held_mb']:.1f} | {g['rss_peak_growth_mb']:.0f} |")
     if "cli" not in skip:
         print("\n### whole processes (median of 5, warm numba cache)\n")
         for name, sec in cli_times().items():

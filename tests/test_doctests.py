@@ -15,9 +15,15 @@ MODULES = [
     "panelrectify.simulate.geometry",
     "panelrectify.simulate.render",
     "panelrectify.simulate.defects",
-    "panelrectify.detect",
-    "panelrectify.grid",
-    "panelrectify.printed",
+    "panelrectify.detection.centroid",
+    "panelrectify.detection.pipeline",
+    "panelrectify.detection.printed",
+    "panelrectify.heldout",
+    "panelrectify.mapping.lens",
+    "panelrectify.mapping.lens_plane",
+    "panelrectify.mapping.protocol",
+    "panelrectify.records",
+    "panelrectify.stats",
 ]
 
 

@@ -25,11 +25,11 @@ from panelrectify.mapping import (
     CellBilinearMap,
     FailedEstimation,
     ParametricMap,
-    RejectedDot,
     SmoothMap,
 )
 from panelrectify.mapping import _grid
 from panelrectify.pattern import DotGridSpec
+from panelrectify.records import RejectedDot
 from panelrectify.simulate import preset_rig
 
 SCALE = 0.25
@@ -352,10 +352,10 @@ def test_smooth_rejects_outliers():
     m = SmoothMap.from_estimate(SMALL, bad)
     assert "3 rejected" in repr(m)
     assert sorted((r.i, r.j) for r in m.rejected) == sorted(hits)
-    assert all(isinstance(r, RejectedDot) and r.k == r.j * SMALL.cols + r.i and r.residual > 1.0
+    assert all(isinstance(r, RejectedDot) and (r.x, r.y) == tuple(bad[r.j, r.i]) and r.residual > 1.0
                for r in m.rejected)
-    d = dict(m.rejected[0])  # the JSON report form
-    assert set(d) == {"i", "j", "k", "residual", "reason"} and "exceeds" in d["reason"]
+    d = m.rejected[0].to_dict()  # the JSON report form
+    assert set(d) == {"i", "j", "x", "y", "residual", "reason"} and "exceeds" in d["reason"]
     json.dumps(d)
     P, inside = sample_points(SMALL, 5, 0.5)
     # after rejection the map is as good as without the outliers

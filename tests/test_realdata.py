@@ -20,18 +20,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import panelrectify.printed as printed
-from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.io import read_image
-from panelrectify.mapping import Homography
-from panelrectify.pattern import DotGridSpec, ucl_laparoscope_spec
-from panelrectify.printed import (
-    LensPlaneModel,
+import panelrectify.detection.printed as printed
+from panelrectify.detection import (
     boofcv_circle_regular_spec,
     detect_printed_grid,
-    held_out_residual,
     ucl_photographed_spec,
 )
+from panelrectify.errors import InvalidInputError, PatternNotFoundError
+from panelrectify.heldout import held_out_residual
+from panelrectify.io import read_image
+from panelrectify.mapping import Homography, LensPlaneModel
+from panelrectify.pattern import DotGridSpec, ucl_laparoscope_spec
 
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
 UCL = REALDATA / "ucl_laparoscope_dotgrid"
@@ -127,7 +126,7 @@ def test_ucl_fiducials_sit_at_their_spec_indices_and_orientation_is_nearest_upri
         nb = nb[np.isfinite(nb) & ~fid[max(j - 2, 0) : j + 3, max(i - 2, 0) : i + 3]]
         assert area[j, i] < 2 * np.median(nb), (i, j)
     # the target looks the same after 180°; the reported choice is the one nearest upright
-    assert -45 < det.rotation_deg < 45
+    assert -45 < det.orientation_deg < 45
 
 
 @realdata
@@ -146,7 +145,7 @@ def test_ucl_no_wrong_index_against_upstream_calibration(ucl, ucl_calibration, n
 
     K, dist = ucl_calibration
     det = ucl[n]
-    ij, X, Y = det.pairs()
+    ij, X, Y = det.points()
     u = cv2.undistortPoints(Y.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
     H = Homography.from_estimate(X, u)
     r = H.residuals(X, u)
@@ -218,7 +217,7 @@ def boof():
 def test_boofcv_whole_grid_found_in_every_image(boof, n):
     img, det = boof[n]
     assert det.n_found == 80 and det.found.all(), det
-    assert -45 < det.rotation_deg < 45
+    assert -45 < det.orientation_deg < 45
     # (which lattice axis holds the 10 columns is checked against OpenCV below)
 
 
@@ -233,7 +232,7 @@ def test_boofcv_no_wrong_index(boof, n):
     import cv2
 
     img, det = boof[n]
-    ij, X, Y = det.pairs()
+    ij, X, Y = det.points()
     H = Homography.from_estimate(X, Y)
     r = H.residuals(X, Y)
     assert r.max() < 0.1 * det.pitch_px, (r.max(), det.pitch_px)
@@ -353,7 +352,7 @@ def test_synthetic_partial_view_with_fiducials_is_indexed_exactly():
     assert not (det.found & ~_inframe(truth, (360, 480), 4)).any()
     err = np.hypot(*(det.camera_xy[det.found] - truth[det.found]).T)
     assert err.max() < 0.1, err.max()
-    assert abs(det.rotation_deg - 12.0) < 3
+    assert abs(det.orientation_deg - 12.0) < 3
 
 
 def test_synthetic_180_degree_turn_reports_the_upright_choice():
@@ -367,7 +366,7 @@ def test_synthetic_180_degree_turn_reports_the_upright_choice():
     H = np.array([[R[0, 0], R[0, 1], t[0]], [R[1, 0], R[1, 1], t[1]], [0, 0, 1.0]])
     img, truth = _render(spec, H, (360, 480))
     det = detect_printed_grid(img, spec)
-    assert abs(det.rotation_deg + 10.0) < 3
+    assert abs(det.orientation_deg + 10.0) < 3
     flipped = truth[::-1, ::-1]
     assert det.n_found >= 0.95 * _inframe(flipped, (360, 480), 7).sum()
     err = np.hypot(*(det.camera_xy[det.found] - flipped[det.found]).T)

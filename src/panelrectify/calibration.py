@@ -39,10 +39,10 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import CalibrationFileError, EstimationError, InvalidInputError
-from .io import atomic_path, check_image
+from .io import as_points, atomic_path, check_image
 from .mapping import Homography
-from .mapping.homography import as_points
 from .pattern import DotGridSpec
+from .stats import error_stats
 
 __all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
 
@@ -75,7 +75,7 @@ _MODEL_CLASSES = {
     "Homography": ("homography", "Homography"),
     "CellBilinearMap": ("bilinear", "CellBilinearMap"),
     "SmoothMap": ("smooth", "SmoothMap"),
-    "ParametricMap": ("smooth", "ParametricMap"),
+    "ParametricMap": ("lens", "ParametricMap"),
 }
 
 
@@ -135,19 +135,21 @@ class Calibration:
 
         Parameters
         ----------
-        image : (H, W) ndarray of uint8, uint16 or float32
-            The capture (mono).
+        image : (H, W) ndarray of uint8, uint16, float32 or float64
+            The capture (mono; a photograph of a printed target may be RGB), checked by the
+            detector it goes to.
         spec : DotGridSpec
-            The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px).
-            A printed target (any other unit) is found by :func:`panelrectify.printed.detect_printed_grid`
-            (dark dots on paper); its calibration maps target units → camera px
-            (``to_camera`` / ``to_panel``) and has no dense map.
+            The pattern shown; for ``dense_map`` and ``rectify`` it must be a display spec (px),
+            found by :func:`panelrectify.detection.detect_grid`. A printed target (any other unit)
+            is found by :func:`panelrectify.detection.detect_printed_grid` (dark dots on paper);
+            its calibration maps target units → camera px (``to_camera`` / ``to_panel``) and has
+            no dense map.
         method : {"smooth", "parametric", "guided", "local", "global"}
         centroid : {"threshold", "weighted"}, optional
             Dot centre estimator of the guided detection: the paper's thresholded centroid
             (default of ``guided``, ``global``), or the unbiased background-subtracted, iteratively
             re-centred Gaussian-weighted centroid (default of ``smooth``). ``local`` keeps the
-            connected components' own centroids.
+            connected components' own centroids, a printed target its darkness-weighted ones.
         k : float, optional
             Threshold factor of the paper's centroid (th = μ + k·σ).
         half_window : int, optional
@@ -162,69 +164,54 @@ class Calibration:
         EstimationError
             Too few dots for the model.
         """
-        from . import grid
+        from .detection import detect_grid, detect_printed_grid
 
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if not isinstance(spec, DotGridSpec):
             raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
-        image = check_image(image, name="capture")
-        t0 = time.perf_counter()
-        kw: dict[str, Any] = {}
-        if k is not None:
-            kw["k"] = k
-        if half_window is not None:
-            kw["half_window"] = half_window
         if centroid not in (None, "threshold", "weighted"):
             raise InvalidInputError(f"centroid must be 'threshold' or 'weighted', got {centroid!r}")
         if centroid is None:
             centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
-        kw["centroider"] = centroid
+        t0 = time.perf_counter()
         if spec.unit == "px":
-            det = grid.detect_grid(image, spec, method="local" if method == "local" else "guided", **kw)
-            H_seed, orientation = det.H_cam_panel, float(getattr(det, "orientation_deg", 0.0))
-            det_rejected, det_stats = list(det.rejected), dict(det.stats)
+            options = {"k": k, "half_window": half_window}
+            det = detect_grid(image, spec, method="local" if method == "local" else "guided",
+                              centroid=centroid, **{n: v for n, v in options.items() if v is not None})
         else:  # a photograph of a printed target (dark dots on paper, clutter, partial view)
-            from .printed import detect_printed_grid
-
             det = detect_printed_grid(image, spec)
-            H_seed = Homography.from_estimate(spec.dot_centers(), det.camera_xy.reshape(-1, 2))
-            if not H_seed:
-                raise EstimationError(f"no homography through the printed target's dots: {H_seed.reason}")
-            orientation, det_rejected = float(det.rotation_deg), []
-            det_stats = {"n_blobs": det.n_blobs, "pitch_px": det.pitch_px, "notes": list(det.notes)}
+        if not det.H_cam_panel:
+            raise EstimationError(f"no homography through the detected dots: {det.H_cam_panel.reason}")
         t1 = time.perf_counter()
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
-        model = _fit_model(method, spec, camera_xy, H_seed)
+        model = _fit_model(method, spec, camera_xy)
         t2 = time.perf_counter()
-        rejected = [{"i": int(r[0]), "j": int(r[1]), "reason": str(r[2])} for r in det_rejected]
         n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
-        for r in getattr(model, "rejected", ()):
-            r = dict(r)
-            camera_xy[int(r["j"]), int(r["i"])] = np.nan  # rejected by its residual: not used
-            rejected.append(r)
-        panel = spec.dot_centers()
+        model_rejected = tuple(getattr(model, "rejected", ()))
+        for r in model_rejected:
+            camera_xy[r.j, r.i] = np.nan  # rejected by its residual: not used
         cam = camera_xy.reshape(-1, 2)
         ok = np.isfinite(cam).all(axis=1)
-        res = np.sqrt(((model(panel[ok]) - cam[ok]) ** 2).sum(axis=1)) if ok.any() else np.zeros(0)
+        res = model.residuals(spec.dot_centers()[ok], cam[ok]) if ok.any() else np.zeros(0)
         report = {
             "centroid": centroid,
             "n_expected": int(spec.n_dots),
             "n_detected": n_detected,
             "n_found": int(ok.sum()),
-            "rejected": rejected,
-            "orientation_deg": orientation,
-            "in_sample_residual_cam_px": _stats(res),
-            "detection_stats": _jsonable(det_stats),
+            "rejected": [r.to_dict() for r in (*det.rejected, *model_rejected)],
+            "orientation_deg": float(det.orientation_deg),
+            "in_sample_residual_cam_px": error_stats(res),
+            "detection_stats": _jsonable(det.stats),
             "time_detect_s": t1 - t0,
             "time_fit_s": t2 - t1,
         }
         return cls(
             spec=spec,
             method=method,
-            camera_shape=tuple(int(s) for s in image.shape[:2]),  # type: ignore[arg-type]
+            camera_shape=tuple(int(n) for n in image.shape[:2]),  # type: ignore[arg-type]
             model=model,
-            H_cam_panel=H_seed,
+            H_cam_panel=det.H_cam_panel,
             camera_xy=camera_xy,
             report=report,
         )
@@ -431,7 +418,7 @@ class Calibration:
         )
 
 
-def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homography) -> Any:
+def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray) -> Any:
     if method == "global":
         # the best single homography: refitted to every dot the guided detection found (the
         # fiducial neighbourhood's H alone extrapolates its noise over the whole panel)
@@ -439,31 +426,13 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homogra
         if not model:
             raise EstimationError(f"the global homography could not be fitted: {model.reason}")
         return model
-    from .mapping import bilinear, smooth
+    from .mapping import CellBilinearMap, ParametricMap, SmoothMap
 
-    cls = {"smooth": smooth.SmoothMap, "parametric": smooth.ParametricMap}.get(
-        method, bilinear.CellBilinearMap
-    )
+    cls = {"smooth": SmoothMap, "parametric": ParametricMap}.get(method, CellBilinearMap)
     model = cls.from_estimate(spec, camera_xy)
     if not model:
         raise EstimationError(f"the {method} map could not be fitted: {model.reason}")
     return model
-
-
-def _stats(v: np.ndarray) -> dict[str, float]:
-    v = np.asarray(v, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"count": 0, "rms": float("nan"), "mean": float("nan"), "p99": float("nan"),
-                "max": float("nan"), "min": float("nan")}
-    return {
-        "count": int(v.size),
-        "rms": float(np.sqrt(np.mean(v**2))),
-        "mean": float(np.mean(v)),
-        "p99": float(np.percentile(v, 99)),
-        "max": float(np.max(v)),
-        "min": float(np.min(v)),
-    }
 
 
 def _jsonable(obj: Any) -> Any:

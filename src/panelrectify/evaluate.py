@@ -33,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import METHODS, Calibration, _stats
+from .calibration import METHODS, Calibration
 from .mapping import Homography
 from .pattern import DotGridSpec, render_pattern
+from .stats import error_stats
 
 __all__ = ["evaluate", "make_test_images", "format_tables", "add_arguments", "run", "run_demo"]
 
@@ -143,7 +144,7 @@ def truth_error_panel_px(
 
 def _dot_deviation(rectified: np.ndarray, spec: DotGridSpec) -> np.ndarray:
     """Distance (panel px) of each dot re-detected in a rectified image from its panel centre."""
-    from .detect import WeightedCentroid, measure_dots
+    from .detection import WeightedCentroid, measure_dots
 
     pts = spec.dot_centers()
     img = np.nan_to_num(rectified.astype(np.float32), nan=0.0)
@@ -152,7 +153,7 @@ def _dot_deviation(rectified: np.ndarray, spec: DotGridSpec) -> np.ndarray:
         (pts[:, 0] - half >= 0) & (pts[:, 1] - half >= 0)
         & (pts[:, 0] + half <= img.shape[1] - 1) & (pts[:, 1] + half <= img.shape[0] - 1)
     )
-    m = measure_dots(img, pts[inside], half_window=half, method=WeightedCentroid())
+    m = measure_dots(img, pts[inside], half_window=half, centroid=WeightedCentroid())
     d = np.full(len(pts), np.nan)
     d[inside] = np.hypot(m.xy[:, 0] - pts[inside, 0], m.xy[:, 1] - pts[inside, 1])
     # a window that holds NaN (outside the valid map) is not a measurement
@@ -249,10 +250,10 @@ def evaluate(
         err = err_all[ys, xs]
         cov = float(np.isfinite(err).mean())
         r: dict[str, Any] = {
-            "in_sample_dots_panel_px": _stats(_dot_deviation(rect, spec)),
-            "held_out_dots_panel_px": _stats(_dot_deviation(rem.apply(held.image), held_spec)),
-            "truth_every_pixel_panel_px": _stats(err),
-            "truth_border_strip_panel_px": _stats(err_all[~in_grid]),
+            "in_sample_dots_panel_px": error_stats(_dot_deviation(rect, spec)),
+            "held_out_dots_panel_px": error_stats(_dot_deviation(rem.apply(held.image), held_spec)),
+            "truth_every_pixel_panel_px": error_stats(err),
+            "truth_border_strip_panel_px": error_stats(err_all[~in_grid]),
             "truth_coverage_of_grid": cov,
             "truth_coverage_of_border_strip": float(np.isfinite(err_all[~in_grid]).mean()),
             "time_calibrate_s": t_cal,

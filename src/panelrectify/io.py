@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import InvalidInputError
 
-__all__ = ["atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image"]
+__all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image"]
 
 _SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".npy")
 
@@ -86,6 +86,20 @@ def check_image(
         n = int((~np.isfinite(image)).sum())
         raise InvalidInputError(f"{name} has {n} NaN or inf pixels; replace them before use")
     return image
+
+
+def as_points(points: object, name: str = "points") -> np.ndarray:
+    """Return ``points`` as an ``(N, 2)`` float64 array ((x, y), not numpy axis order).
+
+    One point ``(x, y)`` becomes ``(1, 2)``; anything else that is not ``(N, 2)`` raises
+    :class:`InvalidInputError` naming ``name``. NaN is allowed (a missing point).
+    """
+    a = np.asarray(points, dtype=np.float64)
+    if a.ndim == 1 and a.shape == (2,):
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise InvalidInputError(f"{name} must be an (N, 2) array of (x, y), got shape {a.shape}")
+    return a
 
 
 def read_image(path: str | os.PathLike[str], *, mono: bool = True) -> np.ndarray:

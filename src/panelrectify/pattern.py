@@ -452,7 +452,7 @@ def ucl_laparoscope_spec() -> DotGridSpec:
 
     The *photographs* in that folder show a target whose fiducials sit one column further in,
     at (row, col) = (5, 8), (5, 16), (12, 8), (12, 16) (as upstream's own detector test has them):
-    use :func:`panelrectify.printed.ucl_photographed_spec` for those; with this spec the detector
+    use :func:`panelrectify.detection.ucl_photographed_spec` for those; with this spec the detector
     refuses them rather than index them wrongly.
     """
     return DotGridSpec(

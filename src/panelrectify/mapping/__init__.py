@@ -1,26 +1,26 @@
-"""Geometric models panel → camera. Every model follows one protocol (docs/conventions.md):
+"""Geometric models panel → camera, all following one protocol (:class:`PanelToCamera`).
 
-- ``Model.from_estimate(...)`` fits it, returning the model or a falsy :class:`FailedEstimation`
-  that carries the reason (:class:`Homography` from point pairs; the dot-grid models
-  :class:`CellBilinearMap`, :class:`ParametricMap` and :class:`SmoothMap` from
-  ``(spec, camera_xy)``);
-- ``model(points)`` maps panel (x, y) → camera (x, y), ``(N, 2)`` float64;
-- ``model.inverse(points)`` maps camera → panel;
-- ``model.residuals(src, dst)`` gives per-point Euclidean residuals in camera pixels;
-- the dot-grid models add ``dense_map(panel_shape)`` → ``(map_x, map_y, valid)`` and
-  ``to_arrays()`` / ``params()`` / ``from_arrays(arrays, params, spec)`` for pickle-free files.
+Point-pair models: :class:`Homography` (the paper's global parameters) and, for photographed
+printed targets, :class:`LensPlaneModel` and :class:`LensSplineModel`. Dot-grid models, fitted to
+``(spec, camera_xy)``: :class:`CellBilinearMap` (the paper's local parameters),
+:class:`ParametricMap` (homography + lens distortion) and :class:`SmoothMap` (lens + C² residual).
 """
 
 from .bilinear import CellBilinearMap
-from .homography import FailedEstimation, Homography, normalize_points
-from .smooth import ParametricMap, RejectedDot, SmoothMap
+from .homography import Homography, normalize_points
+from .lens import ParametricMap
+from .lens_plane import LensPlaneModel, LensSplineModel
+from .protocol import FailedEstimation, PanelToCamera
+from .smooth import SmoothMap
 
 __all__ = [
     "CellBilinearMap",
     "FailedEstimation",
     "Homography",
+    "LensPlaneModel",
+    "LensSplineModel",
+    "PanelToCamera",
     "ParametricMap",
-    "RejectedDot",
     "SmoothMap",
     "normalize_points",
 ]

@@ -6,13 +6,15 @@ Private module; the public models are :class:`~panelrectify.mapping.CellBilinear
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.interpolate import BSpline, make_interp_spline
 
 from ..errors import InvalidInputError
-from ._kernels import rows_combine
 from ..pattern import DotGridSpec
+from ._kernels import rows_combine
 
 __all__ = [
     "check_dot_grid",
@@ -25,6 +27,8 @@ __all__ = [
     "linear_operator",
     "GridSpline",
     "interp_operator",
+    "coarse_nodes",
+    "dense_via_coarse",
 ]
 
 
@@ -357,3 +361,39 @@ def interp_operator(nodes: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Dense ``(len(q), len(nodes))``: 1-D not-a-knot cubic interpolation weights at ``q``."""
     spl = make_interp_spline(nodes, np.eye(len(nodes)), k=3, axis=0)
     return spl(np.asarray(q, dtype=np.float64), extrapolate=True)
+
+
+def coarse_nodes(n: int, step: int) -> np.ndarray:
+    """Nodes ``0, step, 2 step, …`` and ``n - 1`` (at least 4) of a coarse evaluation grid."""
+    nodes = np.arange(0, n, step, dtype=np.float64)
+    if nodes[-1] != n - 1:
+        nodes = np.append(nodes, n - 1.0)
+    if len(nodes) < 4:
+        nodes = np.linspace(0, n - 1, 4)
+    return nodes
+
+
+def dense_via_coarse(model: Any, support_of: np.ndarray | None, panel_shape: object,
+                      dtype: type, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense map of a grid model: exact ``model.eval_grid`` every ``step`` px, cubic spline between.
+
+    ``valid`` where the cell (outer cells extended to the border) is supported by ``support_of``
+    (the measured dots; None: everywhere).
+    """
+    h, w = check_panel_shape(panel_shape)
+    dtype = check_float_dtype(dtype)
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
+        raise InvalidInputError(f"step must be a positive integer (panel px), got {step!r}")
+    xs, ys = coarse_nodes(w, int(step)), coarse_nodes(h, int(step))
+    vals = model.eval_grid(xs, ys)
+    gs = GridSpline(xs, ys, vals)
+    spec = model.spec
+    if support_of is None:
+        cell_ok = np.ones((spec.rows - 1, spec.cols - 1), dtype=bool)
+    else:
+        cell_ok = cell_ok_from_support(support_mask(support_of))
+    cx, _ = cell_index(np.arange(w), spec.origin_x, spec.pitch_x, spec.cols)
+    cy, _ = cell_index(np.arange(h), spec.origin_y, spec.pitch_y, spec.rows)
+    (mx, my), valid = gs.grid_masked(w, h, cell_ok, cy.astype(np.int64), cx.astype(np.int64),
+                                     dtype)
+    return mx, my, valid

@@ -16,14 +16,16 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import as_points
 from ..pattern import DotGridSpec
 from . import _grid
-from .homography import FailedEstimation, Homography, as_points
+from .homography import Homography
+from .protocol import FailedEstimation, PanelToCamera, check_params, newton_inverse
 
 __all__ = ["CellBilinearMap"]
 
 
-class CellBilinearMap:
+class CellBilinearMap(PanelToCamera):
     """Per-cell bilinear map panel (x, y) → camera (x, y) through a dot grid.
 
     Examples
@@ -186,9 +188,9 @@ class CellBilinearMap:
         t = 2.0 * ((p[:, 1] - sp_.origin_y) / sp_.pitch_y - cj) - 1.0
         return ci, cj, s, t
 
-    def __call__(self, points: object) -> np.ndarray:
+    def __call__(self, panel_xy: object) -> np.ndarray:
         """Camera (x, y) of panel points ``(N, 2)`` (x, y); NaN in invalid cells or at NaN input."""
-        return self._eval(as_points(points), masked=True)
+        return self._eval(as_points(panel_xy), masked=True)
 
     def _eval(self, p: np.ndarray, masked: bool = False) -> np.ndarray:
         out = np.full((len(p), 2), np.nan)
@@ -201,9 +203,9 @@ class CellBilinearMap:
         out[ok] = v[ok]
         return out
 
-    def jacobian(self, points: object) -> np.ndarray:
+    def jacobian(self, panel_xy: object) -> np.ndarray:
         """``(N, 2, 2)`` d(camera)/d(panel) at panel points (one-sided at cell borders)."""
-        p = as_points(points)
+        p = as_points(panel_xy)
         ci, cj, s, t = self._locate(np.nan_to_num(p), extend=True)
         c = self._coef[cj, ci]
         hx, hy = self.spec.pitch_x / 2, self.spec.pitch_y / 2
@@ -213,28 +215,17 @@ class CellBilinearMap:
         J[~np.isfinite(p).all(axis=1)] = np.nan
         return J
 
-    def inverse(self, points: object, *, tol: float = 1e-9, max_iter: int = 50) -> np.ndarray:
+    def inverse(self, camera_xy: object, *, tol: float = 1e-9, max_iter: int = 50) -> np.ndarray:
         """Panel (x, y) of camera points ``(N, 2)`` (x, y), by Newton's method.
 
         Starts from the inverse of the global homography of the dots. NaN where the iteration
         leaves the valid cells or does not converge to ``tol`` camera px.
         """
-        q = as_points(points, "points")
+        q = as_points(camera_xy, "camera_xy")
         p = newton_inverse(self._eval, self.jacobian, self._H, q, tol=tol, max_iter=max_iter)
         # a solution on a cell border may land 1e-12 px on the invalid side: judge it rounded
         p[~_grid.points_valid(self.spec, self.cell_ok, np.round(p, 6))] = np.nan
         return p
-
-    def residuals(self, src: object, dst: object) -> np.ndarray:
-        """Euclidean ``|model(src) - dst|`` per point, camera px (NaN where the model is invalid)."""
-        return np.sqrt(((self(src) - as_points(dst, "dst")) ** 2).sum(axis=1))
-
-    def dot_residuals(self) -> np.ndarray:
-        """``(rows, cols)`` in-sample residuals at the measured dots (≈ 0: the map interpolates)."""
-        r = self.residuals(self.spec.dot_centers(), self.grid_xy.reshape(-1, 2))
-        r = r.reshape(self.spec.rows, self.spec.cols)
-        r[~self.measured] = np.nan
-        return r
 
     def dense_map(
         self, panel_shape: tuple[int, int], *, dtype: type = np.float32
@@ -280,11 +271,7 @@ class CellBilinearMap:
         cls, arrays: dict[str, np.ndarray], params: dict[str, Any], spec: DotGridSpec
     ) -> "CellBilinearMap":
         """Rebuild from :meth:`to_arrays` / :meth:`params` and the pattern spec."""
-        if params.get("model") != "CellBilinearMap" or params.get("version") != 1:
-            raise InvalidInputError(
-                f"params describe {params.get('model')!r} version {params.get('version')!r}, "
-                f"expected 'CellBilinearMap' version 1"
-            )
+        check_params(params, "CellBilinearMap")
         try:
             return cls(spec, arrays["grid_xy"], arrays["measured"], H_init=arrays["H_init"])
         except KeyError as exc:
@@ -297,54 +284,3 @@ class CellBilinearMap:
             f"{int(self.measured.sum())} measured, {int((self.support & ~self.measured).sum())} "
             f"filled, {int(self.cell_ok.sum())}/{self.cell_ok.size} cells valid)"
         )
-
-
-def newton_inverse(model: Any, jacf: Any, H: Homography, q: np.ndarray, *, tol: float,
-                   max_iter: int) -> np.ndarray:
-    """Solve ``model(p) = q`` for p, starting at ``H⁻¹(q)``; damped Newton, vectorised.
-
-    NaN where the iteration does not reach ``max(tol, 1e-7)`` camera px.
-    """
-    out = np.full_like(q, np.nan)
-    ok = np.isfinite(q).all(axis=1)
-    if not ok.any():
-        return out
-    qq = q[ok]
-    p = H.inverse(qq)
-    f = model(p) - qq
-    err = np.sqrt((f**2).sum(axis=1))
-    active = np.isfinite(err)
-    for _ in range(max_iter):
-        act = active & (err > tol)
-        if not act.any():
-            break
-        idx = np.nonzero(act)[0]
-        J = jacf(p[idx])
-        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-        fi = f[idx]
-        dx = (J[:, 1, 1] * fi[:, 0] - J[:, 0, 1] * fi[:, 1]) / det
-        dy = (-J[:, 1, 0] * fi[:, 0] + J[:, 0, 0] * fi[:, 1]) / det
-        step = np.stack([dx, dy], axis=1)
-        alpha = np.ones(len(idx))
-        pending = np.ones(len(idx), dtype=bool)
-        for _ in range(8):  # backtracking: accept the first step that reduces the error
-            sel = np.nonzero(pending)[0]
-            if len(sel) == 0:
-                break
-            pn = p[idx[sel]] - alpha[sel, None] * step[sel]
-            fn = model(pn) - qq[idx[sel]]
-            en = np.sqrt((fn**2).sum(axis=1))
-            good = np.isfinite(en) & (en < err[idx[sel]])
-            g = sel[good]
-            p[idx[g]] = pn[good]
-            f[idx[g]] = fn[good]
-            err[idx[g]] = en[good]
-            pending[g] = False
-            alpha[sel[~good]] *= 0.5
-        stuck = idx[pending]
-        active[stuck] = False
-    conv = np.isfinite(err) & (err <= max(tol, 1e-7))
-    res = np.full_like(qq, np.nan)
-    res[conv] = p[conv]
-    out[ok] = res
-    return out

@@ -2,36 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["FailedEstimation", "Homography", "normalize_points", "as_points"]
+from ..errors import InvalidInputError
+from ..io import as_points
+from .protocol import FailedEstimation, PanelToCamera, check_params
 
-
-@dataclass(frozen=True)
-class FailedEstimation:
-    """A falsy result of a failed estimation; ``reason`` says why."""
-
-    reason: str
-
-    def __bool__(self) -> bool:
-        return False
-
-    def __repr__(self) -> str:
-        return f"FailedEstimation({self.reason!r})"
-
-
-def as_points(points: object, name: str = "points") -> np.ndarray:
-    """Return ``points`` as an ``(N, 2)`` float64 array ((x, y), not numpy axis order)."""
-    from ..errors import InvalidInputError
-
-    a = np.asarray(points, dtype=np.float64)
-    if a.ndim == 1 and a.shape == (2,):
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise InvalidInputError(f"{name} must be an (N, 2) array of (x, y), got shape {a.shape}")
-    return a
+__all__ = ["Homography", "normalize_points"]
 
 
 def normalize_points(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,7 +29,7 @@ def _apply(M: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=1)
 
 
-class Homography:
+class Homography(PanelToCamera):
     """A plane-to-plane projective map, panel (x, y) → camera (x, y).
 
     >>> H = Homography(np.array([[1.27, 0.0, 10.0], [0.0, 1.27, 5.0], [0.0, 0.0, 1.0]]))
@@ -63,8 +42,6 @@ class Homography:
     def __init__(self, matrix: np.ndarray) -> None:
         m = np.asarray(matrix, dtype=np.float64)
         if m.shape != (3, 3) or not np.isfinite(m).all():
-            from ..errors import InvalidInputError
-
             raise InvalidInputError(f"a homography is a finite 3x3 matrix, got shape {m.shape}")
         self.matrix = m / m[2, 2] if m[2, 2] != 0 else m
 
@@ -109,20 +86,17 @@ class Homography:
             return FailedEstimation("the fitted homography is singular")
         return cls(H)
 
-    def __call__(self, points: object) -> np.ndarray:
-        return _apply(self.matrix, as_points(points))
+    def __call__(self, panel_xy: object) -> np.ndarray:
+        """Camera (x, y) ``(N, 2)`` of panel points ``(N, 2)`` (x, y)."""
+        return _apply(self.matrix, as_points(panel_xy))
 
-    @property
-    def inverse(self) -> "Homography":
-        return Homography(np.linalg.inv(self.matrix))
+    def inverse(self, camera_xy: object) -> np.ndarray:
+        """Panel (x, y) ``(N, 2)`` of camera points ``(N, 2)``, through the inverse matrix."""
+        return _apply(Homography(np.linalg.inv(self.matrix)).matrix, as_points(camera_xy))
 
-    def residuals(self, src: object, dst: object) -> np.ndarray:
-        """Euclidean distance ``|H(src) - dst|`` per point, in camera pixels."""
-        return np.sqrt(((self(src) - as_points(dst, "dst")) ** 2).sum(axis=1))
-
-    def jacobian(self, points: object) -> np.ndarray:
+    def jacobian(self, panel_xy: object) -> np.ndarray:
         """``(N, 2, 2)`` derivative d(camera)/d(panel) at each panel point."""
-        p = as_points(points)
+        p = as_points(panel_xy)
         M = self.matrix
         w = p[:, 0] * M[2, 0] + p[:, 1] * M[2, 1] + M[2, 2]
         q = _apply(M, p)
@@ -154,13 +128,19 @@ class Homography:
         return mx, my, valid
 
     def to_arrays(self) -> dict[str, np.ndarray]:
+        """``{"matrix": (3, 3) float64}``."""
         return {"matrix": self.matrix}
 
-    def params(self) -> dict[str, object]:
-        return {}
+    def params(self) -> dict[str, Any]:
+        """``{"model": "Homography", "version": 1}``."""
+        return {"model": "Homography", "version": 1}
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], params: dict[str, object], spec: object = None) -> "Homography":
+    def from_arrays(cls, arrays: dict[str, np.ndarray], params: dict[str, Any],
+                    spec: object = None) -> "Homography":
+        """Rebuild from :meth:`to_arrays` (``params`` is ``{}`` in older files)."""
+        if params:
+            check_params(params, "Homography")
         return cls(arrays["matrix"])
 
     def __repr__(self) -> str:

@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, DTypeLike
 from ..errors import InvalidInputError
 from .backends import get_backend, resolve_backend_name
 
-__all__ = ["Remapper"]
+__all__ = ["Remapper", "as_fill", "as_out_dtype"]
 
 BackendName = Literal["auto", "numba", "reference", "opencv"]
 _IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
@@ -188,9 +188,9 @@ class Remapper:
         InvalidInputError
             Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``.
         """
-        out_dtype = _as_out_dtype(dtype)
+        out_dtype = as_out_dtype(dtype)
         img = self._check_image(image)
-        fill_value = _as_fill(fill, out_dtype)
+        fill_value = as_fill(fill, out_dtype)
         shape = self.panel_shape + img.shape[2:]
         if out is None:
             out = np.empty(shape, dtype=out_dtype)
@@ -251,7 +251,8 @@ def _as_shape(shape: object) -> tuple[int, int]:
     return h, w
 
 
-def _as_out_dtype(dtype: DTypeLike) -> np.dtype:
+def as_out_dtype(dtype: DTypeLike) -> np.dtype:
+    """The output dtype asked for, checked: float32 or uint16."""
     try:
         dt = np.dtype(dtype)
     except TypeError:
@@ -261,7 +262,8 @@ def _as_out_dtype(dtype: DTypeLike) -> np.dtype:
     return dt
 
 
-def _as_fill(fill: float | None, dt: np.dtype) -> float | int:
+def as_fill(fill: float | None, dt: np.dtype) -> float | int:
+    """The fill value of invalid pixels for output dtype ``dt``, checked (default NaN or 0)."""
     if dt == np.float32:
         if fill is None:
             return math.nan

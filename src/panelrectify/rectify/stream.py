@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io import check_image, read_image, write_image
 from .backends import get_backend
-from .remapper import BackendName, Remapper, _as_fill, _as_out_dtype
+from .remapper import BackendName, Remapper, as_fill, as_out_dtype
 
 __all__ = ["rectify_files"]
 
@@ -80,7 +80,7 @@ def rectify_files(
             f"camera_shape {shape} differs from the remapper's camera_shape "
             f"{remapper.camera_shape}; the map samples images of the latter size"
         )
-    out_dtype = _as_out_dtype(dtype)
+    out_dtype = as_out_dtype(dtype)
     if prefetch < 1:
         raise InvalidInputError(f"prefetch must be >= 1, got {prefetch}")
     paths = [Path(p) for p in inputs]
@@ -92,7 +92,7 @@ def rectify_files(
         _precheck(p, shape)
     outdir.mkdir(parents=True, exist_ok=True)
     # a bad fill or backend fails here, before any file is read or written
-    _as_fill(fill, out_dtype)
+    as_fill(fill, out_dtype)
     get_backend(backend)
 
     bar = _Progress(len(paths), enabled=sys.stderr.isatty() if progress is None else progress)

@@ -35,7 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..mapping.homography import as_points
+from ..io import as_points
 from . import _kernels as K
 
 __all__ = ["Rig", "preset_rig", "PRESETS", "FULL_CAMERA_SHAPE", "FULL_PANEL_SHAPE"]

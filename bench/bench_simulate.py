@@ -1,6 +1,6 @@
 """Benchmark of the simulator: render times and the centroid-vs-truth accuracy per preset.
 
-Run ``python -m panelrectify.simulate._bench [--quick]``. Prints tables; times are the median of
+Run ``.venv/bin/python bench/bench_simulate.py [--quick]``. Prints tables; times are the median of
 ``--repeat`` runs after one warm-up (numba kernels compiled/cached beforehand).
 """
 
@@ -13,9 +13,8 @@ import time
 import numba
 import numpy as np
 
-from ..pattern import DotGridSpec
-from .geometry import PRESETS, preset_rig
-from .render import Photometry, render_dot_capture, simulate_capture
+from panelrectify.pattern import DotGridSpec
+from panelrectify.simulate import PRESETS, Photometry, preset_rig, render_dot_capture, simulate_capture
 
 
 def _centroids(img: np.ndarray, pts: np.ndarray, r: int = 7, bg: float = 64.0) -> np.ndarray:

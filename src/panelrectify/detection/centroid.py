@@ -1,21 +1,13 @@
-"""Sub-pixel centroids of dots in windows around predicted positions.
+"""Sub-pixel centres of dots in windows around predicted positions (the centroid stage).
 
-Two estimators, each a plain function on one patch plus a configured callable that also measures
-a whole ``(N, w, w)`` stack of windows at once (photutils' ``centroid_quadratic`` /
-``CentroidQuadratic`` pattern):
+Two estimators, each a plain function on one patch and a configured callable that also measures
+an ``(N, w, w)`` stack at once (photutils ``centroid_quadratic`` / ``CentroidQuadratic``):
+:func:`centroid_threshold` / :class:`ThresholdCentroid`, the paper's thresholded centroid
+(eq. (3)–(5)); :func:`centroid_weighted` / :class:`WeightedCentroid`, an iterated Gaussian-weighted
+centroid on the background-subtracted window, unbiased for point-symmetric dots.
+:func:`measure_dots` cuts every window with one gather and measures them all. The maths and the
+measured accuracy: ``docs/detection.md``.
 
-- :func:`centroid_threshold` / :class:`ThresholdCentroid`: the paper's thresholded centroid,
-  eq. (3)–(5). Simple and robust, but biased towards the window centre and sensitive to the
-  window size.
-- :func:`centroid_weighted` / :class:`WeightedCentroid`: background from the median of the window's
-  outer ring, subtracted; then an iterated Gaussian-weighted centroid (fixed weight width, Newton
-  step), which is unbiased for any point-symmetric dot.
-
-:func:`measure_dots` cuts all windows out of an image with one fancy-index gather and hands the
-stack to the estimator; nothing loops over dots in Python.
-
-Examples
---------
 >>> import numpy as np
 >>> yy, xx = np.mgrid[0:11, 0:11]
 >>> patch = 1000 * np.exp(-((xx - 5.3) ** 2 + (yy - 4.8) ** 2) / (2 * 1.2**2)) + 100
@@ -23,76 +15,9 @@ Examples
 >>> round(x, 4), round(y, 4)
 (5.3, 4.8)
 >>> m = measure_dots(patch.astype(np.uint16), [[5.3, 4.8]], half_window=5,
-...                  method=WeightedCentroid(sigma=1.5))
+...                  centroid=WeightedCentroid(sigma=1.5))
 >>> bool(m.ok[0]), np.round(m.xy[0], 2).tolist()
 (True, [5.3, 4.8])
-
-Notes
------
-Coordinates follow ``docs/conventions.md``: pixel centres at integers, (x, y) order. In a patch,
-(0, 0) is the centre of its top-left pixel; :func:`measure_dots` returns full-image (x, y).
-
-Thresholded centroid (paper eq. (3)–(5)). In the window :math:`N` (``(2h+1)²`` pixels)
-
-.. math::  t = \\mu_N + k\\,\\sigma_N, \\qquad I = f\\,[f \\ge t], \\qquad
-           \\bar x = \\sum x I / \\sum I .
-
-The pixels kept include the background pedestal under the dot and the cut at :math:`t` is not
-symmetric about the true centre once the centre is off the pixel grid, so :math:`\\bar x` is pulled
-towards the nearest pixel centre and towards the window centre.
-
-Weighted centroid. :math:`b` = median of the window's outer one-pixel ring, :math:`g = f - b`
-(not clipped, so noise averages out). With a Gaussian weight
-:math:`w_c(x) = \\exp(-|x - c|^2 / 2 s^2)` of fixed width :math:`s`, the fixed point
-:math:`\\sum w_c (x - c) g = 0` is the centre of any point-symmetric dot (the sum is odd about
-it), whatever the dot's size or shape, so the estimator has no pixel-phase bias beyond the
-aliasing of a well-sampled spot. The iteration uses the Newton-like step
-:math:`c \\leftarrow c + m_1 \\, s^2 / (s^2 - m_2)` (:math:`m_1, m_2` the weighted first and
-second central moments per axis), exact for a Gaussian dot and convergent in a few steps for
-others. The weight is separable, so one iteration costs two passes over the window. Both
-estimators work in centred local coordinates (conditioning) and run as compiled (numba) loops
-over the windows.
-
-Measured accuracy
------------------
-Simulator ``preset_rig("paper", scale=0.5)``, pattern ``DotGridSpec.for_panel(width=1920,
-height=1080, pitch=40, dot=3)`` (dots ~3.8 camera px, blur 0.7 px), the 1292 ordinary dots,
-windows centred on the truth plus a uniform ±0.5 px offset; error = estimate − ``rig(dot_centers)``.
-"bias" is the mean error per axis over the dots, "rms"/"max" the per-dot 2-D error of a noise-free
-render (12-bit rounding only), "scatter" the per-axis standard deviation over 3 noisy renders
-about the noise-free answer, against the Cramér–Rao bound for shot + read noise (computed from the
-exact derivative of the noise-free image). Exposure 0.66 (dot peak 2724 DN; CRLB 0.0049 px):
-
-====================  ===  =================  ========  ========  ===============
-estimator             hw   bias x, y (px)     rms (px)  max (px)  scatter / CRLB
-====================  ===  =================  ========  ========  ===============
-threshold k=1         3    +0.0011, -0.0017   0.162     0.351     8.5
-threshold k=1         4    -0.0002, -0.0003   0.111     0.213     6.4
-threshold k=1         6    +0.0000, +0.0004   0.079     0.180     4.4
-threshold k=1         8    +0.0004, -0.0001   0.051     0.104     3.5
-weighted sigma=1.5    5-9  +0.0000, -0.0000   0.0014    0.0022    1.44
-weighted sigma=2.0    7-9  +0.0000, +0.0000   0.0012    0.0021    1.22
-====================  ===  =================  ========  ========  ===============
-
-Exposure 0.2 (peak 870 DN, CRLB 0.0095 px): threshold hw 6 rms 0.085, max 0.196, 3.5× CRLB;
-weighted sigma 2.0 rms 0.0013, max 0.0031, 1.18× CRLB. Exposure 0.05 (peak 266 DN, CRLB
-0.0215 px): threshold hw 6 rms 0.102, max 0.238, 3.0× CRLB; weighted sigma 2.0 rms 0.0025, max
-0.0069 (DN rounding), 1.12× CRLB. The weighted estimator does not depend on the window size once
-the window holds the dot and a background ring (hw >= 5 here); the thresholded one's per-dot
-pixel-phase error falls with the window but never below ~0.05 px, and it averages out over many
-dots only because the phases are spread (mean bias < 0.002 px). Full-size noise-free renders
-through :func:`~panelrectify.grid.detect_grid` (weighted, sigma from the dots' size): max error
-0.0016 px ("paper"), 0.0013 ("barrel"), 0.0012 ("fisheye"); thresholded: 0.10, 0.19, 0.19 px.
-
-Speed: :func:`measure_dots` on all 5184 dots of a full-size capture, half_window 8, including
-the gather: weighted 24–33 ms, thresholded 14 ms (one core of a shared 2-core machine).
-
-References
-----------
-.. [1] The paper's feature detection, eq. (3)–(5) (thresholded centroid) and eq. (9) (windows at
-   predicted positions).
-.. [2] photutils ``centroids/core.py`` (function plus configured callable).
-.. [3] Bernstein & Jarvis 2002, AJ 123, 583 ("adaptive moments", the Gaussian-weighted centroid).
 """
 
 from __future__ import annotations
@@ -103,8 +28,8 @@ from typing import Any, Protocol, runtime_checkable
 import numba
 import numpy as np
 
-from .errors import InvalidInputError
-from .io import check_image
+from ..errors import InvalidInputError
+from ..io import as_points, check_image
 
 __all__ = [
     "REASONS",
@@ -114,6 +39,8 @@ __all__ = [
     "centroid_threshold",
     "centroid_weighted",
     "measure_dots",
+    "measure_windows",
+    "window_ring",
     "window_stack",
 ]
 
@@ -456,7 +383,7 @@ class WeightedCentroid:
     sigma : float
         Width (px, per axis) of the Gaussian weight. On the paper's ~4 px dots 2.0 gives a scatter
         1.22x the Cramér–Rao bound (1.5: 1.44x, 1.2: 1.78x) and less aliasing; a good rule is
-        ``0.45 * sqrt(area at half maximum)`` (what :func:`~panelrectify.grid.detect_grid` uses).
+        ``0.45 * sqrt(area at half maximum)`` (what :func:`~panelrectify.detection.detect_grid` uses).
         The window must hold about ``3.5 * sigma`` on each side of the dot.
     n_iter : int
         Newton iterations after the start at the centroid of the pixels above half the peak
@@ -558,7 +485,7 @@ def measure_dots(
     predictions: object,
     *,
     half_window: int,
-    method: Any = None,
+    centroid: Any = None,
 ) -> DotMeasurement:
     """Measure the dot near each predicted position, all windows at once.
 
@@ -577,7 +504,7 @@ def measure_dots(
         centred on the rounded prediction.
     half_window : int
         The window is ``(2 * half_window + 1)`` pixels square.
-    method : centroider, optional
+    centroid : centroider, optional
         :class:`ThresholdCentroid` (default, ``k=1``), :class:`WeightedCentroid`, or any object
         with a ``measure(stack)`` method returning the same dict. A plain callable
         ``f(patch) -> (x, y)`` is accepted too, but is called once per dot (slow).
@@ -588,35 +515,29 @@ def measure_dots(
         Full-image (x, y), NaN where a dot failed; failing dots carry a reason, e.g. "window
         leaves the image".
     """
-    from .mapping.homography import as_points
-
     img = check_image(image)
     p = as_points(predictions, "predictions")
     h = int(half_window)
     if h != half_window or h < 1:
         raise InvalidInputError(f"half_window must be a positive integer, got {half_window!r}")
-    method = ThresholdCentroid() if method is None else method
+    return measure_windows(img, p, half_window=h, centroid=centroid)
+
+
+def measure_windows(
+    img: np.ndarray, p: np.ndarray, *, half_window: int, centroid: Any = None
+) -> DotMeasurement:
+    """:func:`measure_dots` on a checked image, ``(N, 2)`` float64 predictions and an int window."""
+    h = half_window
+    centroid = ThresholdCentroid() if centroid is None else centroid
     stack, origin, inside = window_stack(img, p, h)
-    n = len(p)
-    if isinstance(method, BatchCentroider):
-        r = method.measure(stack)
-    elif callable(method):
-        xy = np.array([method(s) for s in stack], dtype=np.float64).reshape(n, 2)
-        sf = stack.astype(np.float64)
-        bg = _ring_median(sf) if n else np.zeros(0)
-        r = {
-            "x": xy[:, 0],
-            "y": xy[:, 1],
-            "flux": (sf - bg[:, None, None]).sum(axis=(1, 2)),
-            "area": np.zeros(n, np.int64),
-            "peak": sf.max(axis=(1, 2)) if n else np.zeros(0),
-            "background": bg,
-            "code": np.where(np.isfinite(xy).all(axis=1), OK, NO_SIGNAL).astype(np.int8),
-        }
+    if isinstance(centroid, BatchCentroider):
+        r = centroid.measure(stack)
+    elif callable(centroid):
+        r = _per_patch(centroid, stack)
     else:
         raise InvalidInputError(
-            f"method must be a centroider such as ThresholdCentroid() or a callable patch -> (x, y), "
-            f"got {type(method).__name__}"
+            f"centroid must be a centroider such as ThresholdCentroid() or a callable patch -> "
+            f"(x, y), got {type(centroid).__name__}"
         )
     code = np.asarray(r["code"], dtype=np.int8).copy()
     fin = np.isfinite(p).all(axis=1)
@@ -625,13 +546,34 @@ def measure_dots(
     ok = code == OK
     xy = np.stack([r["x"] + origin[:, 0], r["y"] + origin[:, 1]], axis=1)
     xy[~ok] = np.nan
-    nan_bad = lambda v: np.where(ok | (code == NO_SIGNAL) | (code == LEFT_WINDOW), v, np.nan)  # noqa: E731
+    measured = ok | (code == NO_SIGNAL) | (code == LEFT_WINDOW)  # the window was looked at
+
+    def where_measured(v: Any) -> np.ndarray:
+        return np.where(measured, np.asarray(v, np.float64), np.nan)
+
     return DotMeasurement(
         xy=xy,
-        flux=nan_bad(np.asarray(r["flux"], np.float64)),
+        flux=where_measured(r["flux"]),
         area=np.where(inside, np.asarray(r["area"]), 0).astype(np.int64),
-        peak=nan_bad(np.asarray(r["peak"], np.float64)),
-        background=nan_bad(np.asarray(r["background"], np.float64)),
+        peak=where_measured(r["peak"]),
+        background=where_measured(r["background"]),
         ok=ok,
         code=code,
     )
+
+
+def _per_patch(fn: Any, stack: np.ndarray) -> dict[str, np.ndarray]:
+    """The ``measure`` dict of a plain callable ``patch -> (x, y)``, called once per window."""
+    n = len(stack)
+    xy = np.array([fn(s) for s in stack], dtype=np.float64).reshape(n, 2)
+    sf = stack.astype(np.float64)
+    bg = _ring_median(sf) if n else np.zeros(0)
+    return {
+        "x": xy[:, 0],
+        "y": xy[:, 1],
+        "flux": (sf - bg[:, None, None]).sum(axis=(1, 2)),
+        "area": np.zeros(n, np.int64),
+        "peak": sf.max(axis=(1, 2)) if n else np.zeros(0),
+        "background": bg,
+        "code": np.where(np.isfinite(xy).all(axis=1), OK, NO_SIGNAL).astype(np.int8),
+    }

@@ -1,6 +1,6 @@
 """Accuracy and speed of the dot-grid map models at full size, against the simulator's truth.
 
-Run ``python -m panelrectify.mapping._bench [--lenses paper,barrel,...] [--step 5] [--seeds 1]``.
+Run ``.venv/bin/python bench/bench_mapping.py [--lenses paper,barrel,...] [--step 5] [--seeds 1]``.
 Prints, per lens and model, the map error in panel px (RMS and max inside the dot grid, RMS and
 max in the border strip) for exact dots and for dots with 0.02 camera px Gaussian noise, and the
 fit and ``dense_map`` wall times (median of ``--repeat`` runs, same process).
@@ -13,9 +13,8 @@ import time
 
 import numpy as np
 
-from ..pattern import DotGridSpec
-from .bilinear import CellBilinearMap
-from .smooth import ParametricMap, SmoothMap
+from panelrectify.mapping import CellBilinearMap, ParametricMap, SmoothMap
+from panelrectify.pattern import DotGridSpec
 
 MODELS = {"CellBilinearMap": CellBilinearMap, "ParametricMap": ParametricMap,
           "SmoothMap": SmoothMap}
@@ -31,7 +30,7 @@ def _points(spec: DotGridSpec, step: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..simulate import preset_rig
+    from panelrectify.simulate import preset_rig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lenses", default="paper,barrel,mustache,fisheye")

@@ -1,4 +1,4 @@
-"""Centroid estimators (panelrectify.detect) against exact synthetic dots and the simulator's truth."""
+"""Centroid estimators (panelrectify.detection.centroid) against exact synthetic dots and the simulator's truth."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from panelrectify.detect import (
+from panelrectify.detection import (
     REASONS,
     DotMeasurement,
     ThresholdCentroid,
@@ -125,7 +125,7 @@ def test_measure_dots_batch_equals_single_patches():
     img = _image_with_dots(centres)
     pred = np.array(centres) + [[0.4, -0.3], [-0.2, 0.45], [0.0, 0.0]]
     for meth in (ThresholdCentroid(1.0), WeightedCentroid(1.8)):
-        m = measure_dots(img, pred, half_window=6, method=meth)
+        m = measure_dots(img, pred, half_window=6, centroid=meth)
         assert isinstance(m, DotMeasurement) and m.ok.all()
         for (px, py), got in zip(pred, m.xy):
             cx, cy = int(round(px)), int(round(py))
@@ -139,7 +139,7 @@ def test_measure_dots_batch_equals_single_patches():
 def test_measure_dots_failures_carry_reasons():
     img = _image_with_dots([(20.3, 15.6)])
     m = measure_dots(img, [[20.3, 15.6], [2.0, 30.0], [np.nan, 3.0], [60.0, 40.0]], half_window=5,
-                     method=WeightedCentroid(1.5))
+                     centroid=WeightedCentroid(1.5))
     assert m.ok.tolist() == [True, False, False, False]
     assert m.reason.tolist()[:3] == ["ok", "window leaves the image", "prediction is not finite"]
     assert m.reason[3] in REASONS[3:]  # flat background: no signal
@@ -149,8 +149,8 @@ def test_measure_dots_failures_carry_reasons():
 def test_measure_dots_accepts_plain_callable():
     img = _image_with_dots([(20.3, 15.6), (50.7, 20.2)])
     pred = [[20.0, 16.0], [51.0, 20.0]]
-    a = measure_dots(img, pred, half_window=5, method=lambda p: centroid_threshold(p, k=1.0))
-    b = measure_dots(img, pred, half_window=5, method=ThresholdCentroid(1.0))
+    a = measure_dots(img, pred, half_window=5, centroid=lambda p: centroid_threshold(p, k=1.0))
+    b = measure_dots(img, pred, half_window=5, centroid=ThresholdCentroid(1.0))
     assert np.array_equal(a.xy, b.xy)
 
 
@@ -158,7 +158,7 @@ def test_measure_dots_input_unchanged_and_invalid():
     img = _image_with_dots([(20.3, 15.6)])
     pred = np.array([[20.3, 15.6]])
     img0, pred0 = img.copy(), pred.copy()
-    measure_dots(img, pred, half_window=5, method=WeightedCentroid())
+    measure_dots(img, pred, half_window=5, centroid=WeightedCentroid())
     assert np.array_equal(img, img0) and np.array_equal(pred, pred0)
     with pytest.raises(InvalidInputError, match="half_window"):
         measure_dots(img, pred, half_window=0)
@@ -167,7 +167,7 @@ def test_measure_dots_input_unchanged_and_invalid():
     with pytest.raises(InvalidInputError, match="dtype int32"):
         measure_dots(img.astype(np.int32), pred, half_window=3)
     with pytest.raises(InvalidInputError, match="centroider"):
-        measure_dots(img, pred, half_window=3, method="weighted")
+        measure_dots(img, pred, half_window=3, centroid="weighted")
 
 
 def test_large_coordinates():
@@ -176,7 +176,7 @@ def test_large_coordinates():
     cx, cy = 19871.37, 21.62
     x0, y0 = int(round(cx)) - 7, int(round(cy)) - 7
     img[y0 : y0 + 15, x0 : x0 + 15] = np.rint(synthetic_patch(cx - x0, cy - y0)).astype(np.uint16)
-    m = measure_dots(img, [[cx + 0.4, cy - 0.4]], half_window=6, method=WeightedCentroid(2.0))
+    m = measure_dots(img, [[cx + 0.4, cy - 0.4]], half_window=6, centroid=WeightedCentroid(2.0))
     assert m.xy[0] == pytest.approx([cx, cy], abs=5e-3)  # 5e-3: DN rounding of the patch
 
 
@@ -197,7 +197,7 @@ def test_weighted_accuracy_on_simulator(sim_paper):
     # noise-free render (only the 12-bit DN rounding): per-dot max error <= 0.01 px (brief), mean
     # bias <= 0.002 px per axis over all 1292 ordinary dots; measured: max 0.0022, bias < 1e-4
     spec, rig, clean, noisy, truth, pred = sim_paper
-    m = measure_dots(clean.image, pred, half_window=8, method=WeightedCentroid(2.0))
+    m = measure_dots(clean.image, pred, half_window=8, centroid=WeightedCentroid(2.0))
     assert m.ok.all()
     d = m.xy - truth
     assert np.hypot(*d.T).max() <= 0.01
@@ -208,7 +208,7 @@ def test_threshold_accuracy_on_simulator(sim_paper):
     # the paper's estimator: no mean bias over many dots (phases average out, |mean| <= 0.005 px),
     # but a per-dot pixel-phase error of RMS 0.05-0.12 px (hw 4-8; measured 0.08 at hw 6)
     spec, rig, clean, noisy, truth, pred = sim_paper
-    m = measure_dots(clean.image, pred, half_window=6, method=ThresholdCentroid(1.0))
+    m = measure_dots(clean.image, pred, half_window=6, centroid=ThresholdCentroid(1.0))
     assert m.ok.all()
     d = m.xy - truth
     rms = np.sqrt((d**2).sum(axis=1).mean())
@@ -237,8 +237,8 @@ def test_weighted_scatter_near_shot_noise_limit(sim_paper):
     spec, rig, clean, noisy, truth, pred = sim_paper
     lim = _crlb(spec, rig, Photometry(), truth)
     meth = WeightedCentroid(2.0)
-    m0 = measure_dots(clean.image, pred, half_window=8, method=meth)
-    dx = np.concatenate([measure_dots(im, pred, half_window=8, method=meth).xy[:, 0] - m0.xy[:, 0]
+    m0 = measure_dots(clean.image, pred, half_window=8, centroid=meth)
+    dx = np.concatenate([measure_dots(im, pred, half_window=8, centroid=meth).xy[:, 0] - m0.xy[:, 0]
                          for im in noisy])
     assert np.isfinite(dx).all()
     assert dx.std() <= 1.5 * lim
@@ -259,8 +259,8 @@ def test_integer_shift_equivariance(cx, cy, dx, dy, weighted):
     img[20:35, 20:35] = synthetic_patch(cx, cy)
     shifted = np.roll(img, (dy, dx), axis=(0, 1))
     p = np.array([[27.0, 27.0]])
-    a = measure_dots(img, p, half_window=7, method=meth).xy[0]
-    b = measure_dots(shifted, p + [dx, dy], half_window=7, method=meth).xy[0]
+    a = measure_dots(img, p, half_window=7, centroid=meth).xy[0]
+    b = measure_dots(shifted, p + [dx, dy], half_window=7, centroid=meth).xy[0]
     np.testing.assert_allclose(b - a, [dx, dy], atol=1e-9)
 
 

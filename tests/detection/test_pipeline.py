@@ -1,4 +1,4 @@
-"""Grid finding, identification and growth (panelrectify.grid) against the simulator's truth."""
+"""Grid finding, identification and growth (panelrectify.detection) against the simulator's truth."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.grid import GridDetection, detect_grid, find_blobs
+from panelrectify.detection import GridDetection, detect_grid, find_blobs
 from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Defects, Photometry, preset_rig, render_dot_capture, simulate_capture
 
@@ -45,7 +45,7 @@ def test_full_size_barrel_every_dot():
     # the normal case at full size (4896x2752, 96x54 dots) with ~200 px barrel at the corners
     spec, cap, truth = capture("barrel", 1.0)
     assert np.abs(cap.rig.corner_displacement()).max() > 150
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     assert det.found.all() and det.stats["n_found"] == 5184 == det.stats["n_expected"]
     e = errors(det, truth)
     # no index shift: every dot within 0.5 px (a shift would be ~50 px); accuracy: max over the
@@ -59,7 +59,7 @@ def test_full_size_barrel_every_dot():
 @pytest.mark.parametrize("name", ["paper", "fisheye", "mustache", "ideal"])
 def test_presets_every_dot(name):
     spec, cap, truth = capture(name)
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     e = errors(det, truth)
     assert det.found.all(), det.rejected[:5]
     # no index shift (0.5 px, pitch is 50 px) and shot-noise-limited accuracy: RMS 0.02, max 0.06
@@ -72,7 +72,7 @@ def test_fisheye_full_compression_is_real():
     centre = np.hypot(*(truth[13, 24] - truth[13, 23]))
     corner = np.hypot(*(truth[0, 1] - truth[0, 0]))
     assert corner < 0.85 * centre
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     assert det.found.all()
 
 
@@ -92,7 +92,7 @@ def test_local_baseline(name):
 def test_threshold_centroider_in_guided_growth():
     # the default final centroid is the paper's thresholded one
     spec, cap, truth = capture("barrel")
-    det = detect_grid(cap.image, spec, centroider="threshold", k=1.0)
+    det = detect_grid(cap.image, spec, centroid="threshold", k=1.0)
     np.testing.assert_array_equal(det.camera_xy, detect_grid(cap.image, spec).camera_xy)
     e = errors(det, truth)
     assert det.found.all()
@@ -104,7 +104,7 @@ def test_threshold_centroider_in_guided_growth():
 def test_rotation(name, rot):
     # 180 deg mounting is told from 0 by the L; a few degrees either way is fine
     spec, cap, truth = capture(name, rotation_deg=rot)
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     want = rot % 360 if rot % 360 < 270 else rot % 360 - 360
     assert abs(det.orientation_deg - want) < 1.0
     e = errors(det, truth)
@@ -118,7 +118,7 @@ def test_camera_offset_partial_view(name, shift):
     # the panel runs off the frame: nothing assumes it is centred; dots out of the frame are simply
     # not found (not rejected); every dot well inside the frame is found and identified
     spec, cap, truth = capture(name, shift_x=shift[0], shift_y=shift[1])
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     e = errors(det, truth)
     assert det.found[in_view(truth, cap.image.shape, 12)].all()
     assert not det.found[~in_view(truth, cap.image.shape, 0)].any()
@@ -130,12 +130,12 @@ def test_missing_dots_tolerated():
     spec, cap, truth = capture("barrel", defects=Defects(missing_dots=0.03))
     miss = cap.defects_applied["missing_dots"]
     assert len(miss) > 20
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     missing = np.zeros(det.found.shape, bool)
     missing[miss[:, 1], miss[:, 0]] = True
     assert not det.found[missing].any()
     assert det.found[~missing].all()
-    assert {(i, j) for i, j, _ in det.rejected} == {(int(i), int(j)) for i, j in miss}
+    assert {(r.i, r.j) for r in det.rejected} == {(int(i), int(j)) for i, j in miss}
     assert np.nanmax(errors(det, truth)) < 0.06
 
 
@@ -147,23 +147,23 @@ def test_defects_never_misidentify():
     det = detect_grid(cap.image, spec)
     assert det.stats["n_found"] >= 0.95 * spec.n_dots
     assert np.nanmax(errors(det, truth)) < 0.5
-    assert all(isinstance(r, str) and r for _, _, r in det.rejected)
+    assert all(isinstance(r.reason, str) and r.reason for r in det.rejected)
 
 
 def test_dark_polarity():
     spec, cap, truth = capture("paper")
     dark_img = (4095 - cap.image).astype(np.uint16)
     dark_spec = dataclasses.replace(spec, polarity="dark")
-    det = detect_grid(dark_img, dark_spec, centroider="weighted")
+    det = detect_grid(dark_img, dark_spec, centroid="weighted")
     assert det.found.all() and np.nanmax(errors(det, truth)) < 0.06
-    det2 = detect_grid(dark_img, spec, polarity="dark", centroider="weighted")
+    det2 = detect_grid(dark_img, spec, polarity="dark", centroid="weighted")
     np.testing.assert_array_equal(det.camera_xy, det2.camera_xy)
 
 
 def test_homography_is_the_global_model():
     # on the distortion-free rig the fiducial neighbourhood's H predicts the whole grid
     spec, cap, truth = capture("ideal")
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     pred = det.H_cam_panel(spec.dot_centers()).reshape(truth.shape)
     e = np.hypot(*(pred - truth).transpose(2, 0, 1))
     # held-out (the seed is the ~100 dots around the fiducial; the corners are 5x farther out):
@@ -172,7 +172,7 @@ def test_homography_is_the_global_model():
     assert e[9:18, 19:29].max() < 0.1
     # on the strong barrel it does not, which is why the growth predicts from neighbours
     spec, cap, truth = capture("barrel")
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     pred = det.H_cam_panel(spec.dot_centers()).reshape(truth.shape)
     assert np.hypot(*(pred - truth).transpose(2, 0, 1)).max() > 25
 
@@ -283,7 +283,7 @@ def test_small_dots_fall_back_to_full_resolution():
     # camera farther away than the frame-filling prior: dots 1.9 px, pitch 25 px; the 2x2-binned
     # blob search loses the dots, the full-resolution retry finds them
     spec, cap, truth = capture("barrel", magnification=0.6)
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     assert det.stats["fiducial"]["binning"] == 1
     assert det.found.all()
     # smaller, fainter dots: shot-noise error larger; max 0.1 px (measured 0.033)
@@ -291,10 +291,10 @@ def test_small_dots_fall_back_to_full_resolution():
 
 
 def test_custom_centroider_and_window():
-    from panelrectify.detect import WeightedCentroid
+    from panelrectify.detection import WeightedCentroid
 
     spec, cap, truth = capture("paper")
-    det = detect_grid(cap.image, spec, centroider=WeightedCentroid(1.8), half_window=7)
+    det = detect_grid(cap.image, spec, centroid=WeightedCentroid(1.8), half_window=7)
     assert det.found.all() and np.nanmax(errors(det, truth)) < 0.06
 
 
@@ -304,14 +304,14 @@ def test_full_size_figures(name):
     # the figures of the grid module docstring (full size, seed 0)
     spec, clean, truth = capture(name, 1.0, noise=False)
     fm = spec.fiducial_mask()
-    det = detect_grid(clean.image, spec, centroider="weighted")
+    det = detect_grid(clean.image, spec, centroid="weighted")
     assert det.found.all()
     e = errors(det, truth)
     assert e[~fm].max() <= 0.01 and np.abs((det.camera_xy - truth)[~fm].mean(axis=0)).max() <= 0.002
     spec, cap, truth = capture(name, 1.0)
     for method, cen, rms_max in (("guided", "weighted", 0.015), ("guided", None, 0.12),
                                  ("local", None, 0.1)):
-        det = detect_grid(cap.image, spec, method=method, centroider=cen)
+        det = detect_grid(cap.image, spec, method=method, centroid=cen)
         e = errors(det, truth)[~fm]
         assert det.found.all() and e.max() < 0.5
         assert np.sqrt((e**2).mean()) < rms_max
@@ -322,8 +322,8 @@ def test_hot_pixels_on_dots_rejected():
     # such dots are rejected as "single-pixel spike", the others keep full accuracy
     # (300 hot pixels on a 3.4 Mpx frame: ~3 % of the dot windows hold one)
     spec, cap, truth = capture("paper", defects=Defects(hot_pixels=300))
-    det = detect_grid(cap.image, spec, centroider="weighted")
-    spikes = [r for r in det.rejected if "spike" in r[2]]
+    det = detect_grid(cap.image, spec, centroid="weighted")
+    spikes = [r for r in det.rejected if "spike" in r.reason]
     assert len(spikes) >= 5
     assert det.stats["n_found"] >= 0.95 * spec.n_dots
     assert det.stats["n_found"] + len(det.rejected) == spec.n_dots
@@ -341,7 +341,7 @@ def test_too_dark():
         detect_grid(cap.image, spec)
     # 1/130: dim but usable
     spec, cap, truth = capture("paper", scale=0.25, photometry=Photometry(exposure=0.005))
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     assert det.stats["n_found"] >= 0.8 * spec.n_dots and np.nanmax(errors(det, truth)) < 1.0
 
 
@@ -350,7 +350,7 @@ def test_dim_fiducial_not_confused():
     # and the grid came out turned by 180 deg; now the match requires alike enlarged dots
     spec, cap, truth = capture("fisheye", seed=1,
                                photometry=Photometry(exposure=0.005, vignetting=0.95))
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     assert abs(det.orientation_deg - 0.2) < 1
     assert det.stats["n_found"] > 200  # the bright middle; the vignetted rest is too faint
     assert np.nanmax(errors(det, truth)) < 1.5  # shot noise at SNR ~5, not an index shift
@@ -359,8 +359,7 @@ def test_dim_fiducial_not_confused():
 def test_measurement_codes_agree_with_ok():
     """A dot the grid's checks rejected after its centroid succeeded must not read code 0 ("ok")."""
     from panelrectify import DotGridSpec, render_pattern
-    from panelrectify.detect import REASONS
-    from panelrectify.grid import detect_grid
+    from panelrectify.detection import REASONS, detect_grid
     from panelrectify.simulate import Defects, preset_rig, simulate_capture
 
     rig = preset_rig("paper", scale=0.5)
@@ -368,7 +367,7 @@ def test_measurement_codes_agree_with_ok():
     spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
     cap = simulate_capture(render_pattern(spec), rig, seed=2, spec=spec,
                            defects=Defects(missing_dots=0.03, saturated_dots=5))
-    det = detect_grid(cap.image, spec, centroider="weighted")
+    det = detect_grid(cap.image, spec, centroid="weighted")
     m = det.measurement
     assert np.array_equal(m.ok, m.code == 0)
     assert (~m.ok).sum() >= 0.03 * spec.n_dots

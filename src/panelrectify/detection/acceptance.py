@@ -28,6 +28,38 @@ __all__ = ["Measure", "check_seed_exposure", "guided_acceptance", "inspect_windo
 Measure = Callable[..., tuple[Any, ...]]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _image_ring(img, cx, cy, half, ring):  # pragma: no cover - compiled
+    """Fill ``ring`` with the border pixels of the ``(2 half + 1)²`` window of ``img`` at (cx, cy)."""
+    w = 2 * half + 1
+    m = 0
+    for t in range(w):
+        ring[m] = img[cy - half, cx - half + t]
+        ring[m + 1] = img[cy + half, cx - half + t]
+        m += 2
+    for t in range(1, w - 1):
+        ring[m] = img[cy - half + t, cx - half]
+        ring[m + 1] = img[cy - half + t, cx + half]
+        m += 2
+    return ring
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _largest_spike(g, d2, r2, w):  # pragma: no cover - compiled
+    """Largest excess of one pixel of ``g[:w, :w]`` within ``d2 <= r2`` over its 4 neighbours (a
+    hot pixel stands out; a dot does not)."""
+    spike = 0.0
+    for yy in range(1, w - 1):
+        for xx in range(1, w - 1):
+            if d2[yy, xx] > r2:
+                continue
+            m4 = max(max(g[yy - 1, xx], g[yy + 1, xx]), max(g[yy, xx - 1], g[yy, xx + 1]))
+            sp = g[yy, xx] - m4
+            if sp > spike:
+                spike = sp
+    return spike
+
+
 @numba.njit(cache=True, nogil=True)
 def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cover - compiled
     n = px.shape[0]
@@ -49,17 +81,8 @@ def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cove
         if half < half_min:
             continue
         w = 2 * half + 1
-        ring = ringm[: 4 * (w - 1)]
+        ring = _image_ring(img, cx, cy, half, ringm[: 4 * (w - 1)])
         out[k, 9] = 1.0
-        m = 0
-        for t in range(w):
-            ring[m] = img[cy - half, cx - half + t]
-            ring[m + 1] = img[cy + half, cx - half + t]
-            m += 2
-        for t in range(1, w - 1):
-            ring[m] = img[cy - half + t, cx - half]
-            ring[m + 1] = img[cy - half + t, cx + half]
-            m += 2
         bg = np.median(ring)
         dev = devm[: 4 * (w - 1)]
         for t in range(4 * (w - 1)):
@@ -113,17 +136,7 @@ def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cove
                     uyy += ay * ay
                     if d2[yy, xx] > re2:
                         edge = 1.0
-        # largest single-pixel spike above its 4 neighbours (a hot pixel stands out; a dot does not)
-        spike = 0.0
-        for yy in range(1, w - 1):
-            for xx in range(1, w - 1):
-                if d2[yy, xx] > r2:
-                    continue
-                m4 = max(max(g[yy - 1, xx], g[yy + 1, xx]), max(g[yy, xx - 1], g[yy, xx + 1]))
-                sp = g[yy, xx] - m4
-                if sp > spike:
-                    spike = sp
-        out[k, 10] = spike
+        out[k, 10] = _largest_spike(g, d2, r2, w)
         if area > 0 and S > 0:
             out[k, 0] = cx + Sx / S
             out[k, 1] = cy + Sy / S

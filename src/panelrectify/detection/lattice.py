@@ -36,7 +36,7 @@ __all__ = [
     "neighbour_mean",
     "padded",
     "predict",
-    "rotation_deg",
+    "step_orientation_deg",
     "seed_lattice",
     "shifted",
     "verify",
@@ -140,6 +140,14 @@ class GrowthState:
     rejected: list[RejectedDot]
     n_outside: int = 0
     n_rings: int = 0
+
+    @classmethod
+    def empty(cls, rows: int, cols: int) -> "GrowthState":
+        """Nothing found yet: NaN positions, fluxes, areas and peaks."""
+        nan = np.full((rows, cols), np.nan)
+        return cls(xy=np.full((rows, cols, 2), np.nan), found=np.zeros((rows, cols), bool),
+                   tried=np.zeros((rows, cols), bool), flux=nan.copy(), area=nan.copy(),
+                   peak=nan.copy(), rejected=[])
 
 
 def grow_rings(
@@ -383,7 +391,7 @@ def verify(lat: IndexedLattice, xy: np.ndarray, *, tol: float) -> list[RejectedD
     return dropped
 
 
-def rotation_deg(lat_blob: np.ndarray, xy: np.ndarray) -> float:
+def step_orientation_deg(lat_blob: np.ndarray, xy: np.ndarray) -> float:
     """Angle of the median +i step between horizontally adjacent found dots."""
     a = lat_blob >= 0
     both = a[:, 1:] & a[:, :-1]

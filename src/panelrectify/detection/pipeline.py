@@ -144,17 +144,9 @@ def detect_grid(
     cap = timed(timings, "prepare", _prepare, check_image(image), spec, method, centroid, polarity)
     blobs, A, fid_blob, finfo = _blobs_and_fiducial(cap, spec, method, global_k, timings)
     pitch_cam = math.sqrt(abs(np.linalg.det(A[:, :2])))
-    st = GrowthState(
-        xy=np.full((spec.rows, spec.cols, 2), np.nan),
-        found=np.zeros((spec.rows, spec.cols), bool),
-        tried=np.zeros((spec.rows, spec.cols), bool),
-        flux=np.full((spec.rows, spec.cols), np.nan),
-        area=np.full((spec.rows, spec.cols), np.nan),
-        peak=np.full((spec.rows, spec.cols), np.nan),
-        rejected=[],
-    )
+    st = GrowthState.empty(spec.rows, spec.cols)
     H_cam_panel, measure, affine_model, orientation = timed(
-        timings, "seed", _seed, st, cap, spec, method, blobs, A, fid_blob, pitch_cam, seed_radius)
+        timings, "seed", _seed, st, cap, spec, method, blobs, fid_blob, pitch_cam, seed_radius)
     timed(timings, "grow", _grow, st, spec, measure,
           H_cam_panel if method == "guided" else affine_model)
     timed(timings, "check", _check, st, cap, spec, blobs)
@@ -164,18 +156,10 @@ def detect_grid(
     else:
         measurement = timed(timings, "centroid", _component_centroids, st, blobs)
     timings["total"] = time.perf_counter() - t0
-    stats = {
-        "n_found": int(st.found.sum()),
-        "n_expected": spec.n_dots,
-        "n_rejected": len(st.rejected),
-        "n_outside": st.n_outside,
-        "n_blobs": len(blobs),
-        "n_rings": st.n_rings,
-        "method": method,
-        "fiducial": finfo,
-        "warnings": _warnings(spec, pitch_cam, cap),
-        "timings": timings,
-    }
+    stats = {"n_found": int(st.found.sum()), "n_expected": spec.n_dots,
+             "n_rejected": len(st.rejected), "n_outside": st.n_outside, "n_blobs": len(blobs),
+             "n_rings": st.n_rings, "method": method, "fiducial": finfo,
+             "warnings": _warnings(spec, pitch_cam, cap), "timings": timings}
     return GridDetection(
         spec=spec,
         camera_xy=st.xy,
@@ -262,7 +246,7 @@ def _check_blob_count(blobs: Blobs, spec: DotGridSpec, cap: _Capture) -> None:
 
 
 def _seed(st: GrowthState, cap: _Capture, spec: DotGridSpec, method: str, blobs: Blobs,
-          A: np.ndarray, fid_blob: np.ndarray, pitch_cam: float,
+          fid_blob: np.ndarray, pitch_cam: float,
           seed_radius: int) -> tuple[Homography, Measure, Callable, float]:
     """The fiducials, the block of dots around them (grown with the fiducial's affine map as the
     model) and the homography through them, the paper's global parameters (eq. (6)–(8)).

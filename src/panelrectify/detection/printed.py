@@ -32,7 +32,14 @@ from ..mapping import Homography
 from ..pattern import DotGridSpec
 from .blobs import Blobs, find_dark_blobs
 from .fiducial import local_dot_area, match_printed_fiducials
-from .lattice import IndexedLattice, grow_by_fits, median_pitch, rotation_deg, seed_lattice, verify
+from .lattice import (
+    IndexedLattice,
+    grow_by_fits,
+    median_pitch,
+    seed_lattice,
+    step_orientation_deg,
+    verify,
+)
 from .pipeline import timed
 from .result import GridDetection, normalise_orientation
 
@@ -182,7 +189,7 @@ def detect_printed_grid(
         found=found,
         rejected=sorted(rejected, key=lambda r: (r.j, r.i)),
         H_cam_panel=Homography.from_estimate(spec.dot_centers(), cam.reshape(-1, 2)),
-        orientation_deg=normalise_orientation(rotation_deg(lat.blob, blobs.xy)),
+        orientation_deg=normalise_orientation(step_orientation_deg(lat.blob, blobs.xy)),
         pitch_px=median_pitch(lat.blob, blobs.xy),
         stats=stats,
         blobs=blobs,
@@ -293,7 +300,7 @@ def _index_by_extent(blobs: Blobs, tree, spec: DotGridSpec, *, match_tol: float,
         g = np.rot90(sub, k=rot)  # np.rot90 turns the array counter-clockwise (a proper rotation)
         if g.shape != (spec.rows, spec.cols):
             continue
-        ang = rotation_deg(g, blobs.xy)
+        ang = step_orientation_deg(g, blobs.xy)
         options.append((abs(ang), ang, g))
     options.sort(key=lambda t: t[0])
     _, ang, g = options[0]

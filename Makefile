@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install demo test test-slow bench bench-ab clean
 
 install: $(STAMP)
 
@@ -26,6 +26,10 @@ test-slow: install
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_accuracy.py
+
+# this checkout against another one (REF=path of its repository root), interleaved in one process
+bench-ab: install
+	$(BIN)/python bench/ab_checkouts.py --a $(REF) --b .
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -6,31 +6,9 @@ with the fill afterwards by the remapper). For float32 output the image is conve
 first, so OpenCV interpolates floats; for uint16 output a uint16 image is remapped as is and
 OpenCV rounds.
 
-Measured limits of OpenCV 5.1.0 (opencv-python-headless in this project's venv, 2-core Xeon with
-AVX-512; code: ``bench/bench_rectify.py::opencv_limits``; pinned by ``tests/test_rectify.py``;
-tables in ``docs/backends.md``)
-----------------------------------------------------------------------------------------------
-* **float32 maps are not quantised** for uint8, uint16 and float32 images: 1025 sample positions
-  spread over one pixel give 1025 distinct outputs on a float32 ramp. They *are* quantised to
-  1/32 px (INTER_TAB_SIZE) for int16 and float64 images: 33 distinct outputs. (OpenCV 4.x
-  quantised float maps for every image type.)
-* **Fixed-point maps** (``cv2.convertMaps(..., CV_16SC2)``) quantise positions to 1/32 px for
-  every type (33 outputs over 1 px, position error up to 1/64 px): max error 5.6 DN on the
-  smooth random 12-bit bench image, 40.5 DN on a dot-grid image (p99 2.75 / 20.2 DN). They are
-  also *slower* than float maps here (1.16-1.17x).
-* **Integer output is rounded to whole DN**: uint16 in/out with float maps is within 0.5002 DN of
-  the float64 reference (rounding plus a sliver: 768 of 8.3 M pixels round to the other integer).
-* **float32 in/out with float maps**: max 2.4e-4 DN (smooth image) / 2.7e-4 DN (dots) — within
-  1e-3 DN, but it needs the capture converted to float32 first, so this backend's float32 output
-  costs 1.3-1.5x the uint16 ``cv2.remap`` call (the numba backend: 0.42-0.55x).
-* **Size limit**: every side of the image and of the map must be < 32767 px (SHRT_MAX):
-  32766 works, 32767 raises ``(-215:Assertion failed) dst.cols < SHRT_MAX && ...``. This adapter
-  raises InvalidInputError first.
-* **Edges**: BORDER_CONSTANT blends samples within one pixel of the outside with the border value
-  (x = -0.25 gives 0.75 I[0]); the remapper treats those samples as invalid anyway.
-* **NaN in a float map** gives NaN output for float images (not relied upon: invalid entries are
-  replaced by an outside position before the call).
-* **Threads**: ``cv2.remap`` runs on OpenCV's own pool; ``cv2.getNumThreads()`` = 2 here.
+Its measured limits (quantisation, rounding, the 32767 px size limit, edges, threads) are in
+``docs/backends.md`` (code: ``bench/bench_rectify.py::opencv_limits``; pinned by
+``tests/test_rectify.py``).
 """
 
 from __future__ import annotations

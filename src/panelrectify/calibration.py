@@ -101,12 +101,14 @@ class Calibration:
     model
         The panel → camera model (``Homography``, ``CellBilinearMap`` or ``SmoothMap``).
     H_cam_panel : Homography
-        The paper's global parameters, fitted to the dots around the fiducial.
+        The detection's homography: the paper's global parameters, fitted to the dots around the
+        fiducial (display patterns), or fitted to every dot found (printed targets).
     camera_xy : (rows, cols, 2) ndarray of float64
         Measured camera (x, y) of every dot, NaN where not found or rejected.
     report : dict
-        Detection and fit statistics (JSON-able): dots found, rejected dots with reasons, residuals,
-        timings.
+        Detection and fit statistics (JSON-able): dots found, rejected dots
+        (:meth:`~panelrectify.records.RejectedDot.to_dict`: index, camera position, reason,
+        residual), residuals, timings.
     """
 
     spec: DotGridSpec

@@ -11,6 +11,7 @@ dropped. Both index dot ``(i, j)`` at ``[j, i]`` of ``(rows, cols)`` arrays.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,15 +154,21 @@ class GrowthState:
 def grow_rings(
     st: GrowthState,
     spec: DotGridSpec,
-    measure: Any,
-    model: Any,
+    measure: Callable[..., tuple[Any, ...]],
+    model: Callable[[np.ndarray], np.ndarray] | None,
     allowed: np.ndarray,
     fidmask: np.ndarray,
     *,
     max_rings: int,
 ) -> None:
-    """Breadth-first growth over the lattice; ``measure(pred (n,2), pitch (n,), ref_flux, ref_area,
-    idx (n,2)) -> (accept (n,), xy (n,2), flux, area, peak, reason list, outside (n,))``."""
+    """Breadth-first growth over the lattice of ``allowed`` dots, at most ``max_rings`` rings.
+
+    ``measure(pred (n, 2), pitch (n,), ref_flux, ref_area, idx (n, 2)) -> (accept (n,),
+    xy (n, 2), flux, area, peak, reasons, outside (n,))`` judges the windows at the predictions
+    (:mod:`.acceptance`); ``model`` (panel (x, y) → camera) supplies a step where no neighbour
+    line or parallelogram predicts. Updates ``st``; rejected dots get a
+    :class:`~panelrectify.records.RejectedDot` at their prediction.
+    """
     ij = spec.dot_indices().reshape(spec.rows, spec.cols, 2)
     model_xy = None
     if model is not None:
@@ -190,13 +197,12 @@ def grow_rings(
         ra = ref_area * np.where(fid_here, (spec.fiducial_size / spec.dot_size) ** 2, 1.0)
         acc, mxy, fl, ar, pk, reasons, outside = measure(p, pitch, rf, ra, ij[jj, ii])
         st.n_outside += int(outside.sum())
-        a = acc
-        st.xy[jj[a], ii[a]] = mxy[a]
-        st.found[jj[a], ii[a]] = True
-        st.flux[jj[a], ii[a]] = fl[a]
-        st.area[jj[a], ii[a]] = ar[a]
-        st.peak[jj[a], ii[a]] = pk[a]
-        for k in np.flatnonzero(~a & ~outside):
+        st.xy[jj[acc], ii[acc]] = mxy[acc]
+        st.found[jj[acc], ii[acc]] = True
+        st.flux[jj[acc], ii[acc]] = fl[acc]
+        st.area[jj[acc], ii[acc]] = ar[acc]
+        st.peak[jj[acc], ii[acc]] = pk[acc]
+        for k in np.flatnonzero(~acc & ~outside):
             st.rejected.append(RejectedDot(int(ii[k]), int(jj[k]), float(p[k, 0]), float(p[k, 1]),
                                            reasons[k]))
 

@@ -141,9 +141,9 @@ def detect_grid(
     """
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    cap = timed(timings, "prepare", _prepare, check_image(image), spec, method, centroid, polarity)
-    blobs, A, fid_blob, finfo = _blobs_and_fiducial(cap, spec, method, global_k, timings)
-    pitch_cam = math.sqrt(abs(np.linalg.det(A[:, :2])))
+    cap = timed(timings, "prepare", _prepare, image, spec, method, centroid, polarity)
+    blobs, fid_affine, fid_blob, finfo = _blobs_and_fiducial(cap, spec, method, global_k, timings)
+    pitch_cam = math.sqrt(abs(np.linalg.det(fid_affine[:, :2])))
     st = GrowthState.empty(spec.rows, spec.cols)
     H_cam_panel, measure, affine_model, orientation = timed(
         timings, "seed", _seed, st, cap, spec, method, blobs, fid_blob, pitch_cam, seed_radius)
@@ -175,9 +175,11 @@ def detect_grid(
 
 
 # ------------------------------------------------------------------------------------- stages
-def _prepare(img: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
+def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
              polarity: str | None) -> _Capture:
-    """Check the options; the working image and the priors of a frame-filling panel."""
+    """Check the capture (once) and the options; the working image and the priors of a
+    frame-filling panel."""
+    img = check_image(image)
     if not isinstance(spec, DotGridSpec):
         raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
     if not spec.fiducials:

@@ -202,9 +202,11 @@ def evaluate(
     say = log or (lambda msg: None)
     rig = preset_rig(lens, scale=scale)
     ph, pw = rig.panel_shape
-    pitch = max(10, int(round(40 * scale)))
-    dot = 3 if pitch >= 20 else 1
-    spec = DotGridSpec.for_panel(width=pw, height=ph, pitch=pitch, dot=dot)
+    # below scale 0.5 the grid gets sparser, not finer: the dots keep their camera size (3x3 panel
+    # px at pitch >= 20), which the fiducial identification needs (a pitch of 10-19 px with 1 px dots
+    # was refused: "fiducial not found")
+    pitch = max(20, int(round(40 * scale)))
+    spec = DotGridSpec.for_panel(width=pw, height=ph, pitch=pitch, dot=3)
     t = time.perf_counter()
     cap = simulate_capture(render_pattern(spec), rig, seed=seed)
     truth_x, truth_y = rig.truth_map()

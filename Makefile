@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install demo test test-slow bench bench-baseline clean
 
 install: $(STAMP)
 
@@ -26,6 +26,10 @@ test-slow: install
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_accuracy.py
+
+# deliberately, on a quiet machine: store this run's speed ratios as the guard's baseline
+bench-baseline: install
+	$(BIN)/python bench/run_bench.py --update-baseline
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

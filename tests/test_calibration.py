@@ -90,19 +90,20 @@ def test_upside_down_camera_is_identified():
     assert np.nanmax(np.abs(calib.camera_xy - truth)) < 0.1  # never a map shifted by one dot
 
 
-@pytest.mark.parametrize("overrides", [{"rotation_deg": 5.0}, {"rotation_deg": -5.0},
-                                       {"shift_x": 240.0, "shift_y": -130.0}])
-def test_rotated_and_off_centre_cameras(overrides):
+# measured: the panel's corners leave the frame (margin -89 / -89 / -215 camera px); dots found
+# 96.4 % / 96.4 % / 82.2 %, max error 0.030 / 0.027 / 0.026 camera px. Calibration must succeed
+# (it did), find at least the measured share less 2 points, and be within 2x the measured error
+# (an index shift by one dot would be 25 camera px).
+@pytest.mark.parametrize("overrides, found_min", [({"rotation_deg": 5.0}, 0.94),
+                                                  ({"rotation_deg": -5.0}, 0.94),
+                                                  ({"shift_x": 240.0, "shift_y": -130.0}, 0.80)])
+def test_rotated_and_off_centre_cameras(overrides, found_min):
     rig, spec, cap = _capture("paper", 1, **overrides)
-    try:
-        calib = Calibration.from_capture(cap.image, spec, method="guided", centroid="weighted")
-    except PatternNotFoundError as exc:  # refusing is allowed, with a reason
-        assert len(str(exc)) > 40
-        return
+    calib = Calibration.from_capture(cap.image, spec, method="guided", centroid="weighted")
     truth = rig(spec.dot_centers()).reshape(spec.rows, spec.cols, 2)
     found = np.isfinite(calib.camera_xy[..., 0])
-    assert found.mean() >= 0.7
-    assert np.abs(calib.camera_xy[found] - truth[found]).max() < 0.2  # no index shift
+    assert found.mean() >= found_min
+    assert np.abs(calib.camera_xy[found] - truth[found]).max() < 0.06
 
 
 def test_bad_input_is_refused_clearly():
@@ -112,13 +113,13 @@ def test_bad_input_is_refused_clearly():
     with pytest.raises(InvalidInputError, match="method must be one of"):
         Calibration.from_capture(cap.image, spec, method="magic")
     blank = np.full(cap.image.shape, 64, np.uint16)
-    with pytest.raises(PatternNotFoundError):
+    with pytest.raises(PatternNotFoundError, match=r"96x54 dots, but only 0 bright blobs.*peak 64 DN"):
         Calibration.from_capture(blank, spec)
     noise = np.random.default_rng(0).integers(60, 70, cap.image.shape).astype(np.uint16)
-    with pytest.raises(PatternNotFoundError):
+    with pytest.raises(PatternNotFoundError, match=r"only 0 bright blobs.*exposure right.*peak 69 DN"):
         Calibration.from_capture(noise, spec)
     wrong = DotGridSpec.for_panel(width=1920, height=1080, pitch=40, dot=3)
-    with pytest.raises(PatternNotFoundError):
+    with pytest.raises(PatternNotFoundError, match=r"48x27 = 1296 dots, but 5184 blobs.*does the spec match"):
         Calibration.from_capture(cap.image, wrong)
 
 

@@ -107,15 +107,21 @@ def test_pickled_and_corrupt_files_are_refused(tmp_path):
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.binary(min_size=0, max_size=400), cut=st.integers(0, 100000))
 def test_loader_never_crashes_on_garbage(tmp_path, data, cut):
-    """Any byte string, or a real file cut anywhere, loads or fails with CalibrationFileError."""
-    _calibration().save(tmp_path / "c.npz")
+    """Any byte string, or a real file cut anywhere, fails with one CalibrationFileError line that
+    names the file and says what to do; only the whole, uncut file loads, and as itself."""
+    c = _calibration()
+    c.save(tmp_path / "c.npz")
     real = (tmp_path / "c.npz").read_bytes()
     for blob in (data, real[: cut % (len(real) + 1)], real[:200] + data):
         (tmp_path / "g.npz").write_bytes(blob)
         try:
-            Calibration.load(tmp_path / "g.npz")
-        except CalibrationFileError:
-            pass
+            back = Calibration.load(tmp_path / "g.npz")
+        except CalibrationFileError as exc:
+            msg = str(exc)
+            assert "g.npz" in msg and "calibrat" in msg and "\n" not in msg, msg
+            continue
+        assert blob == real, f"{len(blob)} bytes that are not the saved file loaded as a calibration"
+        assert np.array_equal(back.camera_xy, c.camera_xy) and back.method == c.method
 
 
 def test_cli_export_map_and_bad_file(tmp_path, capsys):

@@ -44,12 +44,28 @@ def synthetic_patch(cx: float, cy: float, *, w: int = 15, size: float = 3.8, blu
 CENTRES = [(7.0, 7.0), (7.3, 6.8), (6.55, 7.45), (7.5, 7.5), (7.91, 6.12), (6.2, 7.77)]
 
 
-def test_threshold_function_and_callable_agree():
+def _paper_centroid(p: np.ndarray, k: float) -> tuple[float, float]:
+    """Eq. (3)-(5) written out: th = mu + k sigma of the window; I = f where f >= th; centroid of I."""
+    th = p.mean() + k * p.std()
+    w = np.where(p >= th, p, 0.0)
+    if w.sum() <= 0:
+        return (np.nan, np.nan)
+    yy, xx = np.mgrid[0 : p.shape[0], 0 : p.shape[1]]
+    return (w * xx).sum() / w.sum(), (w * yy).sum() / w.sum()
+
+
+def test_threshold_function_and_callable_give_the_papers_centroid():
     rng = np.random.default_rng(0)
-    for _ in range(20):
+    n_nan = 0
+    for _ in range(40):
         p = rng.uniform(0, 1000, (9, 9))
-        k = float(rng.uniform(0, 2.5))  # k > 1.73: no pixel of a uniform patch passes -> NaN
-        np.testing.assert_array_equal(centroid_threshold(p, k=k), ThresholdCentroid(k)(p))
+        p[rng.integers(2, 7), rng.integers(2, 7)] += rng.uniform(0, 3000)  # a peak somewhere
+        k = float(rng.uniform(0, 4.0))  # large k: no pixel may pass -> NaN
+        want = _paper_centroid(p, k)
+        n_nan += bool(np.isnan(want[0]))
+        for got in (centroid_threshold(p, k=k), ThresholdCentroid(k)(p)):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    assert 0 < n_nan < 40  # both branches were exercised
 
 
 def test_threshold_matches_paper_equations():
@@ -57,12 +73,7 @@ def test_threshold_matches_paper_equations():
     rng = np.random.default_rng(1)
     p = rng.uniform(0, 100, (11, 11))
     p[4:7, 5:8] += 900
-    k = 1.0
-    th = p.mean() + k * p.std()
-    I = np.where(p >= th, p, 0.0)
-    yy, xx = np.mgrid[0:11, 0:11]
-    want = ((I * xx).sum() / I.sum(), (I * yy).sum() / I.sum())
-    assert centroid_threshold(p, k=k) == pytest.approx(want, abs=1e-12)
+    assert centroid_threshold(p, k=1.0) == pytest.approx(_paper_centroid(p, 1.0), abs=1e-12)
 
 
 def test_pixel_centres_are_integers():
@@ -72,9 +83,19 @@ def test_pixel_centres_are_integers():
     assert centroid_weighted(p, sigma=1.0) == pytest.approx((3.0, 1.0), abs=1e-12)
 
 
-def test_weighted_function_and_callable_agree():
-    p = synthetic_patch(7.3, 6.6)
-    assert centroid_weighted(p, sigma=1.7, n_iter=4) == WeightedCentroid(1.7, n_iter=4)(p)
+def test_weighted_function_and_callable_agree_and_use_their_sigma():
+    # a lone dot: both forms at the true centre for a narrow and a wide weight (measured errors
+    # 2.6e-4 and 6e-6 px); a neighbour 6.2 px away: the narrow weight ignores it (measured 0.010
+    # px off), the wide one is pulled towards it (measured 1.09 px): the sigma given is the one used
+    lone = synthetic_patch(7.3, 6.6)
+    pair = lone + synthetic_patch(13.5, 6.6, peak=1500.0, bg=0.0)
+    for sigma in (1.2, 3.0):
+        for p in (lone, pair):
+            assert centroid_weighted(p, sigma=sigma, n_iter=4) == WeightedCentroid(sigma, n_iter=4)(p)
+        x, y = WeightedCentroid(sigma)(lone)
+        assert abs(x - 7.3) < 1e-3 and abs(y - 6.6) < 1e-3
+    assert abs(centroid_weighted(pair, sigma=1.2)[0] - 7.3) < 0.02
+    assert centroid_weighted(pair, sigma=3.0)[0] - 7.3 > 0.5
 
 
 @pytest.mark.parametrize("cx, cy", CENTRES)
@@ -147,11 +168,21 @@ def test_measure_dots_failures_carry_reasons():
 
 
 def test_measure_dots_accepts_plain_callable():
-    img = _image_with_dots([(20.3, 15.6), (50.7, 20.2)])
+    true = [(20.3, 15.6), (50.7, 20.2)]
+    img = _image_with_dots(true)
     pred = [[20.0, 16.0], [51.0, 20.0]]
     a = measure_dots(img, pred, half_window=5, method=lambda p: centroid_threshold(p, k=1.0))
     b = measure_dots(img, pred, half_window=5, method=ThresholdCentroid(1.0))
     assert np.array_equal(a.xy, b.xy)
+    for (px, py), got, (tx, ty) in zip(pred, a.xy, true):
+        # full-image (x, y) = window origin + eq. (3)-(5) on the window, computed here
+        win = img[int(py) - 5 : int(py) + 6, int(px) - 5 : int(px) + 6].astype(np.float64)
+        lx, ly = _paper_centroid(win, 1.0)
+        assert got == pytest.approx((px - 5 + lx, py - 5 + ly), abs=1e-9)
+        assert abs(got[0] - tx) < 0.2 and abs(got[1] - ty) < 0.2  # the paper's bias: measured <= 0.12
+        # the callable path's flux: the window's sum above its ring median (64 DN here)
+        k = pred.index([px, py])
+        assert a.background[k] == 64 and a.flux[k] == pytest.approx((win - 64).sum(), abs=1e-6)
 
 
 def test_measure_dots_input_unchanged_and_invalid():

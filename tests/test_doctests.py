@@ -10,7 +10,8 @@ import pytest
 MODULES = [
     "panelrectify.pattern",
     "panelrectify.mapping.homography",
-    "panelrectify.calibration",
+    # not panelrectify.calibration: its examples are all +SKIP (they need a capture), 0 attempted;
+    # what they show is pinned end to end by test_promise.py
     "panelrectify.simulate",
     "panelrectify.simulate.geometry",
     "panelrectify.simulate.render",
@@ -26,3 +27,5 @@ def test_docstring_examples(name):
     mod = importlib.import_module(name)
     res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert res.failed == 0, f"{res.failed} docstring example(s) failed in {name}"
+    # measured 2 (simulate.defects) to 27 (printed) examples per module; none run is a broken test
+    assert res.attempted > 0, f"no docstring example of {name} ran"

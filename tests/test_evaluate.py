@@ -37,23 +37,50 @@ def test_methods_rank_and_meet_their_figures(results):
         assert m[k]["dots_found"] == m[k]["dots_expected"]
 
 
-def test_psnr_table_orders_methods(results):
+# Table III as measured (barrel, scale 0.5, seed 0), dB: few, medium, many
+PSNR_MEASURED = {
+    "none": (23.62, 15.32, 17.57), "global": (24.02, 15.59, 18.10), "local": (35.75, 29.05, 33.52),
+    "guided": (35.74, 29.06, 33.52), "parametric": (35.75, 29.08, 33.53), "smooth": (35.75, 29.08, 33.53),
+}
+
+
+def test_psnr_table_is_as_measured(results):
+    """Each PSNR within 3 dB of the measured one (3 dB: the mean squared error within 2x either
+    way); the map's gain on text and lines is the measured +13.8 dB, not just 'some'."""
     res, _ = results
     p = res["psnr_db"]
+    assert set(p) == set(PSNR_MEASURED)
+    for name, want in PSNR_MEASURED.items():
+        for k, w in zip(("few", "medium", "many"), want):
+            assert abs(p[name][k] - w) <= 3.0, (name, k, p[name][k], w)
     for k in ("few", "medium", "many"):
         assert p["smooth"][k] >= p["global"][k] - 0.05
-        assert p["global"][k] > p["none"][k]
-    assert p["smooth"]["medium"] > p["none"]["medium"] + 3  # text and lines show misregistration
-    assert all(15 < v < 60 for row in p.values() for v in row.values())
+    assert p["smooth"]["medium"] - p["none"]["medium"] >= 13.76 - 3.0
 
 
-def test_tables_and_figures(results):
+def test_tables_print_the_results_numbers_and_the_figures_exist(results):
+    import matplotlib.image
+
     res, out = results
     text = format_tables(res)
-    for head in ("Table I", "Table II", "Table III", "22.37", "(b) held-out", "(c) vs truth map"):
-        assert head in text
+    lines = text.splitlines()
+    for name, m in res["methods"].items():
+        for key, label in (("in_sample_dots_panel_px", "(a) dots"), ("held_out_dots_panel_px", "(b) held-out"),
+                           ("truth_every_pixel_panel_px", "(c) vs truth map"),
+                           ("truth_border_strip_panel_px", "(c') vs truth map")):
+            s = m[key]
+            row = [ln for ln in lines if ln.startswith(f"| {name} | {label}")]
+            assert len(row) == 1, (name, label)
+            assert row[0].endswith(f"| {s['max']:.4f} | {s['min']:.4f} | {s['mean']:.4f} | "
+                                   f"{s['rms']:.4f} | {s['count']} |"), row[0]
+        assert (f"| {name} | this CPU | {m['time_calibrate_s']:.3f} | {m['time_rectify_s']:.3f} | "
+                f"{m['time_total_s']:.3f} |") in text
+        row3 = res["psnr_db"][name]
+        assert f"| {name} | {row3['few']:.2f} | {row3['medium']:.2f} | {row3['many']:.2f} |" in text
+    assert "| guided | i5-6500 (4 cores, paper) | | | 22.37 | |" in text
     for f in ("detected_dots.png", "distortion_field.png", "map_error.png"):
-        assert (out / f).stat().st_size > 10_000
+        img = matplotlib.image.imread(out / f)
+        assert img.ndim == 3 and min(img.shape[:2]) > 400 and img.std() > 0.01, f  # a real figure
     json.dumps(res)  # every number is JSON-able
 
 
@@ -65,13 +92,35 @@ def test_truth_error_is_in_panel_px():
     assert np.allclose(e, 1.0)
 
 
-def test_test_images_have_the_panel_shape():
-    imgs = make_test_images((108, 192))
+def test_test_images_show_what_their_docstring_says():
+    import cv2
+    import matplotlib.cbook
+
+    h, w = 108, 192
+    imgs = make_test_images((h, w))
     assert set(imgs) == {"few", "medium", "many", "white"}
-    assert all(v.shape == (108, 192) and v.dtype == np.uint8 for v in imgs.values())
-    # "many" (a photograph) has more edges than "few"
-    edges = {k: float(np.abs(np.diff(v.astype(float), axis=1)).mean()) for k, v in imgs.items()}
-    assert edges["many"] > edges["few"]
+    assert all(v.shape == (h, w) and v.dtype == np.uint8 for v in imgs.values())
+    assert (imgs["white"] == 255).all()
+    few = imgs["few"].astype(float)
+    # three discs at their stated values; the gradient 60 + 120 x/w + 40 y/h elsewhere (blur +-2)
+    for cx, cy, v in ((0.3, 0.4, 220), (0.7, 0.6, 40), (0.55, 0.25, 250)):
+        assert few[int(cy * h), int(cx * w)] == v
+    for y, x in ((5, 5), (5, w - 6), (h - 6, 5), (h - 6, w - 6)):
+        assert abs(few[y, x] - (60 + 120 * x / w + 40 * y / h)) <= 2, (y, x)
+    # medium: the checker of 9 px squares (60 / 200) fills the left third exactly; text and lines
+    # (dark) on the right
+    med = imgs["medium"]
+    yy, xx = np.mgrid[0:h, 0 : w // 3]
+    assert np.array_equal(med[:, : w // 3], np.where((xx // 9 + yy // 9) % 2 == 0, 60, 200))
+    assert 0.005 < (med[:, int(0.36 * w) :] < 100).mean() < 0.05  # measured 1.5 % dark
+    # many: the Grace Hopper photograph, centre-cropped to the panel's aspect; against an
+    # independent area-averaged resize (measured correlation 0.995; shifted 3 px: 0.74)
+    with matplotlib.cbook.get_sample_data("grace_hopper.jpg") as fh:
+        g = cv2.imdecode(np.frombuffer(fh.read(), np.uint8), cv2.IMREAD_GRAYSCALE)
+    nh = int(g.shape[1] * h / w)
+    g = g[(g.shape[0] - nh) // 2 : (g.shape[0] - nh) // 2 + nh]
+    ref = cv2.resize(g, (w, h), interpolation=cv2.INTER_AREA).astype(float)
+    assert np.corrcoef(ref.ravel(), imgs["many"].astype(float).ravel())[0, 1] > 0.97
 
 
 def test_cli_evaluate_json(tmp_path, capsys):

@@ -31,6 +31,11 @@ def test_noisy_many_points_and_large_coordinates():
     res = est.residuals(src, dst)
     # residual RMS equals the noise's 2-D RMS (0.05·√2 ≈ 0.071) within a few %
     assert 0.065 < np.sqrt(np.mean(res**2)) < 0.075
+    # and the estimate is the true H: over a 3840x2160 panel grid the mapped points differ by RMS
+    # 0.0064, max 0.015 px as measured (8 parameters from 400 pairs: ~0.05·√(8/400)·√2); bound 2x
+    g = np.stack(np.meshgrid(np.linspace(0, 3840, 40), np.linspace(0, 2160, 25)), -1).reshape(-1, 2)
+    e = np.hypot(*(est(g) - Homography(H_TRUE)(g)).T)
+    assert np.sqrt(np.mean(e**2)) < 0.013 and e.max() < 0.031
 
 
 @settings(max_examples=50, deadline=None)

@@ -262,23 +262,34 @@ def test_boofcv_held_out_residual(boof, n):
     assert r.held_out["max"] < 2.0, r
 
 
+# SmoothMap's held-out residual per photograph, px (measured: RMS, max, held-out dots)
+SMOOTHMAP_HELD_OUT = {
+    ("ucl", 0): (0.392, 2.31, 173), ("ucl", 2): (0.460, 3.17, 170), ("ucl", 5): (0.361, 2.50, 167),
+    ("ucl", 7): (0.551, 2.86, 166), ("boof", 0): (0.293, 0.769, 40), ("boof", 1): (0.342, 0.775, 40),
+    ("boof", 2): (0.381, 0.864, 40), ("boof", 3): (0.170, 0.504, 40), ("boof", 4): (0.409, 1.048, 40),
+    ("boof", 5): (0.481, 1.683, 40),
+}
+
+
 @realdata
 def test_smoothmap_predicts_held_out_dots_on_both_sets(ucl, boof):
     """The library's SmoothMap (lens model + P-spline residual) on the same checkerboard split.
 
-    Measured when written: UCL RMS 0.39-0.70 px (max 2.3-5.2), BoofCV RMS 0.17-0.48 px (max
-    0.5-1.7). A loose bound (RMS 1.2 px): this checks that SmoothMap works on printed-target
-    specs (mm, cm, no fiducial), not its tuning. Its warnings about dots it rejects are expected.
+    Bounds per photograph: RMS 1.5x and max 2x the measured figures above (UCL RMS 0.36-0.55 px,
+    BoofCV 0.17-0.48 px), every held-out dot predicted. Its warnings about dots it rejects are
+    expected.
     """
     import warnings
 
-    pytest.importorskip("panelrectify.mapping.smooth")
-    dets = list(ucl.values()) + [d for _, d in boof.values()]
-    for det in dets:
+    dets = {("ucl", n): d for n, d in ucl.items()} | {("boof", n): d for n, (_, d) in boof.items()}
+    assert set(dets) == set(SMOOTHMAP_HELD_OUT)
+    for key, det in dets.items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             r = held_out_residual(det, model="smoothmap")
-        assert r.held_out["rms"] < 1.2, (det, r)
+        rms, mx, count = SMOOTHMAP_HELD_OUT[key]
+        assert r.held_out["count"] == count, (key, r.held_out)
+        assert r.held_out["rms"] <= 1.5 * rms and r.held_out["max"] <= 2 * mx, (key, r.held_out)
 
 
 @realdata

@@ -91,8 +91,20 @@ def max_err(a, b, mask):
 # ---------------------------------------------------------------- parity
 
 
-def test_backend_registry_lists_the_three():
-    assert {"reference", "numba", "opencv"} <= set(available_backends())
+def test_backend_registry_names_working_backends(rig):
+    """Each registered name gets its own backend, and each agrees with the independent bilinear
+    truth to the exact tolerance (float32 out; OpenCV measured 2.4e-4 DN); 'auto' is numba."""
+    mx, my, _, r = rig
+    names = available_backends()
+    assert {"reference", "numba", "opencv"} <= set(names)
+    img = smooth_image(seed=4)
+    truth = truth_bilinear(img, mx, my)
+    for name in names:
+        assert get_backend(name).name == name
+        assert max_err(r.apply(img, backend=name), truth, r.valid) <= EXACT_DN, name
+    assert get_backend("auto") is get_backend("numba")
+    with pytest.raises(InvalidInputError, match=r"backend='cuda' is not a known backend; use one of 'auto', "):
+        get_backend("cuda")
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])

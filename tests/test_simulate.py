@@ -296,11 +296,22 @@ def test_noise_statistics(level):
 
 
 def test_saturation_and_dtype():
+    """Full well, then read noise, then the 12-bit ADC: a 3x over-exposed region sits at the full
+    well (4095 DN with the default black level and gain) with read noise on it, and the ADC clips
+    what lies above; with no black level a dark image clips at 0 instead of wrapping around."""
     rig = preset_rig("ideal", scale=SCALE)
     cap = simulate_capture(np.full(rig.panel_shape, 3.0), rig, seed=0)
     assert cap.image.dtype == np.uint16
     assert cap.image.max() == 4095  # 12-bit ADC clip
-    assert cap.image.min() >= 0
+    inner = cap.image[150:550, 200:1000]  # well inside the panel's image
+    # P(read noise N(0, 2 DN) rounds to >= 0) = Φ(0.25) = 0.599 (measured 0.598, 320 000 pixels:
+    # sampling error 0.0009); nothing further below than 6 sigma
+    assert (inner == 4095).mean() == pytest.approx(0.599, abs=0.005)
+    assert inner.min() >= 4095 - 6 * 2
+    ph = Photometry(black_level=0.0, vignetting=0.0)
+    dark = simulate_capture(np.zeros(rig.panel_shape), rig, seed=0, photometry=ph).image
+    assert (dark == 0).mean() == pytest.approx(0.599, abs=0.005)  # P(N(0, 2) < 0.5); measured 0.598
+    assert dark.max() <= 6 * 2  # measured 9 DN: negatives were clipped to 0, not wrapped to 65535
 
 
 def test_seeded_reproducibility():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibration import Calibration
@@ -43,5 +44,17 @@ def test_export_map_writes_uncertainty(tmp_path):
     with np.load(tmp_path / "m.npz", allow_pickle=False) as z:
         u = z["uncertainty"]
         assert u.shape == (h, w) and u.dtype == np.float32
-        # panel px; the dots' noise (~0.007 camera px) averaged by the fit: well under 0.01 px
-        assert 0 < float(np.nanmedian(u)) < 0.01
+    rng = np.random.default_rng(0)
+    ys, xs = rng.integers(0, h, 300), rng.integers(0, w, 300)
+    p = np.stack([xs, ys], axis=1).astype(np.float64)
+    panel = c.model.map_uncertainty(p, units="panel")
+    camera = c.model.map_uncertainty(p, units="camera")
+    # the file holds the panel-px prediction at each pixel (measured: within 3.3e-5 relative, the
+    # coarse grid's interpolation and float32), not the camera-px one, which is larger by the
+    # magnification (1.25 camera px per panel px here; measured median ratio 1.248)
+    assert np.abs(u[ys, xs] / panel - 1).max() < 1e-3
+    mag = np.sqrt(np.abs(np.linalg.det(rig.jacobian(p))))
+    assert np.median(camera / panel / mag) == pytest.approx(1.0, abs=0.01)
+    # the size: dot noise (sigma_hat 0.0067 camera px) averaged by the fit; measured median
+    # 1.87e-4 panel px; within 2x either way
+    assert 0.5 * 1.87e-4 <= float(np.nanmedian(u)) <= 2 * 1.87e-4

@@ -42,6 +42,9 @@ VARIANTS: dict[str, tuple[str, str | None]] = {
 #: size name -> rig scale and dot pitch (panel px); the dots are 3x3 panel px at every size
 SIZES = {"small": (0.25, 20), "full": (1.0, 40)}
 DOT_SEED, LATER_SEED = 0, 1
+#: issue 5's targets for the smooth map inside the grid, panel px (RMS, max; strip RMS <= 0.05)
+ISSUE5_TARGETS = {"paper": (0.004, 0.02), "barrel": (0.008, 0.04), "mustache": (0.008, 0.04),
+                  "fisheye": (0.008, 0.04)}
 #: written into a new expected.json; the stored file's own block is what tests and bench use
 DEFAULT_TOLERANCE = {
     "factor": {"map_rms": 1.5, "map_p99": 2.0, "map_max": 2.0, "strip_rms": 1.5, "strip_max": 2.0,
@@ -246,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"## Accuracy against the simulator's truth ({a.size}: scale {scale:g}, dot pitch {pitch} "
           f"panel px, seeds {DOT_SEED}/{LATER_SEED}): map error in panel px, rectified later capture in DN\n")
     print(format_tables(res, stored.get(a.size)))
+    print()
     if a.update:
         stored.setdefault(a.size, {}).update(
             {lens: {v: {k: _round(x) for k, x in f.items()} for v, f in rows.items()}
@@ -253,6 +257,12 @@ def main(argv: list[str] | None = None) -> int:
         EXPECTED_PATH.write_text(_dumps(stored))
         print(f"\nstored figures of size {a.size!r} rewritten in {EXPECTED_PATH}")
         return 0
+    for lens, rows in res.items():  # the issue-5 targets of the smooth map, for the record
+        rms_t, max_t = ISSUE5_TARGETS[lens]
+        f = rows["smooth"]
+        met = f["map_rms"] <= rms_t and f["map_max"] <= max_t and f["strip_rms"] <= 0.05
+        print(f"{lens}: smooth against issue 5's targets (RMS {rms_t}, max {max_t}, strip RMS 0.05): "
+              f"{'met' if met else 'NOT MET'}")
     bad = [f"{lens} {v}: {line}" for lens, rows in res.items() for v, f in rows.items()
            for line in check(f, stored[a.size][lens][v], stored["tolerance"])]
     if bad:

@@ -220,8 +220,9 @@ def run_suite(mutant: str | None, pytest_args: list[str]) -> dict[str, Any]:
     t = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     out = r.stdout + r.stderr
-    failed = sorted(set(re.findall(r"^FAILED (\S+)", out, re.M)))
-    errors = sorted(set(re.findall(r"^ERROR (\S+)", out, re.M)))
+    # "FAILED tests/x.py::test[an id with spaces] - message": the node id ends at " - "
+    failed = sorted(set(re.findall(r"^FAILED (.+?)(?: - .*)?$", out, re.M)))
+    errors = sorted(set(re.findall(r"^ERROR (.+?)(?: - .*)?$", out, re.M)))
     counts = {k: int(v) for v, k in re.findall(r"(\d+) (passed|failed|error|errors|deselected)", out)}
     header = re.search(r"^panelrectify mutant planted: .*$", out, re.M)
     return {"mutant": mutant, "planted": header.group(0) if header else None, "returncode": r.returncode,
@@ -254,7 +255,12 @@ def main(argv: list[str] | None = None) -> int:
         res["label"] = label
         results.append(res)
         c = res["counts"]
-        caught = "CAUGHT" if res["failed"] or res["errors"] else "NOT CAUGHT"
+        if mutant and not res["planted"]:
+            caught = "NOT PLANTED (see below)"
+        elif not (c.get("passed") or c.get("failed")):
+            caught = "SUITE DID NOT RUN (see below)"
+        else:
+            caught = "CAUGHT" if res["failed"] or res["errors"] else "NOT CAUGHT"
         print(f"## {label}: {caught}: {c.get('failed', 0)} failed, {c.get('passed', 0)} passed, "
               f"{len(res['errors'])} errors ({res['seconds']} s)\n   {res['planted'] or 'nothing planted'}")
         for name in res["failed"] + res["errors"]:

@@ -223,7 +223,9 @@ def run_suite(mutant: str | None, pytest_args: list[str]) -> dict[str, Any]:
     # "FAILED tests/x.py::test[an id with spaces] - message": the node id ends at " - "
     failed = sorted(set(re.findall(r"^FAILED (.+?)(?: - .*)?$", out, re.M)))
     errors = sorted(set(re.findall(r"^ERROR (.+?)(?: - .*)?$", out, re.M)))
-    counts = {k: int(v) for v, k in re.findall(r"(\d+) (passed|failed|error|errors|deselected)", out)}
+    summary = re.findall(r"^.*\d+ (?:passed|failed).* in [\d.]+s.*$", out, re.M)  # pytest's last line
+    counts = {k.rstrip("s"): int(v) for v, k in
+              re.findall(r"(\d+) (passed|failed|errors?|deselected)", summary[-1] if summary else "")}
     header = re.search(r"^panelrectify mutant planted: .*$", out, re.M)
     return {"mutant": mutant, "planted": header.group(0) if header else None, "returncode": r.returncode,
             "failed": failed, "errors": errors, "counts": counts,

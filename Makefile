@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-slow bench bench-ab clean
+.PHONY: install demo test test-slow bench bench-ab bench-baseline clean
 
 install: $(STAMP)
 
@@ -30,6 +30,10 @@ bench: install
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install
 	$(BIN)/python bench/ab_checkouts.py --a $(REF) --b .
+
+# deliberately, on a quiet machine: store this run's speed ratios as the guard's baseline
+bench-baseline: install
+	$(BIN)/python bench/run_bench.py --update-baseline
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

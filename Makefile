@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 WARM := $(VENV)/.numba-warm
 SOURCES := $(shell find src -name '*.py')
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install demo test test-slow bench bench-ab bench-baseline clean
 
 install: $(WARM)
 
@@ -37,6 +37,14 @@ bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_rectify.py
 	$(BIN)/python bench/bench_accuracy.py
+
+# this checkout against another one (REF=path of its repository root), interleaved in one process
+bench-ab: install
+	$(BIN)/python bench/ab_checkouts.py --a $(REF) --b .
+
+# deliberately, on a quiet machine: store this run's speed ratios as the guard's baseline
+bench-baseline: install
+	$(BIN)/python bench/run_bench.py --update-baseline
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

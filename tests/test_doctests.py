@@ -10,14 +10,21 @@ import pytest
 MODULES = [
     "panelrectify.pattern",
     "panelrectify.mapping.homography",
-    "panelrectify.calibration",
+    # not panelrectify.calibration: its examples are all +SKIP (they need a capture), 0 attempted;
+    # what they show is pinned end to end by test_promise.py
     "panelrectify.simulate",
     "panelrectify.simulate.geometry",
     "panelrectify.simulate.render",
     "panelrectify.simulate.defects",
-    "panelrectify.detect",
-    "panelrectify.grid",
-    "panelrectify.printed",
+    "panelrectify.detection.centroid",
+    "panelrectify.detection.pipeline",
+    "panelrectify.detection.printed",
+    "panelrectify.heldout",
+    "panelrectify.mapping.lens",
+    "panelrectify.mapping.lens_plane",
+    "panelrectify.mapping.protocol",
+    "panelrectify.records",
+    "panelrectify.stats",
 ]
 
 
@@ -26,3 +33,5 @@ def test_docstring_examples(name):
     mod = importlib.import_module(name)
     res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert res.failed == 0, f"{res.failed} docstring example(s) failed in {name}"
+    # measured 2 (simulate.defects) to 27 (printed) examples per module; none run is a broken test
+    assert res.attempted > 0, f"no docstring example of {name} ran"

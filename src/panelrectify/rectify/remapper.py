@@ -9,9 +9,9 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from ..errors import InvalidInputError
 from .backends import get_backend, resolve_backend_name
-from .checks import check_apply
+from .checks import as_fill, as_out_dtype, check_apply  # the two re-exported (public here before)
 
-__all__ = ["Remapper"]
+__all__ = ["Remapper", "as_fill", "as_out_dtype"]
 
 BackendName = Literal["auto", "numba", "reference", "opencv"]
 

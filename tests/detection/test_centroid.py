@@ -1,4 +1,4 @@
-"""Centroid estimators (panelrectify.detect) against exact synthetic dots and the simulator's truth."""
+"""Centroid estimators (panelrectify.detection.centroid) against exact synthetic dots and the simulator's truth."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from panelrectify.detect import (
+from panelrectify.detection import (
     REASONS,
     DotMeasurement,
     ThresholdCentroid,
@@ -44,12 +44,28 @@ def synthetic_patch(cx: float, cy: float, *, w: int = 15, size: float = 3.8, blu
 CENTRES = [(7.0, 7.0), (7.3, 6.8), (6.55, 7.45), (7.5, 7.5), (7.91, 6.12), (6.2, 7.77)]
 
 
-def test_threshold_function_and_callable_agree():
+def _paper_centroid(p: np.ndarray, k: float) -> tuple[float, float]:
+    """Eq. (3)-(5) written out: th = mu + k sigma of the window; I = f where f >= th; centroid of I."""
+    th = p.mean() + k * p.std()
+    w = np.where(p >= th, p, 0.0)
+    if w.sum() <= 0:
+        return (np.nan, np.nan)
+    yy, xx = np.mgrid[0 : p.shape[0], 0 : p.shape[1]]
+    return (w * xx).sum() / w.sum(), (w * yy).sum() / w.sum()
+
+
+def test_threshold_function_and_callable_give_the_papers_centroid():
     rng = np.random.default_rng(0)
-    for _ in range(20):
+    n_nan = 0
+    for _ in range(40):
         p = rng.uniform(0, 1000, (9, 9))
-        k = float(rng.uniform(0, 2.5))  # k > 1.73: no pixel of a uniform patch passes -> NaN
-        np.testing.assert_array_equal(centroid_threshold(p, k=k), ThresholdCentroid(k)(p))
+        p[rng.integers(2, 7), rng.integers(2, 7)] += rng.uniform(0, 3000)  # a peak somewhere
+        k = float(rng.uniform(0, 4.0))  # large k: no pixel may pass -> NaN
+        want = _paper_centroid(p, k)
+        n_nan += bool(np.isnan(want[0]))
+        for got in (centroid_threshold(p, k=k), ThresholdCentroid(k)(p)):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    assert 0 < n_nan < 40  # both branches were exercised
 
 
 def test_threshold_matches_paper_equations():
@@ -57,12 +73,7 @@ def test_threshold_matches_paper_equations():
     rng = np.random.default_rng(1)
     p = rng.uniform(0, 100, (11, 11))
     p[4:7, 5:8] += 900
-    k = 1.0
-    th = p.mean() + k * p.std()
-    I = np.where(p >= th, p, 0.0)
-    yy, xx = np.mgrid[0:11, 0:11]
-    want = ((I * xx).sum() / I.sum(), (I * yy).sum() / I.sum())
-    assert centroid_threshold(p, k=k) == pytest.approx(want, abs=1e-12)
+    assert centroid_threshold(p, k=1.0) == pytest.approx(_paper_centroid(p, 1.0), abs=1e-12)
 
 
 def test_pixel_centres_are_integers():
@@ -72,9 +83,19 @@ def test_pixel_centres_are_integers():
     assert centroid_weighted(p, sigma=1.0) == pytest.approx((3.0, 1.0), abs=1e-12)
 
 
-def test_weighted_function_and_callable_agree():
-    p = synthetic_patch(7.3, 6.6)
-    assert centroid_weighted(p, sigma=1.7, n_iter=4) == WeightedCentroid(1.7, n_iter=4)(p)
+def test_weighted_function_and_callable_agree_and_use_their_sigma():
+    # a lone dot: both forms at the true centre for a narrow and a wide weight (measured errors
+    # 2.6e-4 and 6e-6 px); a neighbour 6.2 px away: the narrow weight ignores it (measured 0.010
+    # px off), the wide one is pulled towards it (measured 1.09 px): the sigma given is the one used
+    lone = synthetic_patch(7.3, 6.6)
+    pair = lone + synthetic_patch(13.5, 6.6, peak=1500.0, bg=0.0)
+    for sigma in (1.2, 3.0):
+        for p in (lone, pair):
+            assert centroid_weighted(p, sigma=sigma, n_iter=4) == WeightedCentroid(sigma, n_iter=4)(p)
+        x, y = WeightedCentroid(sigma)(lone)
+        assert abs(x - 7.3) < 1e-3 and abs(y - 6.6) < 1e-3
+    assert abs(centroid_weighted(pair, sigma=1.2)[0] - 7.3) < 0.02
+    assert centroid_weighted(pair, sigma=3.0)[0] - 7.3 > 0.5
 
 
 @pytest.mark.parametrize("cx, cy", CENTRES)
@@ -125,7 +146,7 @@ def test_measure_dots_batch_equals_single_patches():
     img = _image_with_dots(centres)
     pred = np.array(centres) + [[0.4, -0.3], [-0.2, 0.45], [0.0, 0.0]]
     for meth in (ThresholdCentroid(1.0), WeightedCentroid(1.8)):
-        m = measure_dots(img, pred, half_window=6, method=meth)
+        m = measure_dots(img, pred, half_window=6, centroid=meth)
         assert isinstance(m, DotMeasurement) and m.ok.all()
         for (px, py), got in zip(pred, m.xy):
             cx, cy = int(round(px)), int(round(py))
@@ -139,7 +160,7 @@ def test_measure_dots_batch_equals_single_patches():
 def test_measure_dots_failures_carry_reasons():
     img = _image_with_dots([(20.3, 15.6)])
     m = measure_dots(img, [[20.3, 15.6], [2.0, 30.0], [np.nan, 3.0], [60.0, 40.0]], half_window=5,
-                     method=WeightedCentroid(1.5))
+                     centroid=WeightedCentroid(1.5))
     assert m.ok.tolist() == [True, False, False, False]
     assert m.reason.tolist()[:3] == ["ok", "window leaves the image", "prediction is not finite"]
     assert m.reason[3] in REASONS[3:]  # flat background: no signal
@@ -147,18 +168,28 @@ def test_measure_dots_failures_carry_reasons():
 
 
 def test_measure_dots_accepts_plain_callable():
-    img = _image_with_dots([(20.3, 15.6), (50.7, 20.2)])
+    true = [(20.3, 15.6), (50.7, 20.2)]
+    img = _image_with_dots(true)
     pred = [[20.0, 16.0], [51.0, 20.0]]
-    a = measure_dots(img, pred, half_window=5, method=lambda p: centroid_threshold(p, k=1.0))
-    b = measure_dots(img, pred, half_window=5, method=ThresholdCentroid(1.0))
+    a = measure_dots(img, pred, half_window=5, centroid=lambda p: centroid_threshold(p, k=1.0))
+    b = measure_dots(img, pred, half_window=5, centroid=ThresholdCentroid(1.0))
     assert np.array_equal(a.xy, b.xy)
+    for (px, py), got, (tx, ty) in zip(pred, a.xy, true):
+        # full-image (x, y) = window origin + eq. (3)-(5) on the window, computed here
+        win = img[int(py) - 5 : int(py) + 6, int(px) - 5 : int(px) + 6].astype(np.float64)
+        lx, ly = _paper_centroid(win, 1.0)
+        assert got == pytest.approx((px - 5 + lx, py - 5 + ly), abs=1e-9)
+        assert abs(got[0] - tx) < 0.2 and abs(got[1] - ty) < 0.2  # the paper's bias: measured <= 0.12
+        # the callable path's flux: the window's sum above its ring median (64 DN here)
+        k = pred.index([px, py])
+        assert a.background[k] == 64 and a.flux[k] == pytest.approx((win - 64).sum(), abs=1e-6)
 
 
 def test_measure_dots_input_unchanged_and_invalid():
     img = _image_with_dots([(20.3, 15.6)])
     pred = np.array([[20.3, 15.6]])
     img0, pred0 = img.copy(), pred.copy()
-    measure_dots(img, pred, half_window=5, method=WeightedCentroid())
+    measure_dots(img, pred, half_window=5, centroid=WeightedCentroid())
     assert np.array_equal(img, img0) and np.array_equal(pred, pred0)
     with pytest.raises(InvalidInputError, match="half_window"):
         measure_dots(img, pred, half_window=0)
@@ -167,7 +198,7 @@ def test_measure_dots_input_unchanged_and_invalid():
     with pytest.raises(InvalidInputError, match="dtype int32"):
         measure_dots(img.astype(np.int32), pred, half_window=3)
     with pytest.raises(InvalidInputError, match="centroider"):
-        measure_dots(img, pred, half_window=3, method="weighted")
+        measure_dots(img, pred, half_window=3, centroid="weighted")
 
 
 def test_large_coordinates():
@@ -176,7 +207,7 @@ def test_large_coordinates():
     cx, cy = 19871.37, 21.62
     x0, y0 = int(round(cx)) - 7, int(round(cy)) - 7
     img[y0 : y0 + 15, x0 : x0 + 15] = np.rint(synthetic_patch(cx - x0, cy - y0)).astype(np.uint16)
-    m = measure_dots(img, [[cx + 0.4, cy - 0.4]], half_window=6, method=WeightedCentroid(2.0))
+    m = measure_dots(img, [[cx + 0.4, cy - 0.4]], half_window=6, centroid=WeightedCentroid(2.0))
     assert m.xy[0] == pytest.approx([cx, cy], abs=5e-3)  # 5e-3: DN rounding of the patch
 
 
@@ -197,7 +228,7 @@ def test_weighted_accuracy_on_simulator(sim_paper):
     # noise-free render (only the 12-bit DN rounding): per-dot max error <= 0.01 px (brief), mean
     # bias <= 0.002 px per axis over all 1292 ordinary dots; measured: max 0.0022, bias < 1e-4
     spec, rig, clean, noisy, truth, pred = sim_paper
-    m = measure_dots(clean.image, pred, half_window=8, method=WeightedCentroid(2.0))
+    m = measure_dots(clean.image, pred, half_window=8, centroid=WeightedCentroid(2.0))
     assert m.ok.all()
     d = m.xy - truth
     assert np.hypot(*d.T).max() <= 0.01
@@ -208,7 +239,7 @@ def test_threshold_accuracy_on_simulator(sim_paper):
     # the paper's estimator: no mean bias over many dots (phases average out, |mean| <= 0.005 px),
     # but a per-dot pixel-phase error of RMS 0.05-0.12 px (hw 4-8; measured 0.08 at hw 6)
     spec, rig, clean, noisy, truth, pred = sim_paper
-    m = measure_dots(clean.image, pred, half_window=6, method=ThresholdCentroid(1.0))
+    m = measure_dots(clean.image, pred, half_window=6, centroid=ThresholdCentroid(1.0))
     assert m.ok.all()
     d = m.xy - truth
     rms = np.sqrt((d**2).sum(axis=1).mean())
@@ -237,8 +268,8 @@ def test_weighted_scatter_near_shot_noise_limit(sim_paper):
     spec, rig, clean, noisy, truth, pred = sim_paper
     lim = _crlb(spec, rig, Photometry(), truth)
     meth = WeightedCentroid(2.0)
-    m0 = measure_dots(clean.image, pred, half_window=8, method=meth)
-    dx = np.concatenate([measure_dots(im, pred, half_window=8, method=meth).xy[:, 0] - m0.xy[:, 0]
+    m0 = measure_dots(clean.image, pred, half_window=8, centroid=meth)
+    dx = np.concatenate([measure_dots(im, pred, half_window=8, centroid=meth).xy[:, 0] - m0.xy[:, 0]
                          for im in noisy])
     assert np.isfinite(dx).all()
     assert dx.std() <= 1.5 * lim
@@ -259,8 +290,8 @@ def test_integer_shift_equivariance(cx, cy, dx, dy, weighted):
     img[20:35, 20:35] = synthetic_patch(cx, cy)
     shifted = np.roll(img, (dy, dx), axis=(0, 1))
     p = np.array([[27.0, 27.0]])
-    a = measure_dots(img, p, half_window=7, method=meth).xy[0]
-    b = measure_dots(shifted, p + [dx, dy], half_window=7, method=meth).xy[0]
+    a = measure_dots(img, p, half_window=7, centroid=meth).xy[0]
+    b = measure_dots(shifted, p + [dx, dy], half_window=7, centroid=meth).xy[0]
     np.testing.assert_allclose(b - a, [dx, dy], atol=1e-9)
 
 

@@ -8,6 +8,9 @@ These are the small jitted functions a GPU kernel mirrors line for line (``docs/
 * :func:`patch_xy` — the map at one panel point from its cell's bicubic patch (:func:`row_poly`
   restricts a patch to a panel row, :func:`cubic` evaluates it along the row);
 * :func:`load_pair`, :func:`load_quad`, :func:`prefetch` — wide loads and a cache hint (LLVM).
+
+numba keys a cached kernel on its own source file only: after editing this file, touch the files
+whose kernels inline it (``_compact_kernels.py``, ``_numba.py``) or their cache keeps old code.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError
+from ..io import as_points
 from .backends import get_backend, resolve_backend_name
 from .checks import check_apply
 
@@ -203,12 +204,12 @@ class CompactMap:
         cells extend outwards), with the kernels' expression, so that at pixel centres it is
         bit-identical to what they sample; NaN for NaN input and in cells without support.
         """
-        return eval_patches(self.coef, self.ox, self.oy, self.bx, self.by, _as_points(points),
+        return eval_patches(self.coef, self.ox, self.oy, self.bx, self.by, as_points(points),
                             chunk=chunk)
 
     def jacobian(self, points: Any) -> np.ndarray:
         """``(N, 2, 2)`` d(camera)/d(panel) at panel points (x, y), from the patches (analytic)."""
-        p = _as_points(points)
+        p = as_points(points)
         ok = np.isfinite(p).all(axis=1)
         qq = np.where(ok[:, None], p, 0.0)
         i, j = self._cells(qq)
@@ -228,7 +229,7 @@ class CompactMap:
 
     def valid_points(self, points: Any) -> np.ndarray:
         """``(N,)`` bool: the points' nearest panel pixels have model support."""
-        p = _as_points(points)
+        p = as_points(points)
         hp, wp = self.panel_shape
         ok = np.isfinite(p).all(axis=1)
         r = np.rint(np.where(ok, p[:, 1], -1)).astype(np.int64)
@@ -334,12 +335,3 @@ def eval_patches(coef: np.ndarray, ox: np.ndarray, oy: np.ndarray, bx: np.ndarra
         v[~ok] = np.nan
         out[s : s + chunk] = v
     return out
-
-
-def _as_points(points: Any) -> np.ndarray:
-    a = np.asarray(points, dtype=np.float64)
-    if a.ndim == 1 and a.shape == (2,):
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise InvalidInputError(f"points must be an (N, 2) array of (x, y), got shape {a.shape}")
-    return a

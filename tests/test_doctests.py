@@ -18,6 +18,7 @@ MODULES = [
     "panelrectify.detect",
     "panelrectify.grid",
     "panelrectify.printed",
+    "panelrectify.rectify.stream",
 ]
 
 

@@ -81,23 +81,31 @@ def add_rectify(p: argparse.ArgumentParser) -> None:
 
 
 def run_rectify(args: argparse.Namespace) -> int:
-    from .rectify import rectify_files
+    import sys
+
+    from .rectify import output_paths, rectify_file
+    from .rectify.stream import Progress, check_capture_header
 
     calib = Calibration.load(args.calibration)
     missing = [str(p) for p in args.images if not p.is_file()]
     if missing:
         raise InvalidInputError(f"input image(s) not found: {', '.join(missing)}")
+    if args.out.exists() and not args.out.is_dir():
+        raise InvalidInputError(f"-o {str(args.out)!r} exists and is not a folder")
+    output_paths(args.images, args.out)  # distinct names, no input overwritten
+    for p in args.images:  # TIFF/.npy sizes from their headers, before anything is written
+        check_capture_header(p, calib.camera_shape)
     args.out.mkdir(parents=True, exist_ok=True)
-    fill = args.fill
-    if fill is None:
-        fill = np.nan if args.dtype == "float32" else 0
-    t0 = time.perf_counter()
-    rectify_files(
-        calib.remapper(), list(args.images), args.out, dtype=args.dtype, fill=fill,
-        progress=args.progress, camera_shape=calib.camera_shape,
-    )
-    dt = time.perf_counter() - t0
     n = len(args.images)
+    bar = Progress(n, enabled=sys.stderr.isatty() if args.progress is None else args.progress)
+    t0 = time.perf_counter()
+    try:
+        for k, src in enumerate(args.images):  # the per-file step `batch` runs too
+            rectify_file(calib, src, args.out, dtype=args.dtype, fill=args.fill)
+            bar.update(k + 1)
+    finally:
+        bar.close()
+    dt = time.perf_counter() - t0
     print(f"rectified {n} image(s) in {dt:.2f} s ({n / dt:.2f} /s) -> {args.out}")
     return 0
 

@@ -1,14 +1,21 @@
-"""Rectify many captures: file I/O overlapped with compute, memory flat in their number."""
+"""Rectify capture files: output naming, the per-file step, and many files with I/O overlapped.
+
+:func:`rectify_file` is the one per-file step (read, check, ``Calibration.rectify``, write
+atomically) that ``panelrectify rectify`` and ``panelrectify batch`` both run; :func:`output_path`
+names its output. :func:`rectify_files` streams many files through a :class:`Remapper`.
+"""
 
 from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Literal, TextIO
+from typing import TYPE_CHECKING, Literal, TextIO
 
 import numpy as np
 
@@ -17,7 +24,121 @@ from ..io import check_image, read_image, write_image
 from .backends import get_backend
 from .remapper import BackendName, Remapper, _as_fill, _as_out_dtype
 
-__all__ = ["rectify_files"]
+if TYPE_CHECKING:
+    from ..calibration import Calibration
+
+__all__ = [
+    "Progress",
+    "check_capture_header",
+    "output_path",
+    "output_paths",
+    "read_capture",
+    "rectify_file",
+    "rectify_files",
+]
+
+_CAPTURE_DTYPES = (np.uint8, np.uint16, np.float32)
+# numba's workqueue threading layer aborts the process when two threads launch parallel kernels
+# at once; rectify_file serialises its compute step on this lock (its reads and writes overlap).
+_COMPUTE_LOCK = threading.Lock()
+
+
+def output_path(src: str | os.PathLike[str], outdir: str | os.PathLike[str]) -> Path:
+    """Where ``panelrectify rectify`` writes the result of ``src``: ``outdir / (stem + ".tiff")``.
+
+    >>> output_path("captures/img_007.png", "out").as_posix()
+    'out/img_007.tiff'
+    """
+    return Path(outdir) / (Path(src).stem + ".tiff")
+
+
+def output_paths(
+    inputs: Sequence[str | os.PathLike[str]], outdir: str | os.PathLike[str]
+) -> list[Path]:
+    """The outputs of ``inputs`` (:func:`output_path`), checked to be distinct and not inputs.
+
+    Raises
+    ------
+    InvalidInputError
+        Two inputs would write the same output (e.g. ``a.tif`` and ``a.png``), or an output
+        would overwrite an input.
+    """
+    paths = [Path(p) for p in inputs]
+    targets = [output_path(p, outdir) for p in paths]
+    seen: dict[Path, Path] = {}
+    resolved = {p.resolve() for p in paths}
+    for p, t in zip(paths, targets):
+        if t in seen:
+            raise InvalidInputError(
+                f"inputs {str(seen[t])!r} and {str(p)!r} would both be written to {str(t)!r}; "
+                f"rename one of them"
+            )
+        seen[t] = p
+        if t.resolve() in resolved:
+            raise InvalidInputError(
+                f"output {str(t)!r} would overwrite an input; choose another outdir"
+            )
+    return targets
+
+
+def read_capture(src: str | os.PathLike[str], *, camera_shape: tuple[int, int]) -> np.ndarray:
+    """Read one mono capture and check it is ``camera_shape`` and uint8, uint16 or float32.
+
+    Returns the ``(H, W)`` image as read (uint16 stays uint16). Raises
+    :class:`~panelrectify.errors.InvalidInputError` naming the file otherwise.
+    """
+    image = read_image(src)
+    return check_image(image, name=f"image {str(src)!r}", shape=tuple(camera_shape),
+                       dtypes=_CAPTURE_DTYPES)
+
+
+def rectify_file(
+    calib: Calibration,
+    src: str | os.PathLike[str],
+    outdir: str | os.PathLike[str],
+    *,
+    dtype: Literal["float32", "uint16"] = "float32",
+    fill: float | None = None,
+) -> Path:
+    """Rectify one capture file into ``outdir``, as ``panelrectify rectify`` does.
+
+    Reads ``src`` (:func:`read_capture`), resamples it with :meth:`Calibration.rectify
+    <panelrectify.calibration.Calibration.rectify>` and writes the float32 or uint16 TIFF
+    :func:`output_path` atomically (a temporary file renamed into place). Safe to call from
+    several threads: the compute step is serialised per process (numba's workqueue threading
+    layer does not allow concurrent parallel kernels); reads and writes overlap.
+
+    Parameters
+    ----------
+    calib : Calibration
+        The calibration of the camera that took ``src``.
+    src : path
+        A mono capture of ``calib.camera_shape`` (TIFF, PNG, ``.npy``, …).
+    outdir : path
+        An existing folder.
+    dtype, fill
+        As in :meth:`Calibration.rectify <panelrectify.calibration.Calibration.rectify>`.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written, ``output_path(src, outdir)``.
+
+    Raises
+    ------
+    InvalidInputError
+        ``src`` is missing, unreadable, of the wrong size or dtype, or is the output itself;
+        ``outdir`` does not exist; bad ``dtype`` or ``fill``. Nothing is written then.
+    """
+    dst = output_path(src, outdir)
+    if dst.resolve() == Path(src).resolve():
+        raise InvalidInputError(f"output {str(dst)!r} would overwrite its input; choose another outdir")
+    image = read_capture(src, camera_shape=calib.camera_shape)
+    with _COMPUTE_LOCK:
+        result = calib.rectify(image, dtype=dtype, fill=fill)
+    del image
+    write_image(dst, result)
+    return dst
 
 
 def rectify_files(
@@ -87,15 +208,15 @@ def rectify_files(
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InvalidInputError(f"outdir {str(outdir)!r} exists and is not a folder")
-    targets = _targets(paths, outdir)
+    targets = output_paths(paths, outdir)
     for p in paths:
-        _precheck(p, shape)
+        check_capture_header(p, shape)
     outdir.mkdir(parents=True, exist_ok=True)
     # a bad fill or backend fails here, before any file is read or written
     _as_fill(fill, out_dtype)
     get_backend(backend)
 
-    bar = _Progress(len(paths), enabled=sys.stderr.isatty() if progress is None else progress)
+    bar = Progress(len(paths), enabled=sys.stderr.isatty() if progress is None else progress)
     written: list[Path] = []
     pending_writes: deque[Future[None]] = deque()
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rectify-read") as reader, \
@@ -105,11 +226,9 @@ def rectify_files(
         try:
             for k, (src, dst) in enumerate(zip(paths, targets)):
                 while nxt < len(paths) and len(reads) < prefetch:
-                    reads.append(reader.submit(read_image, paths[nxt]))
+                    reads.append(reader.submit(read_capture, paths[nxt], camera_shape=shape))
                     nxt += 1
                 image = reads.popleft().result()
-                check_image(image, name=f"image {str(src)!r}", shape=shape,
-                            dtypes=(np.uint8, np.uint16, np.float32))
                 result = remapper.apply(image, dtype=out_dtype, fill=fill, backend=backend)
                 del image
                 while len(pending_writes) >= prefetch:
@@ -129,26 +248,14 @@ def rectify_files(
     return written
 
 
-def _targets(paths: list[Path], outdir: Path) -> list[Path]:
-    targets = [outdir / (p.stem + ".tiff") for p in paths]
-    seen: dict[Path, Path] = {}
-    inputs = {p.resolve() for p in paths}
-    for p, t in zip(paths, targets):
-        if t in seen:
-            raise InvalidInputError(
-                f"inputs {str(seen[t])!r} and {str(p)!r} would both be written to {str(t)!r}; "
-                f"rename one of them"
-            )
-        seen[t] = p
-        if t.resolve() in inputs:
-            raise InvalidInputError(
-                f"output {str(t)!r} would overwrite an input; choose another outdir"
-            )
-    return targets
+def check_capture_header(path: str | os.PathLike[str], shape: tuple[int, int]) -> None:
+    """Check that ``path`` is a file and, for TIFF and ``.npy``, that its header says ``shape``.
 
-
-def _precheck(path: Path, shape: tuple[int, ...]) -> None:
-    """Check that ``path`` exists and, for TIFF/.npy, that its header says ``shape``."""
+    A cheap check before anything is written (other formats are checked when read). Raises
+    :class:`~panelrectify.errors.InvalidInputError` naming the file.
+    """
+    path = Path(path)
+    shape = tuple(shape)
     if not path.is_file():
         raise InvalidInputError(f"image {str(path)!r} does not exist or is not a file")
     suffix = path.suffix.lower()
@@ -175,16 +282,23 @@ def _precheck(path: Path, shape: tuple[int, ...]) -> None:
             )
 
 
-class _Progress:
-    """A one-line progress bar on stderr (a few lines of code instead of a dependency)."""
+class Progress:
+    """A one-line progress bar on stderr (a few lines of code instead of a dependency).
 
-    def __init__(self, total: int, *, enabled: bool, stream: TextIO | None = None) -> None:
+    ``Progress(total, enabled=sys.stderr.isatty())``; ``update(done, note="")`` redraws it,
+    ``close()`` ends the line. Disabled, it prints nothing.
+    """
+
+    def __init__(
+        self, total: int, *, enabled: bool, label: str = "rectify", stream: TextIO | None = None
+    ) -> None:
         self.total = total
         self.enabled = enabled and total > 0
+        self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.t0 = time.perf_counter()
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, *, note: str = "") -> None:
         if not self.enabled:
             return
         width = 30
@@ -192,8 +306,8 @@ class _Progress:
         dt = time.perf_counter() - self.t0
         rate = done / dt if dt > 0 else 0.0
         self.stream.write(
-            f"\rrectify [{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} "
-            f"({rate:.1f} img/s)"
+            f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} "
+            f"({rate:.1f} img/s){note}"
         )
         self.stream.flush()
 

@@ -19,6 +19,8 @@ examples:
   panelrectify calibrate capture.tiff --pattern pat/pattern.json -o calib.npz
   panelrectify export-map calib.npz -o map.npz
   panelrectify rectify calib.npz img1.tiff img2.tiff -o rectified/
+  panelrectify batch calib.npz captures/*.tiff -o rectified/ --workers 2
+  panelrectify batch --jobs jobs.json --scheduler tcp://HOST:8786
   panelrectify evaluate --plot out/
   panelrectify demo
 """
@@ -96,6 +98,8 @@ COMMANDS: dict[str, tuple[str, Callable[..., object], Callable[..., object]]] = 
                    _lazy("._cli_calib", "add_export"), _lazy("._cli_calib", "run_export")),
     "rectify": ("resample captures onto the panel pixel grid",
                 _lazy("._cli_calib", "add_rectify"), _lazy("._cli_calib", "run_rectify")),
+    "batch": ("rectify many captures, many calibrations, on a Dask cluster (resumable)",
+              _lazy("._cli_batch", "add_batch"), _lazy("._cli_batch", "run_batch_command")),
     "evaluate": ("reproduce the paper's tables on simulated captures",
                  _lazy(".evaluate", "add_arguments"), _lazy(".evaluate", "run")),
     "demo": ("simulate the paper's rig, calibrate, rectify, evaluate, print the tables",
@@ -125,7 +129,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit code (0 ok, 2 user error)."""
+    """Run the command line; returns the exit code (0 ok, 1 some batch inputs failed, 2 user error)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else "")

@@ -1,0 +1,73 @@
+"""CLI command ``batch`` (parsing and printing only; the work is :func:`panelrectify.batch.run_batch`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import InvalidInputError
+
+__all__ = ["add_batch", "run_batch_command"]
+
+_MAX_FAILURES_SHOWN = 10
+
+
+EPILOG = """\
+outputs are named and made exactly as by `panelrectify rectify` (OUTDIR/STEM.tiff), each written
+atomically; OUTDIR/manifest.jsonl gets one line per finished image, and a rerun skips what is done.
+exit codes: 0 every image done, 1 some images failed (the manifest says which and why),
+2 usage or user error (bad calibration, bad jobs file, unreachable scheduler): nothing was run.
+"""
+
+
+def add_batch(p: argparse.ArgumentParser) -> None:
+    p.epilog = EPILOG
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.add_argument("calibration", nargs="?", type=Path, help="calibration file (.npz), unless --jobs")
+    p.add_argument("images", nargs="*", type=Path, help="captures to rectify, unless --jobs")
+    p.add_argument("-o", "--out", type=Path, help="output folder (created if needed), unless --jobs")
+    p.add_argument("--jobs", type=Path, metavar="JOBS.json",
+                   help='many calibrations: a JSON list of {"calibration": path, "images": [paths], '
+                        '"out": dir}; relative paths are relative to the jobs file')
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="workers of the local cluster (default: one per core, at most 8)")
+    p.add_argument("--dtype", choices=("float32", "uint16"), default="float32")
+    p.add_argument("--fill", type=float, default=None,
+                   help="value outside the valid map (default NaN for float32, 0 for uint16)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar (default: on when stderr is a terminal)")
+
+
+def run_batch_command(args: argparse.Namespace) -> int:
+    from .batch import MANIFEST_NAME, Job, load_jobs, run_batch
+
+    if args.jobs is not None:
+        if args.calibration is not None or args.images or args.out is not None:
+            raise InvalidInputError("give either --jobs JOBS.json or CALIB IMAGE... -o OUTDIR, not both")
+        jobs = load_jobs(args.jobs)
+    else:
+        if args.calibration is None or not args.images or args.out is None:
+            raise InvalidInputError(
+                "batch needs CALIB IMAGE... -o OUTDIR (or --jobs JOBS.json); see panelrectify batch --help"
+            )
+        jobs = [Job(args.calibration, args.images, args.out)]
+    res = run_batch(jobs, scheduler=args.scheduler, workers=args.workers, dtype=args.dtype,
+                    fill=args.fill, progress=args.progress)
+    for w in res.warnings:
+        print(f"panelrectify: warning: {w}", file=sys.stderr)
+    failed = res.failed
+    for rec in failed[:_MAX_FAILURES_SHOWN]:
+        print(f"panelrectify: failed: {rec['input']}: {rec['error']}", file=sys.stderr)
+    if len(failed) > _MAX_FAILURES_SHOWN:
+        print(f"panelrectify: … and {len(failed) - _MAX_FAILURES_SHOWN} more failed",
+              file=sys.stderr)
+    ok = len(res.records) - len(failed)
+    folders = sorted({str(j.out / MANIFEST_NAME) for j in jobs})
+    where = folders[0] if len(folders) == 1 else f"{len(folders)} manifests"
+    on = f" on {len(res.workers)} worker(s)" if res.workers else ""
+    print(f"batch: {ok} done, {len(failed)} failed, {res.skipped} already done, in "
+          f"{res.seconds:.2f} s{on} -> {where}")
+    return res.exit_code

@@ -1,0 +1,33 @@
+"""Batches of captures on Dask distributed: many calibrations, resumable, identical to ``rectify``.
+
+* :class:`Job`, :func:`load_jobs` — a calibration, its captures and an output folder; the
+  ``--jobs`` JSON file.
+* :func:`run_batch` — run the jobs on a local cluster (:func:`local_cluster`) or an existing
+  scheduler; each task is :func:`panelrectify.rectify.rectify_file`, as ``panelrectify rectify``
+  runs it, so outputs are the same bytes.
+* :class:`Manifest` — ``OUTDIR/manifest.jsonl``: one line per finished task; what is done is
+  skipped on a rerun.
+
+The command line, exit codes and running on several hosts: README.md ("Batches on Dask").
+"""
+
+from __future__ import annotations
+
+from .jobs import Job, load_jobs, plan_outputs
+from .manifest import MANIFEST_NAME, Manifest
+from .run import TASK_KINDS, BatchResult, CalibrationCache, local_cluster, run_batch, run_task, worker_info
+
+__all__ = [
+    "MANIFEST_NAME",
+    "TASK_KINDS",
+    "BatchResult",
+    "CalibrationCache",
+    "Job",
+    "Manifest",
+    "load_jobs",
+    "local_cluster",
+    "plan_outputs",
+    "run_batch",
+    "run_task",
+    "worker_info",
+]

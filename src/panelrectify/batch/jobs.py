@@ -1,0 +1,141 @@
+"""Batch jobs: one calibration, its captures and an output folder; the ``--jobs`` JSON file."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InvalidInputError
+from ..rectify import output_paths
+
+__all__ = ["Job", "load_jobs", "plan_outputs"]
+
+_KEYS = ("calibration", "images", "out")
+
+
+def _absolute(p: str | os.PathLike[str]) -> Path:
+    # abspath, not resolve(): keep the path as the user wrote it (symlinks may differ per host)
+    return Path(os.path.abspath(os.fspath(p)))
+
+
+@dataclass(frozen=True, init=False)
+class Job:
+    """Rectify ``images`` with one ``calibration`` into the folder ``out``.
+
+    Paths are made absolute (against the current folder) when the job is made: with a remote
+    cluster every worker must see the same paths.
+
+    >>> job = Job("/data/cam1.npz", ["/data/a.tiff", "/data/b.tiff"], "/data/out")
+    >>> job.images[1].as_posix(), job.out.as_posix()
+    ('/data/b.tiff', '/data/out')
+    """
+
+    calibration: Path
+    images: tuple[Path, ...]
+    out: Path
+
+    def __init__(
+        self,
+        calibration: str | os.PathLike[str],
+        images: Sequence[str | os.PathLike[str]],
+        out: str | os.PathLike[str],
+    ) -> None:
+        if isinstance(images, (str, os.PathLike)):
+            raise InvalidInputError(
+                f"images must be a list of paths, got one path {os.fspath(images)!r}; wrap it in a list"
+            )
+        object.__setattr__(self, "calibration", _absolute(calibration))
+        object.__setattr__(self, "images", tuple(_absolute(p) for p in images))
+        object.__setattr__(self, "out", _absolute(out))
+        if not self.images:
+            raise InvalidInputError(
+                f"the job for calibration {str(self.calibration)!r} lists no images; give at least one"
+            )
+
+
+def load_jobs(path: str | os.PathLike[str]) -> list[Job]:
+    """Read a jobs file: a JSON list of ``{"calibration": path, "images": [paths], "out": dir}``.
+
+    Relative paths inside the file are relative to the folder of the jobs file.
+
+    Raises
+    ------
+    InvalidInputError
+        The file is missing or not JSON, or an entry lacks a key, has an unknown key, or a value
+        of the wrong type; the message names the entry (numbered from 1) and the key.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidInputError(f"jobs file {str(p)!r} does not exist or is not a file")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InvalidInputError(f"jobs file {str(p)!r} is not valid JSON ({exc}); fix it") from None
+    if not isinstance(data, list) or not data:
+        raise InvalidInputError(
+            f"jobs file {str(p)!r} must hold a non-empty JSON list of "
+            f'{{"calibration": path, "images": [paths], "out": dir}}, got {_describe(data)}'
+        )
+    base = _absolute(p).parent
+    jobs = []
+    for n, entry in enumerate(data, start=1):
+        where = f"jobs file {str(p)!r}, entry {n}"
+        if not isinstance(entry, dict):
+            raise InvalidInputError(f"{where}: expected a JSON object, got {_describe(entry)}")
+        missing = [k for k in _KEYS if k not in entry]
+        unknown = sorted(set(entry) - set(_KEYS))
+        if missing or unknown:
+            what = "; ".join(([f"missing {', '.join(map(repr, missing))}"] if missing else [])
+                             + ([f"unknown {', '.join(map(repr, unknown))}"] if unknown else []))
+            raise InvalidInputError(f"{where}: {what}; the keys are {', '.join(map(repr, _KEYS))}")
+        images = entry["images"]
+        if not isinstance(images, list) or not all(isinstance(i, str) and i for i in images):
+            raise InvalidInputError(
+                f"{where}: 'images' must be a list of path strings, got {_describe(images)}"
+            )
+        for key in ("calibration", "out"):
+            if not isinstance(entry[key], str) or not entry[key]:
+                raise InvalidInputError(
+                    f"{where}: {key!r} must be a path string, got {_describe(entry[key])}"
+                )
+        if not images:
+            raise InvalidInputError(f"{where}: 'images' is empty; list at least one capture")
+        jobs.append(Job(base / entry["calibration"], [base / i for i in images], base / entry["out"]))
+    return jobs
+
+
+def plan_outputs(jobs: Sequence[Job]) -> list[list[Path]]:
+    """The output file of every image of every job, checked before anything runs.
+
+    Returns one list per job, in image order (:func:`panelrectify.rectify.output_path`).
+
+    Raises
+    ------
+    InvalidInputError
+        Two images (of one job or of jobs sharing an output folder) would write the same file,
+        an output would overwrite any job's input, or an output folder is an existing file.
+    """
+    by_folder: dict[Path, list[Path]] = {}
+    for job in jobs:
+        if job.out.exists() and not job.out.is_dir():
+            raise InvalidInputError(f"output folder {str(job.out)!r} exists and is not a folder")
+        by_folder.setdefault(job.out, []).extend(job.images)
+    for folder, images in by_folder.items():
+        output_paths(images, folder)  # distinct names within each folder
+    inputs = {p.resolve() for job in jobs for p in job.images}
+    plan = [output_paths(job.images, job.out) for job in jobs]
+    for job, outs in zip(jobs, plan):
+        for o in outs:
+            if o.resolve() in inputs:
+                raise InvalidInputError(
+                    f"output {str(o)!r} would overwrite an input of another job; choose another out"
+                )
+    return plan
+
+
+def _describe(value: object) -> str:
+    text = json.dumps(value)
+    return f"{type(value).__name__} {text[:60] + '…' if len(text) > 60 else text}"

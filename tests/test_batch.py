@@ -389,3 +389,46 @@ def test_manifest_lock_and_torn_line(tmp_path):
         m.append({"output": str(tmp_path / "y.tiff"), "status": "failed", "bytes": None})
     with Manifest.open(tmp_path) as m:
         assert m.n_unreadable == 1 and len(m.latest) == 2
+
+
+@pytest.mark.slow
+def test_readme_several_hosts_commands_on_loopback(data, tmp_path):
+    """README's cluster recipe, all on 127.0.0.1: `dask scheduler`, `dask worker` with 2 process
+    workers of 1 thread, then `panelrectify batch --scheduler`; outputs equal `rectify`'s."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).parent / "dask")
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(max(1, available_cores() // 2))}
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], start_new_session=True,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        procs.append(subprocess.Popen(
+            [dask, "worker", addr, "--host", "127.0.0.1", "--nworkers", "2", "--nthreads", "1",
+             "--no-dashboard"], env=env, start_new_session=True,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        with Client(addr, timeout=60) as c:
+            c.wait_for_workers(2, timeout=60)
+        imgs = [str(p) for p in data["imgs_a"]]
+        cmd = [sys.executable, "-m", "panelrectify", "batch", str(data["a"]), *imgs,
+               "-o", str(tmp_path / "out"), "--scheduler", addr]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert f"batch: {N_A} done" in proc.stdout and "on 2 worker(s)" in proc.stdout
+        assert main(["rectify", str(data["a"]), *imgs, "-o", str(tmp_path / "ref")]) == 0
+        for p in (tmp_path / "ref").iterdir():
+            assert filecmp.cmp(p, tmp_path / "out" / p.name, shallow=False)
+    finally:
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGTERM)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()

@@ -42,7 +42,13 @@ def add_batch(p: argparse.ArgumentParser) -> None:
 
 
 def run_batch_command(args: argparse.Namespace) -> int:
+    import logging
+
+    import distributed  # noqa: F401 - configures its loggers on import; quiet them after
+
     from .batch import MANIFEST_NAME, Job, load_jobs, run_batch
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)  # Dask's own info and warning lines
 
     if args.jobs is not None:
         if args.calibration is not None or args.images or args.out is not None:

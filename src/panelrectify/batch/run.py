@@ -411,7 +411,7 @@ def _check_workers(client: Any) -> tuple[dict[str, dict[str, Any]], list[str]]:
         used = sum(w["nthreads"] * w["numba_threads"] for w in ws)
         if used > ws[0]["cores"]:
             warnings.append(
-                f"host {host}: {len(ws)} worker(s) x threads x numba threads = {used} > "
+                f"host {host}: Dask threads x numba threads over its {len(ws)} worker(s) = {used} > "
                 f"{ws[0]['cores']} cores; start its workers with NUMBA_NUM_THREADS="
                 f"{max(1, ws[0]['cores'] // sum(w['nthreads'] for w in ws))}"
             )

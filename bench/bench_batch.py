@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -88,7 +87,7 @@ def run(images: int, repeats: int, worker_counts: list[int]) -> dict[str, Any]:
     from distributed import Client
 
     from panelrectify.batch import Job, local_cluster, run_batch
-    from panelrectify.batch.run import available_cores
+    from panelrectify.batch.worker import available_cores
     from panelrectify.calibration import Calibration
     from panelrectify.io import write_image
     from panelrectify.rectify import rectify_file

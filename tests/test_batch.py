@@ -18,7 +18,7 @@ import tifffile
 
 from panelrectify import DotGridSpec
 from panelrectify.batch import Job, Manifest, load_jobs, local_cluster, run_batch, worker_info
-from panelrectify.batch.run import available_cores
+from panelrectify.batch.worker import available_cores
 from panelrectify.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
@@ -204,6 +204,27 @@ def test_jobs_file_with_two_calibrations(data, client, tmp_path):
     assert tifffile.imread(tmp_path / "outb" / "b0.tiff").shape == (160, 240)
 
 
+def test_workers_keep_their_calibrations(data, client, tmp_path):
+    """4 calibrations x 4 images on 2 workers, each worker caching 2 calibrations: tasks of one
+    calibration prefer its share of the workers, so each calibration is loaded about once
+    (measured: 4 loads, twice; without the preference, interleaved tasks thrash the cache:
+    17 and 23 loads)."""
+    import shutil
+
+    from panelrectify.batch import clear_worker_cache
+
+    calibs = []
+    for i in range(4):
+        calibs.append(tmp_path / f"cam{i}.npz")
+        shutil.copy(data["a"], calibs[-1])
+    client.run(clear_worker_cache)
+    res = run_batch([Job(c, data["imgs_a"][:4], tmp_path / c.stem) for c in calibs], scheduler=client)
+    assert res.exit_code == 0 and len(res.records) == 16
+    loads = [(r["worker"], r["calibration"]) for r in res.records if r["calibration_loaded"]]
+    assert len(loads) == len(set(loads))  # never twice by one worker
+    assert len(loads) <= 6, loads
+
+
 _KILLED = """
 import sys
 from panelrectify.cli import main
@@ -241,9 +262,11 @@ def test_killed_batch_leaves_no_partial_output_and_a_rerun_completes(data, clien
     calib = Calibration.load(data["a"])
     (tmp_path / "ref").mkdir()
     refs = {p.stem + ".tiff": rectify_file(calib, p, tmp_path / "ref") for p in imgs}
-    # every output under its final name is complete (atomic rename); temporaries may remain
+    # every output under its final name is complete (atomic rename); temporaries (.NAME.*.part.tiff,
+    # left in 1 of 13 runs tried here) may remain, and the rerun removes them
     for p in out.glob("*.tiff"):
-        assert filecmp.cmp(refs[p.name], p, shallow=False), p.name
+        if not p.name.startswith("."):
+            assert filecmp.cmp(refs[p.name], p, shallow=False), p.name
     kept = _identity(Path(r["output"]) for r in done_before)
     res = run_batch([Job(data["a"], imgs, out)], scheduler=client)
     assert res.exit_code == 0 and res.skipped == len(done_before)

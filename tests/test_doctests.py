@@ -19,6 +19,8 @@ MODULES = [
     "panelrectify.grid",
     "panelrectify.printed",
     "panelrectify.rectify.stream",
+    "panelrectify.batch.jobs",
+    "panelrectify.batch.run",
 ]
 
 

@@ -5,6 +5,7 @@
 * :func:`run_batch` — run the jobs on a local cluster (:func:`local_cluster`) or an existing
   scheduler; each task is :func:`panelrectify.rectify.rectify_file`, as ``panelrectify rectify``
   runs it, so outputs are the same bytes.
+* :func:`run_task`, :data:`TASK_KINDS`, :class:`CalibrationCache` — what runs on the workers.
 * :class:`Manifest` — ``OUTDIR/manifest.jsonl``: one line per finished task; what is done is
   skipped on a rerun.
 
@@ -15,7 +16,8 @@ from __future__ import annotations
 
 from .jobs import Job, load_jobs, plan_outputs
 from .manifest import MANIFEST_NAME, Manifest
-from .run import TASK_KINDS, BatchResult, CalibrationCache, local_cluster, run_batch, run_task, worker_info
+from .run import BatchResult, assign_workers, local_cluster, run_batch
+from .worker import TASK_KINDS, CalibrationCache, clear_worker_cache, run_task, worker_info
 
 __all__ = [
     "MANIFEST_NAME",
@@ -24,6 +26,8 @@ __all__ = [
     "CalibrationCache",
     "Job",
     "Manifest",
+    "assign_workers",
+    "clear_worker_cache",
     "load_jobs",
     "local_cluster",
     "plan_outputs",

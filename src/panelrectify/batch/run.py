@@ -1,10 +1,8 @@
-"""Running a batch on Dask: the tasks, the workers' calibration cache, the cluster, the client loop.
+"""The client side of a batch: the local cluster, the plan, submitting tasks, the manifests.
 
-Each task is one output: a function of a calibration, its input captures and the output path
-(:data:`TASK_KINDS`; ``"rectify"`` runs :func:`panelrectify.rectify.rectify_file`, exactly what
-``panelrectify rectify`` runs). A worker process loads each calibration once and keeps it
-(:class:`CalibrationCache`). The client submits the tasks that are not done, appends each
-finished task's record to its folder's manifest, and shows progress.
+:func:`run_batch` checks everything it can before any task runs (usage errors raise), submits
+the tasks that are not done (:mod:`panelrectify.batch.worker` runs them), appends each finished
+task's record to its folder's manifest and shows progress.
 
 Threading: a local cluster has process workers running one task at a time
 (``threads_per_worker=1``) with ``NUMBA_NUM_THREADS = cores // workers``, so workers × numba
@@ -18,151 +16,20 @@ from __future__ import annotations
 
 import logging
 import os
-import socket
 import sys
-import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ..errors import CalibrationFileError, InvalidInputError, PanelRectifyError
-from ..rectify import rectify_file
+from ..errors import InvalidInputError
 from ..rectify.stream import Progress
 from .jobs import Job, plan_outputs
 from .manifest import Manifest
+from .worker import available_cores, failure_record, run_task, worker_info
 
-__all__ = [
-    "TASK_KINDS",
-    "BatchResult",
-    "CalibrationCache",
-    "available_cores",
-    "local_cluster",
-    "run_batch",
-    "run_task",
-    "worker_info",
-]
-
-TaskFn = Callable[..., Path]
-
-
-def _rectify_task(calib: Any, inputs: Sequence[str], output: str, *, dtype: str, fill: float | None) -> Path:
-    (src,) = inputs
-    written = rectify_file(calib, src, Path(output).parent, dtype=dtype, fill=fill)  # type: ignore[arg-type]
-    if str(written) != output:  # output_path named it on the client too; a mismatch is a bug
-        raise RuntimeError(f"rectify_file wrote {str(written)!r}, the batch planned {output!r}")
-    return written
-
-
-# kind -> fn(calibration, input paths, output path, **options) -> the file written. The luminance
-# measurement (one set of S² captures per job) is to be one more kind here.
-TASK_KINDS: dict[str, TaskFn] = {"rectify": _rectify_task}
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-class CalibrationCache:
-    """Calibrations loaded by one worker process, kept for the tasks that follow (LRU).
-
-    Keyed by absolute path and the file's identity as this worker sees it (size, mtime_ns), so a
-    calibration rewritten during a batch is loaded again. ``size`` is checked against what the
-    client saw: a worker that sees another file under the same path (no shared filesystem)
-    fails its tasks with a clear error.
-    """
-
-    def __init__(self, max_items: int = 2) -> None:
-        self.max_items = max_items
-        self.loads = 0
-        self._items: OrderedDict[tuple[str, int, int], Any] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, path: str, size: int) -> tuple[Any, bool]:
-        """The calibration at ``path`` and whether this call loaded it."""
-        from ..calibration import Calibration
-
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise CalibrationFileError(
-                f"calibration {path!r} cannot be read on worker {socket.gethostname()} "
-                f"({exc.strerror}); every worker must see the client's paths (a shared filesystem)"
-            ) from None
-        if st.st_size != size:
-            raise CalibrationFileError(
-                f"calibration {path!r} is {st.st_size} bytes on worker {socket.gethostname()}, but "
-                f"{size} bytes on the client; every worker must see the same files, unchanged "
-                f"while the batch runs"
-            )
-        key = (path, st.st_size, st.st_mtime_ns)
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key], False
-            calib = Calibration.load(path)
-            self._items[key] = calib
-            self.loads += 1
-            while len(self._items) > self.max_items:
-                self._items.popitem(last=False)
-            return calib, True
-
-
-_CACHE = CalibrationCache()
-
-
-def run_task(task: dict[str, Any]) -> dict[str, Any]:
-    """Run one task (on a worker) and return its manifest record; never raises for a bad input.
-
-    ``task``: ``kind``, ``calibration`` (absolute path), ``calibration_bytes``, ``inputs``
-    (absolute paths), ``output`` (absolute path), ``options`` (keyword arguments of the kind).
-    The record holds ``input`` (a path, or a list for a task of several captures), ``output``,
-    ``status`` (``"ok"`` or ``"failed"``), ``seconds``, ``error`` (one line, or None),
-    ``bytes`` (the output's size), the settings, ``worker`` and ``calibration_loaded``.
-    """
-    t0 = time.perf_counter()
-    inputs = list(task["inputs"])
-    rec: dict[str, Any] = {
-        "input": inputs[0] if len(inputs) == 1 else inputs,
-        "output": task["output"],
-        "kind": task["kind"],
-        "calibration": task["calibration"],
-        **task["settings"],
-    }
-    loaded = False
-    try:
-        calib, loaded = _CACHE.get(task["calibration"], task["calibration_bytes"])
-        written = TASK_KINDS[task["kind"]](calib, inputs, task["output"], **task["options"])
-        rec.update(status="ok", error=None, bytes=written.stat().st_size)
-    except PanelRectifyError as exc:
-        rec.update(status="failed", error=_one_line(str(exc)), bytes=None)
-    except Exception as exc:  # noqa: BLE001 - a task reports its failure; the batch goes on
-        rec.update(status="failed", error=_one_line(f"{type(exc).__name__}: {exc}"), bytes=None)
-    rec.update(seconds=round(time.perf_counter() - t0, 4), worker=_worker_name(),
-               calibration_loaded=loaded)
-    return rec
-
-
-def worker_info() -> dict[str, Any]:
-    """What a worker runs with: host, cores, Dask threads, numba threads, panelrectify version."""
-    import numba
-
-    from .. import __version__
-
-    return {
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "cores": available_cores(),
-        "nthreads": _worker_nthreads(),
-        "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
-        "panelrectify": __version__,
-    }
+__all__ = ["BatchResult", "assign_workers", "local_cluster", "run_batch"]
 
 
 def local_cluster(*, workers: int | None = None, quiet: bool = True) -> Any:
@@ -308,11 +175,15 @@ def _run_tasks(client: Any, tasks: list[dict[str, Any]], manifests: dict[Path, M
     bar = Progress(len(tasks), enabled=enabled, label="batch")
     tag = os.urandom(4).hex()
     futures, by_key = [], {}
-    for k, task in enumerate(tasks):  # earlier jobs first, so workers keep their calibration
-        f = client.submit(run_task, task, key=f"panelrectify-{task['kind']}-{tag}-{k}",
-                          pure=False, priority=-k)
-        futures.append(f)
-        by_key[f.key] = task
+    groups = _by_calibration(tasks)
+    prefer = assign_workers(sorted(client.scheduler_info()["workers"]), [len(g) for g in groups])
+    for group, workers in zip(groups, prefer):
+        keys = [f"panelrectify-{tag}-{len(by_key) + k}" for k in range(len(group))]
+        # one map call per calibration (5000 tasks: 0.08 s, against 2.3 s one by one), preferring
+        # (not requiring: idle workers still steal) that calibration's share of the workers
+        futures += client.map(run_task, group, key=keys, pure=False, workers=workers,
+                              allow_other_workers=workers is not None)
+        by_key.update(zip(keys, group))
     n_failed = 0
     try:
         for f in as_completed(futures):
@@ -320,7 +191,7 @@ def _run_tasks(client: Any, tasks: list[dict[str, Any]], manifests: dict[Path, M
             try:
                 rec = f.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: record it, go on
-                rec = _client_side_failure(task, exc)
+                rec = failure_record(task, f"{type(exc).__name__}: {exc}")
             manifests[Path(rec["output"]).parent].append(rec)
             result.records.append(rec)
             n_failed += rec["status"] != "ok"
@@ -330,14 +201,30 @@ def _run_tasks(client: Any, tasks: list[dict[str, Any]], manifests: dict[Path, M
         bar.close()
 
 
-def _client_side_failure(task: dict[str, Any], exc: BaseException) -> dict[str, Any]:
-    inputs = task["inputs"]
-    return {
-        "input": inputs[0] if len(inputs) == 1 else inputs, "output": task["output"],
-        "kind": task["kind"], "calibration": task["calibration"], **task["settings"],
-        "status": "failed", "error": _one_line(f"{type(exc).__name__}: {exc}"), "bytes": None,
-        "seconds": None, "worker": None, "calibration_loaded": False,
-    }
+def _by_calibration(tasks: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for t in tasks:
+        groups.setdefault(t["calibration"], []).append(t)
+    return list(groups.values())
+
+
+def assign_workers(workers: Sequence[str], sizes: Sequence[int]) -> list[list[str] | None]:
+    """Preferred workers of each group of tasks: a share proportional to the group's share of
+    the tasks (at least one worker), handed out in turn, so each worker loads few calibrations.
+
+    >>> assign_workers(["w0", "w1", "w2", "w3"], [30, 10, 10, 50])
+    [['w0'], ['w1'], ['w2'], ['w3', 'w0']]
+    >>> assign_workers(["w0", "w1"], [8])
+    [['w0', 'w1']]
+    """
+    if not workers:
+        return [None] * len(sizes)
+    total, start, out = sum(sizes), 0, []
+    for n in sizes:
+        k = max(1, min(len(workers), round(len(workers) * n / total)))
+        out.append([workers[(start + i) % len(workers)] for i in range(k)])
+        start = (start + k) % len(workers)
+    return out
 
 
 class _Connection:
@@ -447,24 +334,3 @@ def _check_calibrations(jobs: Sequence[Job]) -> dict[Path, int]:
     return sizes
 
 
-def _worker_name() -> str:
-    try:
-        from distributed import get_worker
-
-        return str(get_worker().address)
-    except (ImportError, ValueError):  # not on a Dask worker
-        return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def _worker_nthreads() -> int:
-    try:
-        from distributed import get_worker
-
-        w = get_worker()
-        return int(getattr(w, "nthreads", None) or w.state.nthreads)
-    except (ImportError, ValueError, AttributeError):
-        return 1
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.split())

@@ -142,15 +142,14 @@ def run(images: int, repeats: int, worker_counts: list[int]) -> dict[str, Any]:
         memory = []
         for w, (_, _, sampler) in clusters.items():
             sampler.stop()
-            marks = dict(sampler.marks)
+            times_ = [t for _, t in sampler.marks]  # start, end 0, end 1, ...
             for name, samples in sampler.samples.items():
-                rss = [r for _, r in samples]
-                memory.append(dict(
-                    worker=name, samples=len(rss), idle_mb=sampler.at(name, marks["start"]) / 2**20,
-                    after_first_mb=sampler.at(name, marks["end 0"]) / 2**20,
-                    after_last_mb=sampler.at(name, marks[f"end {repeats}"]) / 2**20,
-                    peak_mb=max(rss) / 2**20,
-                ))
+                runs = []
+                for a, b in zip(times_, times_[1:]):  # each batch run: (peak, at its end)
+                    inside = [r for t, r in samples if a < t <= b] or [sampler.at(name, b)]
+                    runs.append((max(inside) / 2**20, sampler.at(name, b) / 2**20))
+                memory.append(dict(worker=name, samples=len(samples),
+                                   idle_mb=sampler.at(name, times_[0]) / 2**20, runs=runs))
         return dict(images=images, repeats=repeats, cores=available_cores(), calibrate_s=t_calib,
                     seq_cold_s=t_seq_cold, start_s=start_s, cold_s=cold_s,
                     times={k: statistics.median(v) for k, v in times.items()}, all_times=times,
@@ -188,12 +187,14 @@ def print_tables(r: dict[str, Any]) -> None:
         + [f"start of a {w}-worker cluster {s:.2f} s" for w, s in r["start_s"].items()]))
     print("\nall runs, s: " + "; ".join(f"{k}: {', '.join(f'{x:.2f}' for x in v)}"
                                         for k, v in r["all_times"].items()))
-    print("\n### worker memory (RSS, MB, sampled every 50 ms over every batch run)\n")
-    print("| worker | samples | idle after start | after first run | after last run | peak |")
-    print("|---|---|---|---|---|---|")
+    runs = len(r["memory"][0]["runs"])
+    print("\n### worker memory: RSS in MB, sampled every 50 ms; peak / at the end of each batch run "
+          "(run 1 on the fresh cluster)\n")
+    print("| worker | samples | idle after start | " + " | ".join(f"run {k + 1}" for k in range(runs)) + " |")
+    print("|---|---|---|" + "---|" * runs)
     for m in r["memory"]:
-        print(f"| {m['worker']} | {m['samples']} | {m['idle_mb']:.0f} | {m['after_first_mb']:.0f} | "
-              f"{m['after_last_mb']:.0f} | {m['peak_mb']:.0f} |")
+        cells = " | ".join(f"{peak:.0f} / {end:.0f}" for peak, end in m["runs"])
+        print(f"| {m['worker']} | {m['samples']} | {m['idle_mb']:.0f} | {cells} |")
 
 
 def main() -> None:
@@ -203,6 +204,8 @@ def main() -> None:
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts to compare")
     a = ap.parse_args()
     import logging
+
+    import distributed  # noqa: F401 - sets up its loggers on import; quiet them after
 
     logging.getLogger("distributed").setLevel(logging.ERROR)  # the clusters' shutdown chatter
     print_tables(run(a.images, a.repeats, [int(w) for w in a.workers.split(",")]))

@@ -36,8 +36,8 @@ def local_cluster(*, workers: int | None = None, quiet: bool = True) -> Any:
     """A ``distributed.LocalCluster`` on this machine, set up for rectifying (module docstring).
 
     ``workers`` process workers (default: one per core, at most 8), one Dask thread each,
-    ``NUMBA_NUM_THREADS = cores // workers``; scheduler and workers listen on 127.0.0.1 only;
-    no dashboard.
+    ``NUMBA_NUM_THREADS = cores // workers``; scheduler and workers listen on 127.0.0.1 only
+    (the scheduler's HTTP endpoint on a free port, not 8787, which another cluster may hold).
 
     Raises
     ------
@@ -50,7 +50,7 @@ def local_cluster(*, workers: int | None = None, quiet: bool = True) -> Any:
     n = _worker_count(workers, cores)
     return LocalCluster(
         n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=None, silence_logs=logging.ERROR if quiet else logging.WARNING,
+        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR if quiet else logging.WARNING,
         env={"NUMBA_NUM_THREADS": str(max(1, cores // n))},
     )
 

@@ -452,3 +452,55 @@ def test_numba_equals_reference_on_random_affine_maps(a, b, c, d, tx, ty, seed):
         assert max_err(f_nb, truth_bilinear(img, mx, my), r.valid) <= EXACT_DN
     assert np.array_equal(r.apply(img, backend="numba", dtype=np.uint16),
                           r.apply(img, backend="reference", dtype=np.uint16))
+
+
+# ---------------------------------------------------------------- rectify_file (rectify and batch)
+
+
+def _homography_calibration():
+    from panelrectify import DotGridSpec
+    from panelrectify.calibration import Calibration
+    from panelrectify.mapping import Homography
+
+    spec = DotGridSpec.for_panel(width=PANEL[1], height=PANEL[0], pitch=20, dot=3)
+    H = Homography(np.array([[1.3, 0.013, 38.4], [-0.012, 1.16, 14.6], [2e-5, 1e-5, 1.0]]))
+    cam = H(spec.dot_centers()).reshape(spec.rows, spec.cols, 2)
+    return Calibration(spec=spec, method="global", camera_shape=CAM, model=H, H_cam_panel=H,
+                       camera_xy=cam, report={})
+
+
+def test_rectify_file_is_calibration_rectify_written_atomically(tmp_path):
+    from panelrectify.rectify import output_path, rectify_file
+
+    calib = _homography_calibration()
+    src = _write_inputs(tmp_path / "in", 1)[0]
+    (tmp_path / "out").mkdir()
+    got = rectify_file(calib, src, tmp_path / "out")
+    assert got == output_path(src, tmp_path / "out") == tmp_path / "out" / "cap0.tiff"
+    want = calib.rectify(read_image(src))
+    assert np.isnan(want).any()  # the map leaves the capture at a corner: NaN fill is checked
+    assert np.array_equal(tifffile.imread(got), want, equal_nan=True)
+    got16 = rectify_file(calib, src, tmp_path / "out", dtype="uint16", fill=9)  # rewrites in place
+    assert np.array_equal(tifffile.imread(got16), calib.rectify(read_image(src), dtype="uint16", fill=9))
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["cap0.tiff"]
+
+
+def test_rectify_file_refusals_write_nothing(tmp_path):
+    from panelrectify.rectify import rectify_file
+
+    calib = _homography_calibration()
+    ok, small = _write_inputs(tmp_path / "in", 2, bad={1: "wrongsize.tif"})
+    (tmp_path / "out").mkdir()
+    with pytest.raises(InvalidInputError, match=r"cap1\.tif' is 420x259 px .* expected 420x260"):
+        rectify_file(calib, small, tmp_path / "out")
+    with pytest.raises(InvalidInputError, match="dtype must be 'float32' or 'uint16', got 'int8'"):
+        rectify_file(calib, ok, tmp_path / "out", dtype="int8")
+    with pytest.raises(InvalidInputError, match="fill=0.5 cannot be stored"):
+        rectify_file(calib, ok, tmp_path / "out", dtype="uint16", fill=0.5)
+    with pytest.raises(InvalidInputError, match="folder .* does not exist"):
+        rectify_file(calib, ok, tmp_path / "nowhere")
+    tiff_in = tmp_path / "in" / "same.tiff"
+    write_image(tiff_in, smooth_image())
+    with pytest.raises(InvalidInputError, match="would overwrite its input"):
+        rectify_file(calib, tiff_in, tmp_path / "in")
+    assert list((tmp_path / "out").iterdir()) == []

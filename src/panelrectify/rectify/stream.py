@@ -130,6 +130,8 @@ def rectify_file(
         ``src`` is missing, unreadable, of the wrong size or dtype, or is the output itself;
         ``outdir`` does not exist; bad ``dtype`` or ``fill``. Nothing is written then.
     """
+    if dtype not in ("float32", "uint16"):
+        raise InvalidInputError(f"dtype must be 'float32' or 'uint16', got {dtype!r}")
     dst = output_path(src, outdir)
     if dst.resolve() == Path(src).resolve():
         raise InvalidInputError(f"output {str(dst)!r} would overwrite its input; choose another outdir")

@@ -99,10 +99,11 @@ def test_batch_output_is_rectify_output_byte_for_byte(data, client, tmp_path, ca
                  "--dtype", "uint16", "--fill", "7"]) == 0
     addr = client.scheduler.address
     assert main(["batch", str(data["a"]), *imgs, "-o", str(tmp_path / "out"), "--scheduler", addr]) == 0
+    cap = capsys.readouterr()
+    assert cap.err == ""  # no bar when stderr is not a terminal, no Dask chatter
+    assert "batch: 6 done, 0 failed, 0 already done" in cap.out
     assert main(["batch", str(data["a"]), *imgs[:2], "-o", str(tmp_path / "out16"),
                  "--scheduler", addr, "--dtype", "uint16", "--fill", "7"]) == 0
-    out = capsys.readouterr().out
-    assert "batch: 6 done, 0 failed, 0 already done" in out
     for ref, got in (("ref", "out"), ("ref16", "out16")):
         names = sorted(p.name for p in (tmp_path / ref).iterdir())
         assert names == sorted(p.name for p in (tmp_path / got).glob("*.tiff"))
@@ -162,11 +163,12 @@ def test_failing_inputs_are_recorded_and_the_rest_succeed(data, client, tmp_path
     bad = [d / "truncated.tiff", d / "small.tiff", d / "float64.npy", d / "missing.tiff"]
     imgs = [str(p) for p in [good[0], *bad[:2], good[1], *bad[2:], good[2]]]
     code = main(["batch", str(data["a"]), *imgs, "-o", str(tmp_path / "out"),
-                 "--scheduler", client.scheduler.address])
+                 "--scheduler", client.scheduler.address, "--progress"])
     cap = capsys.readouterr()
     assert code == 1
     assert "batch: 3 done, 4 failed, 0 already done" in cap.out
     assert cap.err.count("panelrectify: failed:") == 4
+    assert "\rbatch [" in cap.err and "7/7" in cap.err and ", 4 failed" in cap.err  # the bar
     recs = {Path(r["input"]).name: r for r in _lines(tmp_path / "out" / "manifest.jsonl")}
     assert all(recs[p.name]["status"] == "ok" for p in good)
     errors = {n: recs[n]["error"] for n in ("truncated.tiff", "small.tiff", "float64.npy", "missing.tiff")}

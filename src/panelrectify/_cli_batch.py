@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ._cli_calib import add_output_options
 from .errors import InvalidInputError
 
 __all__ = ["add_batch", "run_batch_command"]
@@ -34,11 +35,7 @@ def add_batch(p: argparse.ArgumentParser) -> None:
                    help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster)")
     p.add_argument("--workers", type=int, default=None,
                    help="workers of the local cluster (default: one per core, at most 8)")
-    p.add_argument("--dtype", choices=("float32", "uint16"), default="float32")
-    p.add_argument("--fill", type=float, default=None,
-                   help="value outside the valid map (default NaN for float32, 0 for uint16)")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar (default: on when stderr is a terminal)")
+    add_output_options(p)
 
 
 def run_batch_command(args: argparse.Namespace) -> int:

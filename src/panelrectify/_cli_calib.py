@@ -73,6 +73,11 @@ def add_rectify(p: argparse.ArgumentParser) -> None:
     p.add_argument("calibration", type=Path, help="calibration file (.npz)")
     p.add_argument("images", nargs="+", type=Path, help="captures to rectify")
     p.add_argument("-o", "--out", required=True, type=Path, help="output folder (created if needed)")
+    add_output_options(p)
+
+
+def add_output_options(p: argparse.ArgumentParser) -> None:
+    """``--dtype``, ``--fill`` and ``--progress``, shared by ``rectify`` and ``batch``."""
     p.add_argument("--dtype", choices=("float32", "uint16"), default="float32")
     p.add_argument("--fill", type=float, default=None,
                    help="value outside the valid map (default NaN for float32, 0 for uint16)")
@@ -110,5 +115,6 @@ def run_rectify(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_calibrate", "run_calibrate", "add_export", "run_export", "add_rectify", "run_rectify"]
+__all__ = ["add_calibrate", "run_calibrate", "add_export", "run_export", "add_rectify", "run_rectify",
+           "add_output_options"]
 

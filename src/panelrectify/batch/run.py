@@ -15,6 +15,7 @@ compute step per process.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 import time
@@ -67,9 +68,24 @@ def _worker_count(workers: int | None, cores: int) -> int:
 
 @dataclass
 class BatchResult:
-    """What a batch did: the records of the tasks it ran (in finishing order), and the rest.
+    """What a batch did.
 
-    ``exit_code``: 0 when nothing failed (all done, run now or before), 1 when some task failed.
+    Attributes
+    ----------
+    records : list of dict
+        The manifest records of the tasks this batch ran, in finishing order.
+    skipped : int
+        Outputs already done, not run again.
+    seconds : float
+        Wall time of :func:`run_batch`.
+    workers : dict
+        Worker address → :func:`~panelrectify.batch.worker.worker_info` (empty if nothing ran).
+    warnings : list of str
+        E.g. a host whose workers use more threads than it has cores.
+    failed : list of dict
+        The records with ``"status": "failed"``.
+    exit_code : int
+        0 when nothing failed (every output done, now or before), 1 when some task failed.
     """
 
     records: list[dict[str, Any]] = field(default_factory=list)
@@ -176,7 +192,7 @@ def _run_tasks(client: Any, tasks: list[dict[str, Any]], manifests: dict[Path, M
     tag = os.urandom(4).hex()
     futures, by_key = [], {}
     groups = _by_calibration(tasks)
-    prefer = assign_workers(sorted(client.scheduler_info()["workers"]), [len(g) for g in groups])
+    prefer = assign_workers(sorted(result.workers), [len(g) for g in groups])
     for group, workers in zip(groups, prefer):
         keys = [f"panelrectify-{tag}-{len(by_key) + k}" for k in range(len(group))]
         # one map call per calibration (5000 tasks: 0.08 s, against 2.3 s one by one), preferring
@@ -315,7 +331,7 @@ def _check_options(dtype: str, fill: float | None) -> str | None:
         f = float(fill)
     except (TypeError, ValueError):
         raise InvalidInputError(f"fill must be a number, got {fill!r}") from None
-    if dtype == "uint16" and not (f == f and f == int(f) and 0 <= f <= 65535):
+    if dtype == "uint16" and not (math.isfinite(f) and f == int(f) and 0 <= f <= 65535):
         raise InvalidInputError(
             f"fill={fill!r} cannot be stored in a uint16 image; pass an integer in [0, 65535]"
         )

@@ -27,6 +27,8 @@ from panelrectify.mapping import Homography
 from panelrectify.rectify import output_path, rectify_file
 
 N_A = 6  # captures of camera A in the shared set
+_ENV_AT_IMPORT = dict(os.environ)
+_DASK_PRESPAWN = ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 def _noisy(base: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -83,6 +85,8 @@ def _identity(paths):
 
 def test_local_cluster_threads(client):
     """2 process workers, 1 Dask thread each, numba threads = cores // 2: workers x threads <= cores."""
+    for k in _DASK_PRESPAWN:  # the nannies' pre-spawn settings do not leak into this process
+        assert os.environ.get(k) == _ENV_AT_IMPORT.get(k), k
     info = client.run(worker_info)
     assert len(info) == 2 and len({i["pid"] for i in info.values()}) == 2
     cores = available_cores()

@@ -49,11 +49,16 @@ def local_cluster(*, workers: int | None = None, quiet: bool = True) -> Any:
 
     cores = available_cores()
     n = _worker_count(workers, cores)
-    return LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR if quiet else logging.WARNING,
-        env={"NUMBA_NUM_THREADS": str(max(1, cores // n))},
-    )
+    environ = dict(os.environ)
+    try:
+        return LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR if quiet else logging.WARNING,
+            env={"NUMBA_NUM_THREADS": str(max(1, cores // n))},
+        )
+    finally:  # Dask's nannies set OMP_NUM_THREADS=1 and more in *this* process's environment
+        os.environ.clear()
+        os.environ.update(environ)
 
 
 def _worker_count(workers: int | None, cores: int) -> int:

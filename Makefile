@@ -26,6 +26,7 @@ test-slow: install
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_accuracy.py
+	$(BIN)/python bench/bench_batch.py
 
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install

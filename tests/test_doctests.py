@@ -25,6 +25,9 @@ MODULES = [
     "panelrectify.mapping.protocol",
     "panelrectify.records",
     "panelrectify.stats",
+    "panelrectify.rectify.stream",
+    "panelrectify.batch.jobs",
+    "panelrectify.batch.run",
 ]
 
 

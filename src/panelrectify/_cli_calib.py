@@ -26,6 +26,8 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
                         "the unbiased weighted centroid (default of smooth and parametric)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
+    p.add_argument("--report", type=Path, default=None, metavar="REPORT.html",
+                   help="also write the calibration report (HTML, with the capture)")
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -41,9 +43,20 @@ def run_calibrate(args: argparse.Namespace) -> int:
             image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
     if not str(args.out).endswith(".npz"):
         raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
+    if args.report is not None:  # refuse a bad report path before the work, not after it
+        from .report import check_report_path
+
+        check_report_path(args.report)
     calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k, half_window=args.window)
     calib.save(args.out)
     print(calib.summary())
+    if args.report is not None:
+        from .report import write_report
+
+        t1 = time.perf_counter()
+        n = write_report(args.report, calib, capture=image,
+                         sources={"calibration": str(args.out), "capture": str(args.capture)})
+        print(f"report {n / 1e6:.2f} MB in {time.perf_counter() - t1:.2f} s -> {args.report}")
     print(f"total {time.perf_counter() - t0:.2f} s -> {args.out}")
     return 0
 

@@ -43,6 +43,7 @@ from .io import atomic_path, check_image
 from .mapping import Homography
 from .mapping.homography import as_points
 from .pattern import DotGridSpec
+from .residuals import summary_stats as _stats
 
 __all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
 
@@ -448,22 +449,6 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, H: Homogra
     if not model:
         raise EstimationError(f"the {method} map could not be fitted: {model.reason}")
     return model
-
-
-def _stats(v: np.ndarray) -> dict[str, float]:
-    v = np.asarray(v, dtype=np.float64)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"count": 0, "rms": float("nan"), "mean": float("nan"), "p99": float("nan"),
-                "max": float("nan"), "min": float("nan")}
-    return {
-        "count": int(v.size),
-        "rms": float(np.sqrt(np.mean(v**2))),
-        "mean": float(np.mean(v)),
-        "p99": float(np.percentile(v, 99)),
-        "max": float(np.max(v)),
-        "min": float(np.min(v)),
-    }
 
 
 def _jsonable(obj: Any) -> Any:

@@ -17,6 +17,7 @@ examples:
   panelrectify pattern --panel 3840x2160 --pitch 40 --dot 3 -o pat
   panelrectify simulate --pattern pat/pattern.json -o capture.tiff --truth truth.npz --lens barrel
   panelrectify calibrate capture.tiff --pattern pat/pattern.json -o calib.npz
+  panelrectify report calib.npz --capture capture.tiff -o report.html
   panelrectify export-map calib.npz -o map.npz
   panelrectify rectify calib.npz img1.tiff img2.tiff -o rectified/
   panelrectify evaluate --plot out/
@@ -96,6 +97,8 @@ COMMANDS: dict[str, tuple[str, Callable[..., object], Callable[..., object]]] = 
                    _lazy("._cli_calib", "add_export"), _lazy("._cli_calib", "run_export")),
     "rectify": ("resample captures onto the panel pixel grid",
                 _lazy("._cli_calib", "add_rectify"), _lazy("._cli_calib", "run_rectify")),
+    "report": ("write a calibration report: one HTML file to open in a browser",
+               _lazy(".report._cli", "add_arguments"), _lazy(".report._cli", "run")),
     "evaluate": ("reproduce the paper's tables on simulated captures",
                  _lazy(".evaluate", "add_arguments"), _lazy(".evaluate", "run")),
     "demo": ("simulate the paper's rig, calibrate, rectify, evaluate, print the tables",

@@ -1,0 +1,202 @@
+"""What the report reads from a :class:`~panelrectify.calibration.Calibration`, in one place.
+
+The calibration's ``report`` dict and its model are read only here: the rejected dots
+(:func:`rejected_dots`), the counts and settings (:func:`calibration_facts`) and the parts of the
+predicted σ map (:func:`sigma_parts`). When the calibration's record types change (one rejected-dot
+record with its camera position; σ split into noise, systematic and model parts), these three
+functions are what changes.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..calibration import Calibration
+
+__all__ = ["RejectedRecord", "SigmaPart", "rejected_dots", "calibration_facts", "sigma_parts",
+           "reason_category"]
+
+
+@dataclass(frozen=True)
+class RejectedRecord:
+    """One dot left out of the calibration, with where it lies in the capture and why.
+
+    Attributes
+    ----------
+    i, j : int
+        Column and row of the dot in the grid.
+    x, y : float
+        Camera (x, y) of the dot, camera px: measured where the calibration stored it, otherwise
+        the map's prediction for the dot's panel centre (``position`` says which).
+    position : {"measured", "predicted"}
+    stage : {"detection", "model"}
+        Rejected while finding the dots, or by its residual against the fitted map.
+    reason : str
+        The calibration's own words.
+    """
+
+    i: int
+    j: int
+    x: float
+    y: float
+    position: Literal["measured", "predicted"]
+    stage: Literal["detection", "model"]
+    reason: str
+
+    @property
+    def category(self) -> str:
+        """The reason without its numbers, for grouping (see :func:`reason_category`)."""
+        return reason_category(self.reason)
+
+
+def reason_category(reason: str) -> str:
+    """A reason text reduced to its kind: the part before ``:``, numbers replaced by ``#``.
+
+    >>> reason_category("flux 3.74x its neighbours' (dust on the sensor?)")
+    "flux #x its neighbours' (dust on the sensor?)"
+    >>> reason_category("no dot: peak under 5x the noise")
+    'no dot'
+    """
+    head = reason.split(":", 1)[0].strip()
+    return re.sub(r"\d+(\.\d+)?", "#", head)[:60] or "unspecified"
+
+
+def rejected_dots(calib: "Calibration") -> list[RejectedRecord]:
+    """The calibration's rejected dots as one record type, sorted by row then column.
+
+    Reads ``calib.report["rejected"]``: dicts with ``i``, ``j``, ``reason`` and, for dots the
+    smooth map rejected, ``residual``; camera ``x``, ``y`` (or ``camera_xy``) when the record
+    carries them. Without a stored position the dot is placed where the map predicts it.
+    """
+    recs = calib.report.get("rejected", [])
+    spec = calib.spec
+    out: list[RejectedRecord] = []
+    if not recs:
+        return out
+    ij = np.array([[int(r["i"]), int(r["j"])] for r in recs], dtype=np.int64)
+    panel = spec.dot_centers()[ij[:, 1] * spec.cols + ij[:, 0]]
+    predicted = calib.to_camera(panel)
+    for r, (px, py) in zip(recs, predicted):
+        x, y = _stored_xy(r)
+        measured = np.isfinite(x) and np.isfinite(y)
+        stage = r.get("stage") or ("model" if "residual" in r else "detection")
+        out.append(RejectedRecord(
+            i=int(r["i"]), j=int(r["j"]), x=float(x if measured else px), y=float(y if measured else py),
+            position="measured" if measured else "predicted",
+            stage="model" if stage == "model" else "detection", reason=str(r.get("reason", "")),
+        ))
+    out.sort(key=lambda r: (r.j, r.i))
+    return out
+
+
+def _stored_xy(r: dict[str, Any]) -> tuple[float, float]:
+    if "camera_xy" in r and r["camera_xy"] is not None:
+        x, y = r["camera_xy"]
+        return float(x), float(y)
+    x, y = r.get("x"), r.get("y")
+    if x is None or y is None:
+        return float("nan"), float("nan")
+    return float(x), float(y)
+
+
+def calibration_facts(calib: "Calibration") -> dict[str, Any]:
+    """Counts, settings and sizes of a calibration, JSON-able.
+
+    Keys: ``method``, ``centroid``, ``model`` (its repr), ``unit``, ``n_expected``,
+    ``n_detected`` (found by detection), ``n_used`` (in the map), ``n_rejected`` (with
+    ``n_rejected_detection``, ``n_rejected_model``), ``n_outside`` (predicted outside the capture,
+    not looked for), ``orientation_deg``, ``camera_shape``, ``panel_shape`` (None for a printed
+    target), ``in_sample_cam_px`` (the calibration's own statistics), ``grid`` (cols, rows, pitch, origin, dot size).
+    """
+    r = calib.report
+    spec = calib.spec
+    rej = rejected_dots(calib)
+    det = r.get("detection_stats", {}) or {}
+    return {
+        "method": calib.method,
+        "centroid": r.get("centroid", "?"),
+        "model": repr(calib.model),
+        "unit": spec.unit,
+        "n_expected": int(r.get("n_expected", spec.n_dots)),
+        "n_detected": int(r.get("n_detected", r.get("n_found", 0))),
+        "n_used": int(np.isfinite(calib.camera_xy).all(axis=2).sum()),
+        "n_rejected": len(rej),
+        "n_rejected_detection": sum(x.stage == "detection" for x in rej),
+        "n_rejected_model": sum(x.stage == "model" for x in rej),
+        "n_outside": int(det.get("n_outside", 0)),
+        "orientation_deg": float(r.get("orientation_deg", float("nan"))),
+        "camera_shape": tuple(int(v) for v in calib.camera_shape),
+        "panel_shape": spec.panel_shape if spec.unit == "px" else None,
+        "in_sample_cam_px": dict(r.get("in_sample_residual_cam_px", {})),
+        "grid": {"cols": spec.cols, "rows": spec.rows, "pitch_x": spec.pitch_x,
+                 "pitch_y": spec.pitch_y, "origin_x": spec.origin_x, "origin_y": spec.origin_y,
+                 "dot_size": spec.dot_size},
+    }
+
+
+@dataclass(frozen=True)
+class SigmaPart:
+    """One part of the predicted 1-σ map error, on a coarse grid of panel points.
+
+    Attributes
+    ----------
+    name : str
+        ``"noise"``, ``"systematic"``, ``"model"`` or ``"total"``.
+    description : str
+    xs, ys : 1-D ndarray of float64
+        Panel x and y of the grid nodes (panel px, or the target's unit).
+    sigma : (len(ys), len(xs)) ndarray of float64
+        Predicted 1-σ per axis, in panel units; NaN where the map is not valid.
+    """
+
+    name: str
+    description: str
+    xs: np.ndarray
+    ys: np.ndarray
+    sigma: np.ndarray
+
+
+def sigma_parts(calib: "Calibration", xs: np.ndarray, ys: np.ndarray,
+                valid: np.ndarray) -> tuple[list[SigmaPart], str]:
+    """The parts of the predicted σ map the calibration carries, evaluated on ``xs × ys``.
+
+    Parameters
+    ----------
+    calib : Calibration
+    xs, ys : 1-D ndarray of float64
+        Panel x and y of the grid nodes.
+    valid : (len(ys), len(xs)) ndarray of bool
+        Where the map is valid; σ is NaN elsewhere.
+
+    Returns
+    -------
+    parts : list of SigmaPart
+        Today at most one, ``"noise"``: the dot noise propagated linearly through the smooth map
+        (``SmoothMap.map_uncertainty``). Empty for models that predict no σ.
+    note : str
+        What is and is not estimated, for the reader.
+    """
+    model = calib.model
+    if not hasattr(model, "map_uncertainty"):
+        return [], (f"the {calib.method} method predicts no map uncertainty (only the smooth method "
+                    f"does)")
+    X, Y = np.meshgrid(xs, ys)
+    s = np.asarray(model.map_uncertainty(np.stack([X.ravel(), Y.ravel()], axis=1)),
+                   dtype=np.float64).reshape(X.shape)
+    s = np.where(valid, s, np.nan)
+    sig = getattr(model, "sigma_hat", float("nan"))
+    part = SigmaPart(
+        "noise",
+        f"dot-position noise (σ̂ {sig:.3g} camera px per axis, estimated from the residuals) "
+        f"propagated linearly through the fit",
+        np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64), s,
+    )
+    note = ("only the noise part is estimated: the centre estimator's systematic (pixel-phase) "
+            "error and the model's own error (smoother bias, interpolation between dots) are not "
+            "in this σ, so it can understate the real map error")
+    return [part], note

@@ -26,6 +26,7 @@ test-slow: install
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_accuracy.py
+	$(BIN)/python bench/bench_report.py
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -18,6 +18,9 @@ MODULES = [
     "panelrectify.detect",
     "panelrectify.grid",
     "panelrectify.printed",
+    "panelrectify.residuals",
+    "panelrectify.report.adapter",
+    "panelrectify.report.measurement",
 ]
 
 

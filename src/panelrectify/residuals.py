@@ -25,9 +25,10 @@ __all__ = ["DotResiduals", "in_sample_residuals", "held_out_residuals", "summary
 
 HELD_OUT_DESCRIPTION = (
     "two-fold checkerboard cross-validation: the calibration's model is refitted by the same method "
-    "to the used dots with i + j even and evaluated at those with i + j odd, then the reverse; each "
-    "used dot is predicted once by a map that did not see it (fitted to half the dots, so slightly "
-    "pessimistic for the map built from all of them)"
+    "to the used dots with i + j even and evaluated at those with i + j odd, then the reverse (the "
+    "smooth map keeps its penalty order and chooses its strength anew); each used dot is predicted "
+    "once by a map that did not see it (fitted to half the dots, so slightly pessimistic for the "
+    "map built from all of them)"
 )
 IN_SAMPLE_DESCRIPTION = "the calibration's map evaluated at the dots it was fitted to"
 
@@ -116,11 +117,10 @@ def _magnification(calib: "Calibration") -> np.ndarray:
 
 
 def _check(calib: object) -> "Calibration":
-    from .calibration import Calibration
-
-    if not isinstance(calib, Calibration):
+    # duck-typed: calibration.py imports this module, so this one does not import it back
+    if not all(hasattr(calib, a) for a in ("spec", "model", "camera_xy", "to_camera")):
         raise InvalidInputError(f"calib must be a Calibration, got {type(calib).__name__}")
-    return calib
+    return calib  # type: ignore[return-value]
 
 
 def in_sample_residuals(calib: "Calibration") -> DotResiduals:
@@ -147,8 +147,12 @@ def in_sample_residuals(calib: "Calibration") -> DotResiduals:
 
 def _refit(calib: "Calibration", camera_xy: np.ndarray) -> Any:
     """The calibration's model class fitted to ``camera_xy`` (NaN: left out); falsy on failure."""
-    from .mapping import FailedEstimation, Homography
+    from .mapping import FailedEstimation, Homography, SmoothMap
 
+    if isinstance(calib.model, SmoothMap):
+        # the penalty order fixed at the calibration's; each fold chooses its own strength (λ,
+        # or no residual field) by its own cross-validation (3x quicker than choosing the order too)
+        return SmoothMap.from_estimate(calib.spec, camera_xy, orders=(calib.model.order,))
     if isinstance(calib.model, Homography):
         ok = np.isfinite(camera_xy).all(axis=2).ravel()
         if ok.sum() < 4:
@@ -166,8 +170,10 @@ def held_out_residuals(
     ----------
     calib : Calibration
         Any method; the model is refitted with its class's ``from_estimate`` and default options
-        (the options :meth:`Calibration.from_capture` uses). Dots the calibration did not use
-        (not found, rejected) are left out of both folds.
+        (the options :meth:`Calibration.from_capture` uses), except that a ``SmoothMap`` keeps
+        the penalty order the calibration chose (each fold still chooses the penalty strength by
+        its own cross-validation). Dots the calibration did not use (not found, rejected) are
+        left out of both folds.
     scheme : {"checkerboard"}
         Fold ``f`` (0, 1) holds the dots with ``(i + j) % 2 == f``; the map fitted to one fold
         predicts the other.

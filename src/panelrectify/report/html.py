@@ -34,6 +34,7 @@ th, td { padding: 3px 10px; border-bottom: 1px solid #eceef1; text-align: left; 
 th { background: #f0f2f5; font-weight: 600; }
 td.n, th.n { text-align: right; font-variant-numeric: tabular-nums; }
 .grid2 { display: flex; flex-wrap: wrap; gap: 8px 36px; }
+.grid2 > div { flex: 1 1 420px; }
 figure { margin: 10px 0 16px; }
 figure img { max-width: 100%; height: auto; display: block; border: 1px solid #e3e6ea; }
 .thumbs { display: flex; flex-wrap: wrap; gap: 10px 14px; }

@@ -88,9 +88,10 @@ def _summary(f: CalibrationFindings, sources: dict[str, str], version: str) -> s
          f'{num(s["max"], key="sigma.max")} {esc(unit)} inside the dot grid (part: '
          f'{esc(", ".join(p.name for p in f.sigma_parts))})'),
     ]
-    return (f'<div class="grid2"><div><h3>Calibration</h3>{settings}</div>'
-            f'<div><h3>Dots</h3>{dots}<h3>Map</h3>{kv_table(maprows)}</div></div>'
-            f"<h3>Residuals</h3>{residuals}{note(defs)}{note(esc(f.sigma_note))}")
+    return (f"<h3>Residuals at the dots</h3>{residuals}{note(defs)}"
+            f'<div class="grid2"><div><h3>Dots</h3>{dots}</div>'
+            f"<div><h3>Map</h3>{kv_table(maprows)}{note(esc(f.sigma_note))}</div></div>"
+            f"<h3>Calibration</h3>{settings}")
 
 
 def _capture(f: CalibrationFindings) -> str:

@@ -50,8 +50,12 @@ def _sim(seed: int = 3):
     return rig, spec, cap
 
 
-@functools.lru_cache(maxsize=4)
 def _calib(method: str = "smooth") -> Calibration:
+    return _calib_of(method)  # one cache entry per method, however it is called
+
+
+@functools.lru_cache(maxsize=4)
+def _calib_of(method: str) -> Calibration:
     _, spec, cap = _sim()
     return Calibration.from_capture(cap.image, spec, method=method)
 

@@ -22,13 +22,31 @@ _COLOURS = ("#ff3030", "#30c0ff", "#ffb000", "#ff60ff", "#60ff60", "#ffffff", "#
             "#a0a0ff", "#00ffc0", "#c0c000")
 
 
-def _figure(w_in: float, h_in: float) -> Any:
+def _frame(aspect: float, *, panels: int = 1, legend_rows: int = 0,
+           max_axes_h_in: float = 5.6) -> tuple[Any, list[Any], Any]:
+    """A figure ``WIDTH_IN`` wide with ``panels`` image axes side by side and one colour bar.
+
+    The axes are placed by hand (constrained layout draws every figure twice: measured 1.2 s
+    against 0.6 s for the capture figure); ``aspect`` is the images' height / width, and the
+    figure is as tall as they need (at most ``max_axes_h_in`` inches of image).
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w_in, h_in), dpi=DPI, layout="constrained")
+    left, gap, cbar, right = 0.75, 0.85, 0.18, 1.05  # inches: y labels, between panels, bar, bar labels
+    aw = (WIDTH_IN - left - right - cbar - 0.12 - gap * (panels - 1)) / panels
+    ah = aw * aspect
+    if ah > max_axes_h_in:
+        ah, aw = max_axes_h_in, max_axes_h_in / aspect
+    top, bottom = 0.4, 0.62 + 0.22 * legend_rows
+    H = top + ah + bottom
+    fig = Figure(figsize=(WIDTH_IN, H), dpi=DPI)
     FigureCanvasAgg(fig)
-    return fig
+    axes = [fig.add_axes((( left + k * (aw + gap)) / WIDTH_IN, bottom / H, aw / WIDTH_IN, ah / H))
+            for k in range(panels)]
+    x_bar = left + panels * aw + (panels - 1) * gap + 0.12
+    cax = fig.add_axes((x_bar / WIDTH_IN, (bottom + 0.05 * ah) / H, cbar / WIDTH_IN, 0.9 * ah / H))
+    return fig, axes, cax
 
 
 def _marker(n: int) -> dict[str, Any]:
@@ -37,6 +55,29 @@ def _marker(n: int) -> dict[str, Any]:
     if mk in "xP*":
         return {"marker": mk, "c": col}
     return {"marker": mk, "facecolors": "none", "edgecolors": col}
+
+
+def _scatter_categories(ax: Any, xy: np.ndarray, labels: Sequence[str], *, prefix: str,
+                        size: float, ncol: int) -> None:
+    """One marker style per distinct label, with the count in a legend below the axes."""
+    lab = np.asarray(list(labels), dtype=object)
+    for n, cat in enumerate(dict.fromkeys(labels)):
+        sel = lab == cat
+        ax.scatter(xy[sel, 0], xy[sel, 1], s=size, linewidths=1.3,
+                   label=f"{prefix}{cat} ({int(sel.sum())})", **_marker(n))
+    # at the foot of the figure, below the x label: _frame keeps 0.22 in per legend row there
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 0.005), bbox_transform=ax.figure.transFigure,
+              ncol=ncol, fontsize=8, frameon=False, borderaxespad=0.1)
+
+
+def _panel_axes(ax: Any, extent: tuple[float, float, float, float], unit: str, title: str) -> None:
+    """Limits (y down), equal aspect, panel-unit labels and the title."""
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"panel x ({_unit(unit)})")
+    ax.set_ylabel(f"panel y ({_unit(unit)})")
+    ax.set_title(title, fontsize=11)
 
 
 def _png(fig: Any) -> bytes:
@@ -48,12 +89,8 @@ def _png(fig: Any) -> bytes:
 def _vmax(*values: np.ndarray, q: float = 99.5) -> float:
     v = np.concatenate([np.asarray(a, dtype=np.float64).ravel() for a in values])
     v = v[np.isfinite(v)]
-    return float(np.percentile(v, q)) if v.size and np.percentile(v, q) > 0 else 1.0
-
-
-def _height_for(aspect: float, *, extra_in: float = 1.4, lo: float = 3.0, hi: float = 7.5) -> float:
-    """Figure height (in) for an image of height/width ``aspect`` spanning most of the width."""
-    return float(np.clip(WIDTH_IN * 0.82 * aspect + extra_in, lo, hi))
+    top = float(np.percentile(v, q)) if v.size else 0.0
+    return top if top > 0 else 1.0
 
 
 def capture_figure(
@@ -86,8 +123,7 @@ def capture_figure(
         One marker and colour per distinct category, with its count in the legend.
     """
     h, w = camera_shape
-    fig = _figure(WIDTH_IN, _height_for(h / w, extra_in=1.3 + 0.2 * ((len(set(rejected_category)) + 1) // 2)))
-    ax = fig.add_subplot()
+    fig, (ax,), cax = _frame(h / w, legend_rows=(len(set(rejected_category)) + 1) // 2)
     ax.set_facecolor("black")
     if thumb is not None:
         th, tw = thumb.shape
@@ -96,16 +132,9 @@ def capture_figure(
     vmax = _vmax(dots_value)
     sc = ax.scatter(dots_xy[:, 0], dots_xy[:, 1], c=dots_value, s=5, cmap="plasma", vmin=0,
                     vmax=vmax, linewidths=0)
-    fig.colorbar(sc, ax=ax, label=value_label, extend="max", shrink=0.9, pad=0.01)
-    cats = list(dict.fromkeys(rejected_category))
-    cat_arr = np.asarray(list(rejected_category), dtype=object)
-    for n, cat in enumerate(cats):
-        sel = cat_arr == cat
-        ax.scatter(rejected_xy[sel, 0], rejected_xy[sel, 1], s=36, linewidths=1.3,
-                   label=f"rejected: {cat} ({int(sel.sum())})", **_marker(n))
-    if cats:
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, fontsize=8,
-                  frameon=False)
+    fig.colorbar(sc, cax=cax, label=value_label, extend="max")
+    if len(rejected_category):
+        _scatter_categories(ax, rejected_xy, rejected_category, prefix="rejected: ", size=36, ncol=2)
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)  # y down, as in the image
     ax.set_aspect("equal")
@@ -168,11 +197,10 @@ def distortion_figure(*, xs: np.ndarray, ys: np.ndarray, d: np.ndarray, unit: st
     mag = np.sqrt((d**2).sum(axis=2))
     dx, dy = xs[1] - xs[0], ys[1] - ys[0]
     ext = (xs[0] - dx / 2, xs[-1] + dx / 2, ys[-1] + dy / 2, ys[0] - dy / 2)
-    fig = _figure(WIDTH_IN, _height_for((ext[2] - ext[3]) / (ext[1] - ext[0])))
-    ax = fig.add_subplot()
+    fig, (ax,), cax = _frame((ext[2] - ext[3]) / (ext[1] - ext[0]))
     im = ax.imshow(mag, cmap="viridis", extent=ext, interpolation="bilinear", vmin=0,
                    vmax=max(float(np.nanmax(mag)) if np.isfinite(mag).any() else 0.0, 1e-9))
-    fig.colorbar(im, ax=ax, label="displacement (camera px)", shrink=0.9, pad=0.01)
+    fig.colorbar(im, cax=cax, label="displacement (camera px)")
     st = max(1, len(xs) // arrows)
     X, Y = np.meshgrid(xs[::st], ys[::st])
     U, V = d[::st, ::st, 0], d[::st, ::st, 1]
@@ -184,12 +212,7 @@ def distortion_figure(*, xs: np.ndarray, ys: np.ndarray, d: np.ndarray, unit: st
                       width=0.0018)
         ax.quiverkey(q, 0.86, 1.02, _nice(m), f"{_nice(m):g} camera px", labelpos="E",
                      coordinates="axes", fontproperties={"size": 8})
-    ax.set_xlim(ext[0], ext[1])
-    ax.set_ylim(ext[2], ext[3])
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"panel x ({_unit(unit)})")
-    ax.set_ylabel(f"panel y ({_unit(unit)})")
-    ax.set_title(title, fontsize=11)
+    _panel_axes(ax, ext, unit, title)
     return _png(fig)
 
 
@@ -224,9 +247,8 @@ def dot_field_figure(*, extent: tuple[float, float, float, float], fields: Seque
     vmax = _vmax(*[f for f, _ in fields]) if vmax is None else vmax
     n = len(fields)
     aspect = (extent[2] - extent[3]) / (extent[1] - extent[0])
-    fig = _figure(WIDTH_IN, float(np.clip(WIDTH_IN / n * 0.85 * aspect + 1.3, 2.8, 7.0)))
+    fig, axes, cax = _frame(aspect, panels=n)
     cmap = matplotlib.colormaps["magma"].with_extremes(bad="#9a9a9a")
-    axes = fig.subplots(1, n, squeeze=False)[0]
     im = None
     for ax, (f, t) in zip(axes, fields):
         im = ax.imshow(np.ma.masked_invalid(f), cmap=cmap, vmin=0, vmax=vmax, extent=extent,
@@ -234,7 +256,7 @@ def dot_field_figure(*, extent: tuple[float, float, float, float], fields: Seque
         ax.set_title(t, fontsize=10)
         ax.set_xlabel(f"panel x ({_unit(unit)})")
         ax.set_ylabel(f"panel y ({_unit(unit)})")
-    fig.colorbar(im, ax=list(axes), label=label, extend="max", shrink=0.9, pad=0.01)
+    fig.colorbar(im, cax=cax, label=label, extend="max")
     return _png(fig)
 
 
@@ -271,24 +293,13 @@ def field_figure(*, values: np.ndarray, extent: tuple[float, float, float, float
         if not vmax > vmin:
             vmax = vmin + max(abs(vmin) * 1e-6, 1e-12)
     aspect = (extent[2] - extent[3]) / (extent[1] - extent[0])
-    fig = _figure(WIDTH_IN, _height_for(aspect, extra_in=1.6 if points is not None else 1.2))
-    ax = fig.add_subplot()
+    n_cat = len(set(point_labels)) if points is not None and len(points) else 0
+    fig, (ax,), cax = _frame(aspect, legend_rows=(n_cat + 3) // 4)
     cm = matplotlib.colormaps[cmap].with_extremes(bad="#9a9a9a")
     im = ax.imshow(np.ma.masked_invalid(v), cmap=cm, vmin=vmin, vmax=vmax, extent=extent,
                    interpolation=interpolation)
-    fig.colorbar(im, ax=ax, label=label, shrink=0.9, pad=0.01)
+    fig.colorbar(im, cax=cax, label=label)
     if points is not None and len(points):
-        cats = list(dict.fromkeys(point_labels))
-        lab = np.asarray(list(point_labels), dtype=object)
-        for n, cat in enumerate(cats):
-            sel = lab == cat
-            ax.scatter(points[sel, 0], points[sel, 1], s=30, linewidths=1.2,
-                       label=f"{cat} ({int(sel.sum())})", **_marker(n))
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=8, frameon=False)
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"panel x ({_unit(unit)})")
-    ax.set_ylabel(f"panel y ({_unit(unit)})")
-    ax.set_title(title, fontsize=11)
+        _scatter_categories(ax, points, point_labels, prefix="", size=30, ncol=4)
+    _panel_axes(ax, extent, unit, title)
     return _png(fig)

@@ -408,7 +408,8 @@ def _measurement(shape):
                {"x": 300, "y": 200, "kind": "dim", "relative": 0.7},
                {"x": 310, "y": 202, "kind": "dim", "relative": 0.8},
                {"x": 700, "y": 400, "kind": "bright", "relative": 1.4}]
-    return lum, mura, defects, {"uniformity": 0.95, "thresholds": {"dead": 0.2, "dim": 0.85}}
+    return lum, mura, defects, {"uniformity": 0.95, "thresholds": {"dead": 0.2, "dim": 0.85},
+                                "units": "DN per pixel footprint", "psf": {"knots": [1, 2]}}
 
 
 def test_measurement_section_from_files_via_the_cli(tmp_path):
@@ -429,6 +430,7 @@ def test_measurement_section_from_files_via_the_cli(tmp_path):
     assert [int(p.keys[f"measurement.n_{k}"][0]) for k in ("dead", "dim", "bright")] == [1, 2, 1]
     assert float(p.keys["measurement.report.uniformity"][0]) == 0.95
     assert float(p.keys["measurement.report.thresholds.dim"][0]) == 0.85
+    assert "Units: DN per pixel footprint." in text and "measurement.report.psf" not in text  # lists left out
     n = int(np.isfinite(lum).sum())
     assert int(p.keys["measurement.n_measured"][0]) == n
     assert float(p.keys["measurement.mean"][0]) == pytest.approx(float(np.nanmean(lum.astype(np.float64))))

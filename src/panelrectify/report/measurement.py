@@ -255,7 +255,8 @@ def measurement_sections(m: Measurement) -> Sequence[tuple[str, str, str]]:
         lum_png, fig_id="fig-luminance", alt="luminance map",
         caption=(f"Luminance of {esc(m.sources.get('luminance', 'the measurement'))}, shown as "
                  f"means of {s} × {s} panel pixels (colour scale over the 0.5–99.5 % range); defects marked by kind at "
-                 f"their panel pixel. Grey: not measured."))
+                 f"their panel pixel. Grey: not measured."
+                 + (f" Units: {esc(m.summary['units'])}." if isinstance(m.summary.get("units"), str) else "")))
     out = [("luminance", "Luminance", body)]
     if m.mura is not None:
         dev = 100.0 * (block_mean(m.mura, s) - 1.0)

@@ -1,7 +1,9 @@
 """The calibration report's sections, in reading order, as ``(id, title, html)``.
 
-Summary first (settings, dot counts, in-sample and held-out residuals, σ, coverage), then the
+Summary first (in-sample and held-out residuals, dot counts, coverage and σ, settings), then the
 figures (dots in the capture, distortion field, residual maps, σ map) and the rejected-dot table.
+Key numbers are ``<span data-key=… data-value=…>`` (:func:`~panelrectify.report.html.num`), so
+that tests and scripts read them back exactly.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ from panelrectify.report.adapter import SigmaPart, rejected_dots
 from panelrectify.report.collect import collect
 from panelrectify.report.html import fmt, page
 from panelrectify.report.sections import calibration_sections
-from panelrectify.residuals import held_out_residuals, in_sample_residuals
+from panelrectify.residuals import held_out_residuals, in_sample_residuals, summary_stats
 from panelrectify.simulate import Defects, preset_rig, simulate_capture
 
 SCALE = 0.25
@@ -210,11 +210,18 @@ def test_key_numbers_equal_the_calibrations(files):
     import panelrectify
 
     assert _key(p, "version")[1] == panelrectify.__version__
-    # the predicted sigma: the model's own map_uncertainty at a grid node inside the dot grid
-    sig = float(_key(p, "sigma.rms")[0])
-    pts = np.array([[480.0, 270.0], [100.0, 100.0], [860.0, 440.0]])
-    direct = calib.model.map_uncertainty(pts)
-    assert direct.min() * 0.5 < sig < direct.max() * 2.0
+    # the predicted sigma: the model's own map_uncertainty at the coarse nodes inside the dot grid
+    f = _findings()
+    x0, y0, x1, y1 = calib.spec.grid_bounds()
+    X, Y = np.meshgrid(f.xs, f.ys)
+    inside = (X >= x0) & (X <= x1) & (Y >= y0) & (Y <= y1) & f.grid_valid
+    direct = calib.model.map_uncertainty(np.stack([X[inside], Y[inside]], axis=1))
+    assert inside.sum() > 1000  # 120 nodes across the panel
+    for k in ("rms", "p99", "max"):
+        want = summary_stats(direct)[k]
+        assert f.sigma_stats[k] == pytest.approx(want, rel=1e-9)
+        # the file's calibration (loaded) gives the same numbers as the one in memory
+        assert float(_key(p, f"sigma.{k}")[0]) == pytest.approx(want, rel=1e-6)
 
 
 def test_rejected_table_lists_every_rejected_dot(files):
@@ -295,6 +302,12 @@ def test_rejected_dots_use_a_stored_position_else_the_prediction():
     rep["rejected"] = [dict(d, x=10.5, y=20.25) for d in calib.report["rejected"]]
     other = dataclasses.replace(calib, report=rep)
     assert all((r.x, r.y, r.position) == (10.5, 20.25, "measured") for r in rejected_dots(other))
+    # a dot the smooth map rejected by its residual (SmoothMap's RejectedDot as a dict)
+    rep["rejected"] = [{"i": 3, "j": 2, "k": 2 * calib.spec.cols + 3, "residual": 0.31,
+                        "reason": "residual 0.31 camera px against the smooth map exceeds 0.05 px"}]
+    (r,) = rejected_dots(dataclasses.replace(calib, report=rep))
+    assert (r.i, r.j, r.stage, r.position) == (3, 2, "model", "predicted")
+    assert r.category == "residual # camera px against the smooth map exceeds # px"
 
 
 def test_sigma_parts_each_get_a_figure_and_a_row():

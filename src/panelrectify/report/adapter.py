@@ -61,9 +61,11 @@ def reason_category(reason: str) -> str:
     "flux #x its neighbours' (dust on the sensor?)"
     >>> reason_category("no dot: peak under 5x the noise")
     'no dot'
+    >>> reason_category("residual 1.2e-01 camera px against the smooth map")
+    'residual # camera px against the smooth map'
     """
     head = reason.split(":", 1)[0].strip()
-    return re.sub(r"\d+(\.\d+)?", "#", head)[:60] or "unspecified"
+    return re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "#", head)[:60] or "unspecified"
 
 
 def rejected_dots(calib: "Calibration") -> list[RejectedRecord]:

@@ -114,6 +114,20 @@ def _coverage(calib: "Calibration") -> tuple[dict[str, float] | None, np.ndarray
     return {"panel": float(valid.mean()), "grid": float(inner.mean())}, valid
 
 
+def _nodes_valid(calib: "Calibration", valid: np.ndarray | None, xs: np.ndarray,
+                 ys: np.ndarray) -> np.ndarray:
+    """``(len(ys), len(xs))`` bool: the map is valid at the node (nearest panel pixel of the dense
+    map; for a printed target, where the measured dots support the model)."""
+    if valid is not None:
+        ix = np.clip(np.round(xs).astype(int), 0, valid.shape[1] - 1)
+        iy = np.clip(np.round(ys).astype(int), 0, valid.shape[0] - 1)
+        return valid[np.ix_(iy, ix)]
+    if hasattr(calib.model, "valid_points"):
+        X, Y = np.meshgrid(xs, ys)
+        return calib.model.valid_points(np.stack([X.ravel(), Y.ravel()], 1)).reshape(X.shape)
+    return np.ones((len(ys), len(xs)), dtype=bool)
+
+
 def _distortion(calib: "Calibration", xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     from ..mapping import Homography
 
@@ -194,15 +208,7 @@ def collect(calib: "Calibration", *, capture: np.ndarray | None = None) -> Calib
     bx0, by0, bx1, by1 = _panel_box(calib)
     step = (bx1 - bx0) / GRID_NODES
     xs, ys = _nodes(bx0, bx1, step), _nodes(by0, by1, step)
-    if valid is not None:
-        ix = np.clip(np.round(xs).astype(int), 0, valid.shape[1] - 1)
-        iy = np.clip(np.round(ys).astype(int), 0, valid.shape[0] - 1)
-        grid_valid = valid[np.ix_(iy, ix)]
-    elif hasattr(calib.model, "valid_points"):  # a printed target: where the dots support the map
-        X, Y = np.meshgrid(xs, ys)
-        grid_valid = calib.model.valid_points(np.stack([X.ravel(), Y.ravel()], 1)).reshape(X.shape)
-    else:
-        grid_valid = np.ones((len(ys), len(xs)), dtype=bool)
+    grid_valid = _nodes_valid(calib, valid, xs, ys)
     distortion = np.where(grid_valid[:, :, None], _distortion(calib, xs, ys), np.nan)
     tick("distortion field")
     parts, note = sigma_parts(calib, xs, ys, grid_valid)

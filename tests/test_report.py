@@ -523,3 +523,36 @@ def test_chromium_loads_every_image_and_the_page_is_not_blank(files, tmp_path):
     assert header.max() < 90
     figure_band = img[1100:1800, 100:1100]  # the capture figure, below the summary: not blank
     assert figure_band.std() > 30
+
+
+# ------------------------------------------------------------------------------ a real photograph
+REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+
+
+@pytest.mark.realdata
+def test_report_of_a_printed_target_photograph():
+    """UCL laparoscope dot grid (scikit-surgeryimage test data, (c) 2018 University College London,
+    BSD-3-Clause): a printed target in mm, a colour photograph, part of the grid out of view."""
+    from panelrectify.io import read_image
+    from panelrectify.printed import ucl_photographed_spec
+
+    path = REALDATA / "ucl_laparoscope_dotgrid" / "calib.left.images.0.png"
+    if not path.is_file():
+        pytest.skip(f"real photographs not found: {path} is absent")
+    img = read_image(path, mono=False)
+    grey = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
+    calib = Calibration.from_capture(grey, ucl_photographed_spec())
+    tm: dict[str, float] = {}
+    text = build_report(calib, capture=img, timings=tm)
+    p = _parse(text)
+    assert int(p.keys["n_used"][0]) == calib.report["n_found"] >= 340  # 347 found (test_realdata)
+    assert p.keys["panel_size"][1] == "n/a (printed target)"
+    assert "panel x (mm)" not in text  # axis labels are inside the PNGs; the tables say mm
+    assert "RMS (mm)" in text
+    # measured (smooth): in-sample RMS 0.0084 camera px, held-out 0.357 (p99 1.31): the residual
+    # field all but interpolates the dots, and only the held-out residual shows it; docs/realdata.md
+    # has 0.39 for SmoothMap on this photograph with one fold (even -> odd)
+    ins, held = (float(p.keys[f"{k}.cam.rms"][0]) for k in ("in_sample", "held_out"))
+    assert ins < 0.02 and 0.25 < held < 0.55
+    for png, _ in _pngs(p).values():
+        assert cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED) is not None

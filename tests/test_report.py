@@ -32,8 +32,8 @@ from panelrectify.mapping import SmoothMap
 from panelrectify.report import Measurement, build_report, load_measurement, write_report
 from panelrectify.report.adapter import SigmaPart, rejected_dots
 from panelrectify.report.collect import collect
-from panelrectify.report.html import fmt, page
-from panelrectify.report.sections import calibration_sections
+from panelrectify.report import sections as S
+from panelrectify.report.html import fmt
 from panelrectify.residuals import held_out_residuals, in_sample_residuals, summary_stats
 from panelrectify.simulate import Defects, preset_rig, simulate_capture
 
@@ -65,23 +65,24 @@ def _findings(method: str = "smooth"):
     return collect(_calib(method))
 
 
-@functools.lru_cache(maxsize=2)
-def _built(method: str = "smooth") -> str:
-    """The report of a calibration without its capture (what build_report assembles)."""
-    return page(title="t", subtitle="s", footer="f",
-                sections=calibration_sections(_findings(method), sources={}, version="x"))
-
-
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    """calib.npz, capture.tiff and report.html written by the CLI (in-process)."""
+    """calib.npz, capture.tiff, a measurement's files and report.html written by the CLI
+    (in-process) with the capture and the measurement: one report for most tests."""
     d = tmp_path_factory.mktemp("report")
     _, _, cap = _sim()
     calib = _calib()
     calib.save(d / "calib.npz")
     write_image(d / "capture.tiff", cap.image)
+    lum, mura, defects, summ = _measurement(calib.spec.panel_shape)
+    write_image(d / "lum.tiff", lum)
+    write_image(d / "mura.tiff", mura)
+    (d / "defects.json").write_text(json.dumps(defects))
+    (d / "m.json").write_text(json.dumps(summ))
     rc = main(["report", str(d / "calib.npz"), "--capture", str(d / "capture.tiff"),
-               "-o", str(d / "report.html")])
+               "-o", str(d / "report.html"), "--luminance", str(d / "lum.tiff"),
+               "--mura", str(d / "mura.tiff"), "--defects", str(d / "defects.json"),
+               "--measurement-json", str(d / "m.json")])
     assert rc == 0
     return d
 
@@ -171,7 +172,7 @@ def test_every_figure_present_and_decodable(files):
 def test_sections_in_reading_order(files):
     text = (files / "report.html").read_text(encoding="utf-8")
     order = [text.index(f'<section id="{s}">') for s in
-             ("summary", "dots", "distortion", "residuals", "sigma", "rejected")]
+             ("summary", "dots", "distortion", "residuals", "sigma", "rejected", "luminance", "mura", "defects")]
     assert order == sorted(order)
 
 
@@ -316,26 +317,28 @@ def test_sigma_parts_each_get_a_figure_and_a_row():
     parts = [dataclasses.replace(noise, name=n, sigma=noise.sigma * s)
              for n, s in (("noise", 1.0), ("systematic", 3.0), ("model", 2.0))]
     f3 = dataclasses.replace(f, sigma_parts=parts, sigma_note="three parts")
-    body = dict((i, b) for i, _, b in calibration_sections(f3, sources={}, version="x"))["sigma"]
+    body = S._sigma(f3)  # the σ section alone (the whole page draws every figure)
     for n in ("noise", "systematic", "model"):
         assert f'id="fig-sigma-{n}"' in body
         assert f'data-key="sigma_part.{n}.rms"' in body
     p = _parse(body)
     rms = {k: float(v) for k, (v, _) in p.keys.items() if k.endswith(".rms")}
     assert rms["sigma_part.systematic.rms"] == pytest.approx(3 * rms["sigma_part.noise.rms"])
-    # the real calibration carries the noise part only, and the report says so
-    assert "only the noise part is estimated" in _built()
+
+def test_sigma_note_says_only_the_noise_part_is_estimated(files):
+    assert "only the noise part is estimated" in (files / "report.html").read_text(encoding="utf-8")
 
 
 def test_report_without_capture_draws_the_dots_alone():
-    text = _built()
+    text = S._capture(_findings())
     p = _parse(text)
     assert 'id="fig-capture"' in text and "no capture given" in text
     assert not any(k.startswith("rejected dot") for k in _pngs(p))
 
 
 def test_global_report_says_sigma_is_not_estimated_and_distortion_is_zero():
-    text = _built("global")
+    f = _findings("global")
+    text = S._summary(f, {}, "x") + S._distortion(f) + S._sigma(f)
     assert "predicts no map uncertainty" in text and 'id="fig-sigma' not in text
     assert "zero by construction" in text
     keys = _parse(text).keys
@@ -425,19 +428,9 @@ def _measurement(shape):
                                 "units": "DN per pixel footprint", "psf": {"knots": [1, 2]}}
 
 
-def test_measurement_section_from_files_via_the_cli(tmp_path):
-    calib = _calib("parametric")  # the quickest held-out refits; the section does not depend on it
-    calib.save(tmp_path / "calib.npz")
-    lum, mura, defects, summ = _measurement(calib.spec.panel_shape)
-    write_image(tmp_path / "lum.tiff", lum)
-    write_image(tmp_path / "mura.tiff", mura)
-    (tmp_path / "defects.json").write_text(json.dumps(defects))
-    (tmp_path / "m.json").write_text(json.dumps(summ))
-    out = tmp_path / "r.html"
-    assert main(["report", str(tmp_path / "calib.npz"), "-o", str(out), "--luminance", str(tmp_path / "lum.tiff"),
-                 "--mura", str(tmp_path / "mura.tiff"), "--defects", str(tmp_path / "defects.json"),
-                 "--measurement-json", str(tmp_path / "m.json")]) == 0
-    text = out.read_text(encoding="utf-8")
+def test_measurement_section_from_files_via_the_cli(files):
+    lum, _, defects, _ = _measurement(_calib().spec.panel_shape)
+    text = (files / "report.html").read_text(encoding="utf-8")
     p = _parse(text)
     assert {"fig-luminance", "fig-mura"} <= {a.get("id") for t, a in p.tags if t == "figure"}
     assert [int(p.keys[f"measurement.n_{k}"][0]) for k in ("dead", "dim", "bright")] == [1, 2, 1]
@@ -479,10 +472,11 @@ def test_load_measurement_refuses_an_integer_luminance(tmp_path):
 _CHECK = """<script>
 window.addEventListener('load', function () {
   var imgs = Array.prototype.slice.call(document.images);
-  var ok = imgs.map(function (im) { return im.complete && im.naturalWidth > 0; });
-  var pre = document.createElement('pre'); pre.id = 'imgcheck';
-  pre.textContent = 'IMGCHECK ' + JSON.stringify({n: imgs.length, ok: ok.filter(Boolean).length});
-  document.body.appendChild(pre);
+  var ok = imgs.filter(function (im) { return im.complete && im.naturalWidth > 0; }).length;
+  var box = document.createElement('div');  // a 40x40 marker at the top left: green if all loaded
+  box.style.cssText = 'position:fixed;left:0;top:0;width:40px;height:40px;z-index:99;background:'
+    + (ok === imgs.length && imgs.length === NIMG ? '#00ff00' : '#ff0000');
+  document.body.appendChild(box);
 });
 </script>"""
 
@@ -506,20 +500,20 @@ def _chromium(args, timeout=60):
 def test_chromium_loads_every_image_and_the_page_is_not_blank(files, tmp_path):
     text = (files / "report.html").read_text(encoding="utf-8")
     n_img = text.count("<img ")
+    assert n_img >= 5
     probe = tmp_path / "probe.html"
-    probe.write_text(text.replace("</body>", _CHECK + "</body>"), encoding="utf-8")
-    r = _chromium(["--virtual-time-budget=10000", "--dump-dom", probe.as_uri()])
-    m = re.search(r"IMGCHECK (\{.*?\})", r.stdout)
-    assert m, f"no result from the page script; chromium said: {r.stderr[-800:]}"
-    res = json.loads(m.group(1))
-    assert res == {"n": n_img, "ok": n_img} and n_img >= 5
+    probe.write_text(text.replace("</body>", _CHECK.replace("NIMG", str(n_img)) + "</body>"),
+                     encoding="utf-8")
     shot = tmp_path / "shot.png"
-    r = _chromium(["--window-size=1280,2400", f"--screenshot={shot}", (files / "report.html").as_uri()])
+    r = _chromium(["--window-size=1280,2400", "--virtual-time-budget=10000", f"--screenshot={shot}",
+                   probe.as_uri()])
     img = cv2.imread(str(shot))
     assert img is not None, f"no screenshot; chromium said: {r.stderr[-800:]}"
     assert img.shape[:2] == (2400, 1280)
+    b, g, red = img[5:35, 5:35].reshape(-1, 3).mean(axis=0)  # BGR: the page script's marker
+    assert g > 200 and red < 60 and b < 60, f"not every image loaded (marker BGR {b:.0f} {g:.0f} {red:.0f})"
     assert img.std() > 30  # a blank page has std 0; measured 70-80 on this report
-    header = img[:60].astype(float).mean(axis=(0, 1))  # the dark title bar: the inline CSS applied
+    header = img[:60, 60:].astype(float).mean(axis=(0, 1))  # the dark title bar: the inline CSS applied
     assert header.max() < 90
     figure_band = img[1100:1800, 100:1100]  # the capture figure, below the summary: not blank
     assert figure_band.std() > 30

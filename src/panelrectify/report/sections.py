@@ -113,9 +113,9 @@ def _capture(f: CalibrationFindings) -> str:
           if f.thumb is not None else "no capture given (use --capture): the dots alone")
     n_pred = sum(r.position == "predicted" for r in f.rejected)
     cap = (f"Background: {esc(bg)}. Each used dot is drawn at its measured camera position, "
-           f"coloured by its held-out residual (camera px). Rejected dots are marked by reason; "
-           f"{n_pred} of them are drawn where the map predicts them, because the calibration "
-           f"does not store their measured position.")
+           f"coloured by its held-out residual (camera px). Rejected dots are marked by reason")
+    cap += (f"; {n_pred} of them are drawn where the map predicts them, because the calibration "
+            f"does not store their measured position." if n_pred else ".")
     out = figure(png, fig_id="fig-capture", alt="capture with the found and rejected dots",
                  caption=cap)
     if f.crops:

@@ -27,6 +27,7 @@ bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_accuracy.py
 	$(BIN)/python bench/bench_batch.py
+	$(BIN)/python bench/bench_report.py
 
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install

@@ -28,6 +28,8 @@ MODULES = [
     "panelrectify.rectify.stream",
     "panelrectify.batch.jobs",
     "panelrectify.batch.run",
+    "panelrectify.report.adapter",
+    "panelrectify.report.measurement",
 ]
 
 

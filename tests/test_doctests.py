@@ -25,6 +25,11 @@ MODULES = [
     "panelrectify.mapping.protocol",
     "panelrectify.records",
     "panelrectify.stats",
+    "panelrectify.rectify.stream",
+    "panelrectify.batch.jobs",
+    "panelrectify.batch.run",
+    "panelrectify.report.adapter",
+    "panelrectify.report.measurement",
 ]
 
 

@@ -26,6 +26,8 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
                         "the unbiased weighted centroid (default of smooth and parametric)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
+    p.add_argument("--report", type=Path, default=None, metavar="REPORT.html",
+                   help="also write the calibration report (HTML, with the capture)")
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
@@ -41,9 +43,20 @@ def run_calibrate(args: argparse.Namespace) -> int:
             image = cv2.cvtColor(np.ascontiguousarray(image[..., :3]), cv2.COLOR_RGB2GRAY)
     if not str(args.out).endswith(".npz"):
         raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
+    if args.report is not None:  # refuse a bad report path before the work, not after it
+        from .report import check_report_path
+
+        check_report_path(args.report)
     calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k, half_window=args.window)
     calib.save(args.out)
     print(calib.summary())
+    if args.report is not None:
+        from .report import write_report
+
+        t1 = time.perf_counter()
+        n = write_report(args.report, calib, capture=image,
+                         sources={"calibration": str(args.out), "capture": str(args.capture)})
+        print(f"report {n / 1e6:.2f} MB in {time.perf_counter() - t1:.2f} s -> {args.report}")
     print(f"total {time.perf_counter() - t0:.2f} s -> {args.out}")
     return 0
 
@@ -73,6 +86,11 @@ def add_rectify(p: argparse.ArgumentParser) -> None:
     p.add_argument("calibration", type=Path, help="calibration file (.npz)")
     p.add_argument("images", nargs="+", type=Path, help="captures to rectify")
     p.add_argument("-o", "--out", required=True, type=Path, help="output folder (created if needed)")
+    add_output_options(p)
+
+
+def add_output_options(p: argparse.ArgumentParser) -> None:
+    """``--dtype``, ``--fill`` and ``--progress``, shared by ``rectify`` and ``batch``."""
     p.add_argument("--dtype", choices=("float32", "uint16"), default="float32")
     p.add_argument("--fill", type=float, default=None,
                    help="value outside the valid map (default NaN for float32, 0 for uint16)")
@@ -81,26 +99,35 @@ def add_rectify(p: argparse.ArgumentParser) -> None:
 
 
 def run_rectify(args: argparse.Namespace) -> int:
-    from .rectify import rectify_files
+    import sys
+
+    from .rectify import output_paths, rectify_file
+    from .rectify.stream import Progress, check_capture_header
 
     calib = Calibration.load(args.calibration)
     missing = [str(p) for p in args.images if not p.is_file()]
     if missing:
         raise InvalidInputError(f"input image(s) not found: {', '.join(missing)}")
+    if args.out.exists() and not args.out.is_dir():
+        raise InvalidInputError(f"-o {str(args.out)!r} exists and is not a folder")
+    output_paths(args.images, args.out)  # distinct names, no input overwritten
+    for p in args.images:  # TIFF/.npy sizes from their headers, before anything is written
+        check_capture_header(p, calib.camera_shape)
     args.out.mkdir(parents=True, exist_ok=True)
-    fill = args.fill
-    if fill is None:
-        fill = np.nan if args.dtype == "float32" else 0
-    t0 = time.perf_counter()
-    rectify_files(
-        calib.compact_map(), list(args.images), args.out, dtype=args.dtype, fill=fill,
-        progress=args.progress, camera_shape=calib.camera_shape,
-    )
-    dt = time.perf_counter() - t0
     n = len(args.images)
+    bar = Progress(n, enabled=sys.stderr.isatty() if args.progress is None else args.progress)
+    t0 = time.perf_counter()
+    try:
+        for k, src in enumerate(args.images):  # the per-file step `batch` runs too
+            rectify_file(calib, src, args.out, dtype=args.dtype, fill=args.fill)
+            bar.update(k + 1)
+    finally:
+        bar.close()
+    dt = time.perf_counter() - t0
     print(f"rectified {n} image(s) in {dt:.2f} s ({n / dt:.2f} /s) -> {args.out}")
     return 0
 
 
-__all__ = ["add_calibrate", "run_calibrate", "add_export", "run_export", "add_rectify", "run_rectify"]
+__all__ = ["add_calibrate", "run_calibrate", "add_export", "run_export", "add_rectify", "run_rectify",
+           "add_output_options"]
 

@@ -6,6 +6,8 @@
 * :class:`Remapper` — built once from any dense map ``(map_x, map_y, valid, camera_shape)``.
 * Backends by name (:func:`get_backend`): ``"reference"`` (float64 numpy, the truth),
   ``"numba"`` (the exact fast path, the default), ``"opencv"`` (``cv2.remap``, dense maps only).
+* :func:`rectify_file` — the per-file step of ``panelrectify rectify`` and ``batch`` (read, check,
+  ``Calibration.rectify``, write atomically to :func:`output_path`).
 * :func:`rectify_files` — read, rectify and write many captures with I/O overlapped with compute.
 
 See ``docs/backends.md`` for each backend's measured accuracy and speed and the compact layout.
@@ -17,7 +19,7 @@ from .backends import Backend, available_backends, get_backend, register_backend
 from .build import compact_map
 from .compact import CompactMap, Spans
 from .remapper import Remapper
-from .stream import rectify_files
+from .stream import output_path, output_paths, rectify_file, rectify_files
 
 __all__ = [
     "Backend",
@@ -27,6 +29,9 @@ __all__ = [
     "available_backends",
     "compact_map",
     "get_backend",
+    "output_path",
+    "output_paths",
+    "rectify_file",
     "rectify_files",
     "register_backend",
 ]

@@ -3,10 +3,12 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+WARM := $(VENV)/.numba-warm
+SOURCES := $(shell find src -name '*.py')
 
 .PHONY: install demo test test-slow bench bench-ab bench-baseline clean
 
-install: $(STAMP)
+install: $(WARM)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -14,17 +16,26 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
+# compile every numba kernel into its on-disk cache (src/**/__pycache__), so that the first demo,
+# CLI call and test run at warm speed; redone when a source file changes (numba's cache is keyed
+# by the source file's timestamp)
+$(WARM): $(STAMP) $(SOURCES)
+	$(BIN)/python -m panelrectify._warm
+	touch $(WARM)
+
 demo: install
 	$(BIN)/panelrectify demo
 
+# two pytest-xdist workers on the 2-core machine: 286 s against 392 s in one process (loaded)
 test: install
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q -n 2
 
 test-slow: install
 	$(BIN)/python -m pytest -m slow -q
 
 bench: install
 	$(BIN)/python bench/run_bench.py
+	$(BIN)/python bench/bench_rectify.py
 	$(BIN)/python bench/bench_accuracy.py
 	$(BIN)/python bench/bench_batch.py
 	$(BIN)/python bench/bench_report.py

@@ -22,7 +22,11 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io import check_image, read_image, write_image
 from .backends import get_backend
-from .remapper import BackendName, Remapper, as_fill, as_out_dtype
+from .checks import as_fill, as_out_dtype
+from .remapper import BackendName, Remapper
+
+if TYPE_CHECKING:
+    from .compact import CompactMap
 
 if TYPE_CHECKING:
     from ..calibration import Calibration
@@ -144,7 +148,7 @@ def rectify_file(
 
 
 def rectify_files(
-    remapper: Remapper,
+    remapper: Remapper | CompactMap,
     inputs: list[str | os.PathLike[str]],
     outdir: str | os.PathLike[str],
     *,
@@ -163,8 +167,9 @@ def rectify_files(
 
     Parameters
     ----------
-    remapper : Remapper
-        The prepared map.
+    remapper : Remapper or CompactMap
+        The prepared map (:meth:`Calibration.compact_map
+        <panelrectify.calibration.Calibration.compact_map>` for a calibration).
     inputs : list of path
         Mono captures (TIFF, PNG, ``.npy``, …, read with :func:`panelrectify.io.read_image`).
     outdir : path

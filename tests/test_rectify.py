@@ -96,15 +96,15 @@ def test_backend_registry_names_working_backends(rig):
     truth to the exact tolerance (float32 out; OpenCV measured 2.4e-4 DN); 'auto' is numba."""
     mx, my, _, r = rig
     names = available_backends()
-    assert {"reference", "numba", "opencv"} <= set(names)
+    assert {"reference", "numba", "opencv", "cuda"} <= set(names)
     img = smooth_image(seed=4)
     truth = truth_bilinear(img, mx, my)
-    for name in names:
+    for name in set(names) - {"cuda"}:  # cuda: compact maps only, tests/test_rectify_gpu.py
         assert get_backend(name).name == name
         assert max_err(r.apply(img, backend=name), truth, r.valid) <= EXACT_DN, name
     assert get_backend("auto") is get_backend("numba")
-    with pytest.raises(InvalidInputError, match=r"backend='cuda' is not a known backend; use one of 'auto', "):
-        get_backend("cuda")
+    with pytest.raises(InvalidInputError, match=r"backend='vulkan' is not a known backend; use one of 'auto', "):
+        get_backend("vulkan")
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])

@@ -87,6 +87,9 @@ def add_rectify(p: argparse.ArgumentParser) -> None:
     p.add_argument("images", nargs="+", type=Path, help="captures to rectify")
     p.add_argument("-o", "--out", required=True, type=Path, help="output folder (created if needed)")
     add_output_options(p)
+    p.add_argument("--backend", default="auto", choices=("auto", "numba", "cuda", "reference", "opencv"),
+                   help="who moves the pixels (default auto: cuda where a GPU and the gpu extra "
+                        "are there, else numba); all give the same numbers (docs/backends.md)")
 
 
 def add_output_options(p: argparse.ArgumentParser) -> None:
@@ -104,7 +107,10 @@ def run_rectify(args: argparse.Namespace) -> int:
     from .rectify import output_paths, rectify_file
     from .rectify.stream import Progress, check_capture_header
 
+    from .rectify import get_backend
+
     calib = Calibration.load(args.calibration)
+    get_backend(args.backend)  # an unusable backend (cuda without a GPU) fails before any file
     missing = [str(p) for p in args.images if not p.is_file()]
     if missing:
         raise InvalidInputError(f"input image(s) not found: {', '.join(missing)}")
@@ -119,7 +125,7 @@ def run_rectify(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         for k, src in enumerate(args.images):  # the per-file step `batch` runs too
-            rectify_file(calib, src, args.out, dtype=args.dtype, fill=args.fill)
+            rectify_file(calib, src, args.out, dtype=args.dtype, fill=args.fill, backend=args.backend)
             bar.update(k + 1)
     finally:
         bar.close()

@@ -268,34 +268,39 @@ class Calibration:
 
     def rectify(
         self,
-        image: np.ndarray,
+        image: Any,
         *,
-        out: np.ndarray | None = None,
+        out: Any | None = None,
         dtype: Literal["float32", "uint16"] = "float32",
         fill: float | None = None,
         backend: str = "auto",
-    ) -> np.ndarray:
+    ) -> Any:
         """Resample a capture onto the panel grid with exact bilinear interpolation.
 
         The map is evaluated inside the kernel from :meth:`compact_map` (no dense tables).
 
         Parameters
         ----------
-        image : (H_cam, W_cam) or (H_cam, W_cam, C) ndarray of uint8, uint16 or float32
-        out : (H_panel, W_panel[, C]) ndarray of ``dtype``, optional
-            Where to write the result.
+        image : (H_cam, W_cam) or (H_cam, W_cam, C) array of uint8, uint16 or float32
+            A numpy array, or a CUDA device array (CuPy, PyTorch, numba: ``backend`` "cuda" or
+            "auto"), whose result then stays on the device.
+        out : (H_panel, W_panel[, C]) array of ``dtype``, optional
+            Where to write the result (on the device for a device ``image``).
         dtype : {"float32", "uint16"}
         fill : float, optional
             Value outside the valid map: NaN for float32, 0 for uint16 by default.
-        backend : {"auto", "numba", "reference", "opencv"}
-            ``"opencv"`` (dense maps only) goes through :meth:`remapper`.
+        backend : {"auto", "numba", "cuda", "reference", "opencv"}
+            ``"auto"``: ``"cuda"`` where a GPU is there (``rectify.gpu.gpu_available``) or the
+            image is a device array, else ``"numba"``. ``"opencv"`` (dense maps only) goes
+            through :meth:`remapper`.
 
         Returns
         -------
-        (H_panel, W_panel[, C]) ndarray of float32 or uint16
+        (H_panel, W_panel[, C]) array of float32 or uint16
+            numpy, or a device array for a device ``image``.
         """
         from .rectify import get_backend
-        from .rectify.checks import as_out_dtype
+        from .rectify.checks import as_out_dtype, is_device_array
 
         if self.spec.unit != "px":
             raise InvalidInputError(
@@ -303,6 +308,9 @@ class Calibration:
                 f"{self.spec.unit!r}): it maps target units to camera px and has no panel grid to "
                 "rectify onto; use to_camera / to_panel"
             )
+        if is_device_array(image) or is_device_array(out):  # checked where it is read
+            return self.compact_map().apply(image, out=out, fill=fill, dtype=dtype,
+                                            backend=backend)
         image = check_image(
             image, name="image", dtypes=(np.uint8, np.uint16, np.float32), allow_color=True,
             shape=self.camera_shape,

@@ -5,7 +5,9 @@
   What :meth:`Calibration.rectify <panelrectify.calibration.Calibration.rectify>` uses.
 * :class:`Remapper` — built once from any dense map ``(map_x, map_y, valid, camera_shape)``.
 * Backends by name (:func:`get_backend`): ``"reference"`` (float64 numpy, the truth),
-  ``"numba"`` (the exact fast path, the default), ``"opencv"`` (``cv2.remap``, dense maps only).
+  ``"numba"`` (the exact fast path, the default), ``"cuda"`` (numba-cuda on an NVIDIA GPU, compact
+  maps only; :func:`rectify_many` overlaps transfers and kernels), ``"opencv"`` (``cv2.remap``,
+  dense maps only).
 * :func:`rectify_file` — the per-file step of ``panelrectify rectify`` and ``batch`` (read, check,
   ``Calibration.rectify``, write atomically to :func:`output_path`).
 * :func:`rectify_files` — read, rectify and write many captures with I/O overlapped with compute.
@@ -18,6 +20,7 @@ from __future__ import annotations
 from .backends import Backend, available_backends, get_backend, register_backend
 from .build import compact_map
 from .compact import CompactMap, Spans
+from .gpu import gpu_available, rectify_many
 from .remapper import Remapper
 from .stream import output_path, output_paths, rectify_file, rectify_files
 
@@ -29,9 +32,11 @@ __all__ = [
     "available_backends",
     "compact_map",
     "get_backend",
+    "gpu_available",
     "output_path",
     "output_paths",
     "rectify_file",
     "rectify_files",
+    "rectify_many",
     "register_backend",
 ]

@@ -11,6 +11,8 @@ loaded only when their backend is first asked for) and every one is tested again
   output is bit-identical. What ``"auto"`` picks.
 * ``"opencv"`` — ``cv2.remap`` INTER_LINEAR, BORDER_CONSTANT, float32 maps: float32 output
   ≤ 1e-3 DN for 12-bit data (measured 2.7e-4); uint16 output ≤ 1 DN (OpenCV rounds).
+* ``"cuda"`` — numba-cuda kernels on an NVIDIA GPU (``rectify.gpu``), compact maps only, the
+  same numbers as ``"numba"``; what ``"auto"`` picks for a compact map when a GPU is there.
 
 See ``docs/backends.md`` for OpenCV's measured limits.
 """
@@ -57,6 +59,7 @@ _REGISTRY: dict[str, tuple[str, str]] = {
     "reference": ("panelrectify.rectify.backends", "ReferenceBackend"),
     "numba": ("panelrectify.rectify._numba", "NumbaBackend"),
     "opencv": ("panelrectify.rectify._opencv", "OpenCVBackend"),
+    "cuda": ("panelrectify.rectify.gpu", "CudaBackend"),
 }
 _INSTANCES: dict[str, Backend] = {}
 
@@ -72,13 +75,21 @@ def available_backends() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def resolve_backend_name(name: str) -> str:
-    """Turn ``"auto"`` into a concrete name: ``"numba"`` if numba imports, else ``"reference"``.
+def resolve_backend_name(name: str, *, compact: bool = False) -> str:
+    """Turn ``"auto"`` into a concrete name.
 
-    ``"auto"`` never picks ``"opencv"``: it is fast but not the exact path (see module docs).
+    For a compact map (``compact=True``): ``"cuda"`` where :func:`~panelrectify.rectify.gpu.gpu_available`
+    (the ``gpu`` extra, a real GPU, not the simulator); otherwise, and for dense maps: ``"numba"``
+    if numba imports, else ``"reference"``. ``"auto"`` never picks ``"opencv"``: it is fast but
+    not the exact path (see module docs).
     """
     if name != "auto":
         return name
+    if compact:
+        from .gpu import gpu_available
+
+        if gpu_available():
+            return "cuda"
     try:
         get_backend("numba")
     except InvalidInputError:

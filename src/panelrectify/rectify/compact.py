@@ -19,7 +19,7 @@ from numpy.typing import DTypeLike
 from ..errors import InvalidInputError
 from ..io import as_points
 from .backends import get_backend, resolve_backend_name
-from .checks import check_apply
+from .checks import check_apply, check_device_apply, is_device_array
 
 __all__ = ["CompactMap", "Spans", "eval_patches"]
 
@@ -262,48 +262,68 @@ class CompactMap:
         return mx, my, valid
 
     # ------------------------------------------------------------------ rectify
-    def apply(self, image: np.ndarray, *, out: np.ndarray | None = None, fill: float | None = None,
-              dtype: DTypeLike = np.float32, backend: str = "auto") -> np.ndarray:
+    def apply(self, image: Any, *, out: Any | None = None, fill: float | None = None,
+              dtype: DTypeLike = np.float32, backend: str = "auto") -> Any:
         """Rectify one capture: the exact bilinear sample at the map, evaluated in the kernel.
 
         Parameters
         ----------
-        image : (H_camera, W_camera) or (H_camera, W_camera, C) ndarray of uint8, uint16 or float32
-            The capture; colour images are resampled per channel. Never modified or converted
-            (a non-contiguous view is copied once).
-        out : (H_panel, W_panel[, C]) ndarray of ``dtype``, optional
-            Where to write the result (returned).
+        image : (H_camera, W_camera) or (H_camera, W_camera, C) array of uint8, uint16 or float32
+            The capture (a numpy array, or a C-contiguous CUDA device array: CuPy, PyTorch, numba,
+            anything with ``__cuda_array_interface__``); colour images are resampled per channel.
+            Never modified or converted (a non-contiguous numpy view is copied once).
+        out : (H_panel, W_panel[, C]) array of ``dtype``, optional
+            Where to write the result (returned); a device array when ``image`` is one.
         fill : float or int, optional
             Value outside :attr:`spans`: NaN for float32 output, 0 for uint16 (any integer in
             [0, 65535]).
         dtype : {numpy.float32, numpy.uint16}
             float32: the float64 bilinear value rounded once; uint16: rounded to the nearest
             integer (ties to even), clipped, NaN → 0.
-        backend : {"auto", "numba", "reference"}
-            A backend that evaluates the compact form (``"auto"``: numba). Backends that need dense
-            maps (``"opencv"``) go through :meth:`Calibration.remapper
-            <panelrectify.calibration.Calibration.remapper>`.
+        backend : {"auto", "numba", "cuda", "reference"}
+            A backend that evaluates the compact form. ``"auto"``: ``"cuda"`` where a GPU is
+            there (:func:`~panelrectify.rectify.gpu.gpu_available`) or the image is a device
+            array, else ``"numba"``. Backends that need dense maps (``"opencv"``) go through
+            :meth:`Calibration.remapper <panelrectify.calibration.Calibration.remapper>`.
 
         Returns
         -------
-        (H_panel, W_panel[, C]) ndarray of ``dtype``
+        (H_panel, W_panel[, C]) array of ``dtype``
+            A numpy array; for a device ``image`` a device array (``out``, or a new numba device
+            array that CuPy and PyTorch take without a copy).
 
         Raises
         ------
         InvalidInputError
-            Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``.
+            Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``; a
+            device array with a backend other than ``"cuda"``.
         """
+        if is_device_array(image) or is_device_array(out):
+            return self._apply_device(image, out, fill, dtype, backend)
         img, out, fill_value = check_apply(image, out, fill, dtype, camera_shape=self.camera_shape,
                                            panel_shape=self.panel_shape, what="CompactMap")
-        name = resolve_backend_name(backend)
+        name = resolve_backend_name(backend, compact=True)
         impl = get_backend(name)
         if not hasattr(impl, "remap_compact"):
             raise InvalidInputError(
                 f"backend={name!r} resamples dense maps only; use Calibration.remapper().apply("
-                f"..., backend={name!r}) or a compact backend ('numba', 'reference')"
+                f"..., backend={name!r}) or a compact backend ('numba', 'cuda', 'reference')"
             )
         impl.remap_compact(self, img, out, float(fill_value))
         return out
+
+    def _apply_device(self, image: Any, out: Any, fill: float | None, dtype: DTypeLike,
+                      backend: str) -> Any:
+        if backend not in ("auto", "cuda"):
+            raise InvalidInputError(
+                f"image or out is a CUDA device array, which backend={backend!r} cannot read; use "
+                f"backend='cuda' (or 'auto'), or copy it to the host first"
+            )
+        img, out, fill_value, out_dtype = check_device_apply(
+            image, out, fill, dtype, camera_shape=self.camera_shape, panel_shape=self.panel_shape,
+            what="CompactMap")
+        impl = get_backend("cuda")
+        return impl.remap_compact_device(self, img, out, float(fill_value), out_dtype)  # type: ignore[attr-defined]
 
 
 def _cells(bx: np.ndarray, by: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -103,6 +103,7 @@ def rectify_file(
     *,
     dtype: Literal["float32", "uint16"] = "float32",
     fill: float | None = None,
+    backend: str = "auto",
 ) -> Path:
     """Rectify one capture file into ``outdir``, as ``panelrectify rectify`` does.
 
@@ -120,7 +121,7 @@ def rectify_file(
         A mono capture of ``calib.camera_shape`` (TIFF, PNG, ``.npy``, …).
     outdir : path
         An existing folder.
-    dtype, fill
+    dtype, fill, backend
         As in :meth:`Calibration.rectify <panelrectify.calibration.Calibration.rectify>`.
 
     Returns
@@ -141,7 +142,7 @@ def rectify_file(
         raise InvalidInputError(f"output {str(dst)!r} would overwrite its input; choose another outdir")
     image = read_capture(src, camera_shape=calib.camera_shape)
     with _COMPUTE_LOCK:
-        result = calib.rectify(image, dtype=dtype, fill=fill)
+        result = calib.rectify(image, dtype=dtype, fill=fill, backend=backend)
     del image
     write_image(dst, result)
     return dst

@@ -181,6 +181,44 @@ def test_device_array_in_stays_on_device(cuda, scene):
 
 
 @pytest.mark.gpu
+def test_cupy_and_torch_arrays_stay_on_the_device(cuda, scene):
+    """Arrays of other libraries through ``__cuda_array_interface__`` (real GPU only: the
+    simulator's device arrays are numpy arrays in disguise)."""
+    from numba.core import config
+
+    if config.ENABLE_CUDASIM:
+        pytest.skip("CuPy and PyTorch arrays need a real GPU")
+    calib, capture = scene
+    cm = window(calib)
+    f32 = capture.astype(np.float32)
+    want = cm.apply(f32, backend="numba")
+    ran = []
+    if importlib.util.find_spec("cupy") is not None:
+        import cupy
+
+        x = cupy.asarray(f32)
+        same(cupy.asnumpy(cupy.asarray(cm.apply(x))), want)
+        out = cupy.empty(cm.panel_shape, cupy.float32)
+        assert cm.apply(x, out=out) is out
+        same(cupy.asnumpy(out), want)
+        ran.append("cupy")
+    if importlib.util.find_spec("torch") is not None:
+        import torch
+
+        if torch.cuda.is_available():
+            t = torch.from_numpy(f32).cuda()
+            same(torch.as_tensor(cm.apply(t), device="cuda").cpu().numpy(), want)
+            out = torch.empty(cm.panel_shape, dtype=torch.float32, device="cuda")
+            assert cm.apply(t, out=out) is out
+            same(out.cpu().numpy(), want)
+            with pytest.raises(InvalidInputError, match="non-contiguous CUDA device array"):
+                cm.apply(torch.from_numpy(np.ascontiguousarray(f32.T)).cuda().T)
+            ran.append("torch")
+    if not ran:
+        pytest.skip("neither CuPy nor PyTorch (with CUDA) is installed")
+
+
+@pytest.mark.gpu
 def test_calibration_rectify_of_a_device_array(cuda, tiny):
     calib, img = tiny
     got = calib.rectify(cuda.to_device(img))  # "auto": a device array goes to cuda, stays there
@@ -242,8 +280,9 @@ def test_cuda_evaluates_compact_maps_only(cuda, tiny):
 
 @pytest.mark.gpu
 def test_ptx_has_no_fused_multiply_add(monkeypatch):
-    """With numba-cuda (the ``gpu`` extra) the kernel compiles to PTX for sm_90 with no ``fma``:
-    every product is ``mul.rn.f64``, which ptxas never fuses. Needs NVVM, not a GPU."""
+    """With numba-cuda (the ``gpu`` extra) the kernel compiles to PTX for sm_90, for every input and
+    output dtype, with no ``fma``: every product is ``mul.rn.f64``, which ptxas never fuses. Needs
+    NVVM, not a GPU."""
     if importlib.util.find_spec("numba_cuda") is None:
         pytest.skip("needs the gpu extra (numba-cuda and its NVVM)")
     from numba.core import config
@@ -263,13 +302,16 @@ def test_ptx_has_no_fused_multiply_add(monkeypatch):
 
     a = types.Array
     f64, i64 = types.float64, types.int64
-    sig = (a(types.uint16, 2, "C"), i64, i64, a(f64, 5, "C"), a(f64, 1, "C"), a(f64, 1, "C"),
-           a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 2, "C"), a(types.float32, 3, "C"),
-           f64, types.boolean)
-    ptx, _ = cuda.compile_ptx(k.rectify.py_func, sig, cc=(9, 0))
-    assert "fma." not in ptx
-    # 2 × (4 row cubics + 1) × 3 products, 3 in the blend: measured 33 mul.rn.f64 per channel
-    assert ptx.count("mul.rn.f64") >= 33
+    for image_t in (types.uint8, types.uint16, types.float32):  # every dtype compiles (the
+        for out_t in (types.float32, types.uint16):             # simulator types nothing)
+            sig = (a(image_t, 2, "C"), i64, i64, a(f64, 5, "C"), a(f64, 1, "C"), a(f64, 1, "C"),
+                   a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 2, "C"), a(out_t, 3, "C"),
+                   f64, types.boolean)
+            ptx, _ = cuda.compile_ptx(k.rectify.py_func, sig, cc=(9, 0))
+            assert "fma." not in ptx, (image_t, out_t)
+            # measured 60 mul.rn.f64 each (numba-cuda 0.30.4, NVVM 12.9): 30 for the position, 3 per
+            # blend, the channel loop unrolled; at least the 33 of one channel must be there
+            assert ptx.count("mul.rn.f64") >= 33, (image_t, out_t)
 
 
 # ---------------------------------------------------------------- "auto", and checks with no device

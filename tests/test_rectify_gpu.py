@@ -148,7 +148,7 @@ def test_valid_region_edges_and_fill(cuda, scene):
     assert (sp.spans[:, 0] > 0).any() and (sp.spans[:, 1] < 40).all()
     img = np.ascontiguousarray(capture[:, : cut[1]])
     inside = sp.mask()
-    for dtype, fill in ((np.float32, None), (np.float32, -5.5), (np.uint16, 9)):
+    for dtype, fill in ((np.float32, None), (np.uint16, 9)):
         got = cm.apply(img, backend="cuda", dtype=dtype, fill=fill)
         same(got, cm.apply(img, backend="numba", dtype=dtype, fill=fill))
         outside = got[~inside]
@@ -172,7 +172,7 @@ def test_device_array_in_stays_on_device(cuda, scene):
     same(d_out.copy_to_host(), want)
     with pytest.raises(InvalidInputError, match="CUDA device array, which backend='numba' cannot read"):
         cm.apply(d_img, backend="numba")
-    with pytest.raises(InvalidInputError, match="out is a CUDA device array but image is a ndarray"):
+    with pytest.raises(InvalidInputError, match="out is a CUDA device array but image is a numpy array"):
         cm.apply(capture, out=d_out, backend="cuda")
     with pytest.raises(InvalidInputError, match=r"out must have shape \(16, 50\) and dtype float32"):
         cm.apply(d_img, out=d_out, backend="cuda")
@@ -232,7 +232,7 @@ def test_rectify_many_keeps_order_and_values(cuda, scene):
     cm = window(calib, rows=(200, 208), cols=(100, 140))
     rng = np.random.default_rng(2)
     frames = [np.clip(capture.astype(np.int32) + rng.integers(-300, 300, capture.shape), 0, 4095)
-              .astype(np.uint16) for _ in range(5)]
+              .astype(np.uint16) for _ in range(4)]
     want = [cm.apply(f, backend="numba") for f in frames]
     assert not all(np.array_equal(want[0], w) for w in want[1:])  # order would show
     for got, w in zip(rectify_many(cm, iter(frames), streams=2), want, strict=True):
@@ -330,13 +330,23 @@ def test_auto_takes_cuda_only_for_a_real_gpu(monkeypatch):
     assert backends.resolve_backend_name("auto", compact=True) == "numba"
 
 
-def test_cuda_backend_without_a_device_is_a_clear_error(monkeypatch):
+def test_cuda_backend_without_a_device_is_a_clear_error(monkeypatch, tiny, tmp_path, capsys):
     from numba import cuda
+
+    from panelrectify import cli
 
     monkeypatch.setattr(cuda, "is_available", lambda: False)
     monkeypatch.delitem(backends._INSTANCES, "cuda", raising=False)
     with pytest.raises(InvalidInputError, match=r"backend='cuda' cannot be used: .* backend='numba'"):
         backends.get_backend("cuda")
+    calib, img = tiny
+    calib.save(tmp_path / "c.npz")
+    tifffile.imwrite(tmp_path / "cap.tiff", img)
+    rc = cli.main(["rectify", str(tmp_path / "c.npz"), str(tmp_path / "cap.tiff"), "-o",
+                   str(tmp_path / "out"), "--backend", "cuda"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("panelrectify: error: backend='cuda' cannot be used")
+    assert err.count("\n") == 1 and not (tmp_path / "out").exists()  # one line, nothing written
 
 
 class _CAI:

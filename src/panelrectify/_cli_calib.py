@@ -104,10 +104,8 @@ def add_output_options(p: argparse.ArgumentParser) -> None:
 def run_rectify(args: argparse.Namespace) -> int:
     import sys
 
-    from .rectify import output_paths, rectify_file
+    from .rectify import get_backend, output_paths, rectify_file
     from .rectify.stream import Progress, check_capture_header
-
-    from .rectify import get_backend
 
     calib = Calibration.load(args.calibration)
     get_backend(args.backend)  # an unusable backend (cuda without a GPU) fails before any file

@@ -149,9 +149,10 @@ def check_device_apply(image: object, out: object | None, fill: float | None, dt
     when the backend is to allocate it on the device. Both must be C-contiguous device arrays."""
     out_dtype = as_out_dtype(dtype)
     if not is_device_array(image):
+        kind = "a numpy array" if isinstance(image, np.ndarray) else type(image).__name__
         raise InvalidInputError(
-            f"out is a CUDA device array but image is a {type(image).__name__}; pass both on the "
-            f"device, or both as numpy arrays"
+            f"out is a CUDA device array but image is {kind}; pass both on the device, or both as "
+            f"numpy arrays"
         )
     shape, dt, ext, _ = _device_meta(image, "image")
     if dt.type not in IMAGE_DTYPES:

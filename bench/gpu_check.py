@@ -249,7 +249,7 @@ def table(res: dict[str, Any]) -> str:
     for name, s in h2h["per_frame_s"].items():
         target = TARGETS["host_to_host_ms"] if "3 streams" in name else None
         met = ok(s * 1e3, target) if target else ""
-        lines.append(f"| host to host per frame, {name} (ms; {cpu / s:.1f}x the CPU) | {s * 1e3:.2f} | "
+        lines.append(f"| host to host per frame, {name} (ms; CPU / this = {cpu / s:.1f}) | {s * 1e3:.2f} | "
                      f"{'≤ ' + str(target) if target else ''} | {met} |")
     lines.append(f"| results of 5 frames on 3 streams, in order: max error vs CPU (DN) | "
                  f"{h2h['max_err_dn_in_order']:.3g} | ≤ {TARGETS['max_err_dn']:g} | "

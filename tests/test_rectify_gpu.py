@@ -13,7 +13,6 @@ so the outputs are expected to be bit-identical; the issue's bound is 1e-3 DN, a
 from __future__ import annotations
 
 import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,13 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 BOUND_DN = 1e-3  # the issue's exactness target against the CPU backend
 
 
-def _bench():
-    key = "panelrectify_bench_gpu_check"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / "gpu_check.py")
-        sys.modules[key] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[key])
-    return sys.modules[key]
+@pytest.fixture(scope="module")
+def gpu_check():
+    """bench/gpu_check.py, the script ``make gpu-check`` runs: its scene and map windows."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.syspath_prepend(str(ROOT / "bench"))
+        return importlib.import_module("gpu_check")
 
 
 @pytest.fixture(scope="module")
@@ -50,10 +48,10 @@ def cuda():
 
 
 @pytest.fixture(scope="module")
-def scene():
-    """``(calibration, capture)``: the paper's rig at 1/10 scale, calibrated by ``smooth``."""
-    _, spec, capture = _bench().make_scene(tiny=True)
-    return Calibration.from_capture(capture, spec), capture
+def scene(gpu_check):
+    """``(calibration, capture, crop_map)``: the paper's rig at 1/10 scale, calibrated by ``smooth``."""
+    _, spec, capture = gpu_check.make_scene(tiny=True)
+    return Calibration.from_capture(capture, spec), capture, gpu_check.crop_map
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +69,10 @@ def tiny():
     return calib, np.random.default_rng(0).integers(0, 4096, (50, 70)).astype(np.uint16)
 
 
-def window(calib, rows=(100, 124), cols=(150, 190), **kw):
-    return _bench().crop_map(calib.compact_map(), rows, cols, **kw)
+def window(scene, rows=(100, 124), cols=(150, 190), **kw):
+    """A window of the scene's compact map (:func:`gpu_check.crop_map`)."""
+    calib, _, crop_map = scene
+    return crop_map(calib.compact_map(), rows, cols, **kw)
 
 
 def rgb(capture, seed=0):
@@ -95,8 +95,8 @@ def same(got, want):
 
 @pytest.mark.gpu
 def test_mono_uint16_to_float32_matches_cpu(cuda, scene):
-    calib, capture = scene
-    cm = window(calib)
+    _, capture, _ = scene
+    cm = window(scene)
     got = cm.apply(capture, backend="cuda")
     want = cm.apply(capture, backend="numba")
     assert np.isfinite(want).all() and want.min() < 200 and want.max() > 2000  # dots: steep edges
@@ -108,8 +108,8 @@ def test_mono_uint16_to_float32_matches_cpu(cuda, scene):
 
 @pytest.mark.gpu
 def test_colour_uint8_both_output_dtypes(cuda, scene):
-    calib, capture = scene
-    cm = window(calib, rows=(60, 76), cols=(200, 240))
+    _, capture, _ = scene
+    cm = window(scene, rows=(60, 76), cols=(200, 240))
     img = rgb(capture)
     for dtype in (np.float32, np.uint16):
         got = cm.apply(img, backend="cuda", dtype=dtype)
@@ -119,8 +119,8 @@ def test_colour_uint8_both_output_dtypes(cuda, scene):
 
 @pytest.mark.gpu
 def test_uint16_out_and_float32_in(cuda, scene):
-    calib, capture = scene
-    cm = window(calib, rows=(150, 170), cols=(20, 60))
+    _, capture, _ = scene
+    cm = window(scene, rows=(150, 170), cols=(20, 60))
     same(cm.apply(capture, backend="cuda", dtype=np.uint16), cm.apply(capture, backend="numba", dtype=np.uint16))
     f32 = capture.astype(np.float32) * np.float32(0.731)  # non-integer DN: the rounding is exercised
     got = cm.apply(f32, backend="cuda", dtype=np.uint16)
@@ -132,7 +132,7 @@ def test_uint16_out_and_float32_in(cuda, scene):
 def test_valid_region_edges_and_fill(cuda, scene):
     """Spans that start and end mid-row (a hole in the support, the capture's edge), rows with no
     span at all, and the fill value everywhere else."""
-    calib, capture = scene
+    calib, capture, _ = scene
     rows, cols = (90, 114), (300, 340)
     support = np.ones((24, 40), bool)
     support[3:6] = False  # fully invalid rows
@@ -141,7 +141,7 @@ def test_valid_region_edges_and_fill(cuda, scene):
     # cut the capture where the window's column 30 samples it: the spans end mid-row there
     x30 = calib.compact_map().points([[cols[0] + 30, rows[0] + 12]])[0, 0]
     cut = (capture.shape[0], int(x30) + 1)
-    cm = window(calib, rows, cols, camera_shape=cut, support=support)
+    cm = window(scene, rows, cols, camera_shape=cut, support=support)
     sp = cm.spans
     counts = np.diff(sp.ptr)
     assert (counts == 0).sum() >= 3 and (counts == 2).any()  # what this test is about is there
@@ -160,8 +160,8 @@ def test_valid_region_edges_and_fill(cuda, scene):
 
 @pytest.mark.gpu
 def test_device_array_in_stays_on_device(cuda, scene):
-    calib, capture = scene
-    cm = window(calib, rows=(30, 46), cols=(100, 150))
+    _, capture, _ = scene
+    cm = window(scene, rows=(30, 46), cols=(100, 150))
     want = cm.apply(capture, backend="numba", dtype=np.uint16, fill=3)
     d_img = cuda.to_device(capture)
     got = cm.apply(d_img, backend="cuda", dtype=np.uint16, fill=3)
@@ -188,8 +188,8 @@ def test_cupy_and_torch_arrays_stay_on_the_device(cuda, scene):
 
     if config.ENABLE_CUDASIM:
         pytest.skip("CuPy and PyTorch arrays need a real GPU")
-    calib, capture = scene
-    cm = window(calib)
+    _, capture, _ = scene
+    cm = window(scene)
     f32 = capture.astype(np.float32)
     want = cm.apply(f32, backend="numba")
     ran = []
@@ -228,8 +228,8 @@ def test_calibration_rectify_of_a_device_array(cuda, tiny):
 
 @pytest.mark.gpu
 def test_rectify_many_keeps_order_and_values(cuda, scene):
-    calib, capture = scene
-    cm = window(calib, rows=(200, 208), cols=(100, 140))
+    _, capture, _ = scene
+    cm = window(scene, rows=(200, 208), cols=(100, 140))
     rng = np.random.default_rng(2)
     frames = [np.clip(capture.astype(np.int32) + rng.integers(-300, 300, capture.shape), 0, 4095)
               .astype(np.uint16) for _ in range(4)]

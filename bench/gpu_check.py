@@ -4,6 +4,7 @@ Measures, on the paper's rig at full size (4896x2752 uint16 capture → 3840x216
 
 1. exactness — the GPU's output against the CPU ``"numba"`` backend (max |difference| in DN,
    differing pixels, NaN masks) for mono and colour, uint8/uint16/float32 in, float32/uint16 out;
+   and the ``DFMA`` count in the machine code (SASS) of every kernel signature: 0 expected;
 2. kernel time per frame — CUDA events around back-to-back launches on device-resident arrays
    (a spin kernel first fills the queue, so host launch overhead is not counted), and the
    bandwidth that implies;
@@ -140,6 +141,21 @@ def exactness(cm: CompactMap, images: dict[str, np.ndarray]) -> list[dict[str, A
     return rows
 
 
+def machine_code() -> dict[str, Any]:
+    """``DFMA`` (fused float64 multiply-add) and ``DMUL`` counts in the SASS of every kernel
+    signature compiled so far (needs nvdisasm on PATH; None where it cannot be read)."""
+    if SIM:
+        return {"dfma": None, "dmul": None, "signatures": 0, "note": "simulator: no machine code"}
+    from panelrectify.rectify import _cuda_kernels as k
+
+    try:
+        sass = k.rectify.inspect_sass()
+    except Exception as exc:  # nvdisasm missing, or an older numba-cuda
+        return {"dfma": None, "dmul": None, "signatures": 0, "note": f"{type(exc).__name__}: {exc}"}
+    text = "\n".join(sass.values())
+    return {"dfma": text.count("DFMA"), "dmul": text.count("DMUL"), "signatures": len(sass), "note": ""}
+
+
 def kernel_time(cm: CompactMap, capture: np.ndarray, repeats: int) -> dict[str, float]:
     """GPU time per kernel: the mean of ``repeats`` launches back to back between two events,
     queued behind a ~20 ms spin kernel so that the host's launch overhead leaves no gaps."""
@@ -241,6 +257,10 @@ def table(res: dict[str, Any]) -> str:
         lines.append(f"| max error vs CPU numba, {r['case']} (DN; {r['differing']} of {r['pixels']} "
                      f"px differ; NaN masks equal: {r['nan_masks_equal']}) | {r['max_err_dn']:.3g} | "
                      f"≤ {TARGETS['max_err_dn']:g} | {ok(r['max_err_dn'], TARGETS['max_err_dn'])} |")
+    mc = res["machine_code"]
+    lines.append(f"| DFMA (fused multiply-adds) in the SASS of {mc['signatures']} kernel signatures "
+                 f"({mc['dmul']} DMUL) {mc['note']} | {mc['dfma']} | 0 | "
+                 f"{'' if mc['dfma'] is None else ok(mc['dfma'], 0)} |")
     lines.append(f"| kernel per frame (ms, CUDA events, {res['kernel_repeats']} launches) | "
                  f"{k['kernel_ms']:.4f} | ≤ {TARGETS['kernel_ms']} | {ok(k['kernel_ms'], TARGETS['kernel_ms'])} |")
     lines.append(f"| kernel bandwidth (GB/s: capture + output + map, {k['bytes'] / 1e6:.1f} MB) | "
@@ -285,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scene ready in {time.perf_counter() - t0:.1f} s: {res['frame']}", flush=True)
     res["exactness"] = exactness(cm, input_images(capture))
     print(f"exactness done ({time.perf_counter() - t0:.1f} s)", flush=True)
+    res["machine_code"] = machine_code()  # every signature the exactness check compiled
     res["kernel"] = kernel_time(cm, capture, repeats)
     res["host_to_host"] = host_to_host(cm, capture, frames, rounds)
     print(f"host to host done ({time.perf_counter() - t0:.1f} s)", flush=True)

@@ -281,8 +281,8 @@ def test_cuda_evaluates_compact_maps_only(cuda, tiny):
 @pytest.mark.gpu
 def test_ptx_has_no_fused_multiply_add(monkeypatch):
     """With numba-cuda (the ``gpu`` extra) the kernel compiles to PTX for sm_90, for every input and
-    output dtype, with no ``fma``: every product is ``mul.rn.f64``, which ptxas never fuses. Needs
-    NVVM, not a GPU."""
+    output dtype, with no ``fma``: every product is ``mul.rn.f64`` (explicitly rounded, left
+    unfused). Needs NVVM, not a GPU."""
     if importlib.util.find_spec("numba_cuda") is None:
         pytest.skip("needs the gpu extra (numba-cuda and its NVVM)")
     from numba.core import config

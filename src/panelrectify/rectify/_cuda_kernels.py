@@ -12,8 +12,9 @@ camera positions, the 2×2 neighbourhoods and the float64 sample are bit-identic
 
 No FMA contraction: libNVVM contracts ``a * b + c`` into one ``fma`` by default (its ``-fma=1``;
 numba-cuda's ``fastmath=False`` does not turn that off and ``cuda.jit`` has no option that does).
-Every product here is therefore :func:`mul`, libdevice's ``__nv_dmul_rn`` (``mul.rn.f64``, which
-"is never merged into a fused multiply-add"), and the additions are plain. Under the CUDA
+Every product here is therefore :func:`mul`, libdevice's ``__nv_dmul_rn`` (``mul.rn.f64``: a
+multiply with an explicit rounding modifier, which the PTX ISA has the optimizer treat
+conservatively, i.e. leave unfused), and the additions are plain. Under the CUDA
 simulator (``NUMBA_ENABLE_CUDASIM=1``) libdevice has no implementation, so :func:`mul` is the
 Python product of two float64 (also one IEEE rounding) and :func:`rint` is ``numpy.rint``.
 Texture fetches are not used: CUDA's hardware bilinear filter keeps 8 fractional bits of weight.

@@ -99,7 +99,7 @@ class CudaBackend:
                 self._maps[cmap] = state
         return state
 
-    def launch(self, cmap: Any, d_image: Any, d_out: Any, fill: float, stream: Any = 0) -> None:
+    def launch(self, cmap: Any, d_image: Any, d_out: Any, fill: float, *, stream: Any = 0) -> None:
         """Enqueue the kernel on ``stream``: ``d_image`` ``(H_cam, W_cam[, C])`` → ``d_out``
         ``(H_panel, W_panel[, C])``, both C-contiguous device arrays."""
         from . import _cuda_kernels as k
@@ -270,7 +270,7 @@ def _pipeline(backend: CudaBackend, cmap: Any, frames: Iterator[np.ndarray], out
                 yield finish(pending.popleft())
             copier(slot.h_in, img)
             slot.d_in.copy_to_device(slot.h_in, stream=slot.stream)
-            backend.launch(cmap, slot.d_in, slot.d_out, fill, slot.stream)
+            backend.launch(cmap, slot.d_in, slot.d_out, fill, stream=slot.stream)
             slot.d_out.copy_to_host(slot.h_out, stream=slot.stream)
             slot.index = k
             pending.append(slot)

@@ -285,7 +285,7 @@ def table(res: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="fewer frames and repeats (about a minute)")
+    ap.add_argument("--quick", action="store_true", help="fewer frames (8) and repeats")
     ap.add_argument("--frames", type=int, default=None, help="frames for host to host (default 32, quick 8)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args(argv)

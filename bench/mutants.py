@@ -151,14 +151,30 @@ def _smooth_shift() -> str:
     return "SmoothMap.__call__ and dense_map: x + 0.01 camera px (inverse follows: Newton on __call__)"
 
 
+def _batch_differs() -> str:
+    """Each file a batch worker writes is rewritten 1 % brighter (``panelrectify rectify`` untouched)."""
+    import tifffile
+
+    from panelrectify.batch import worker
+
+    orig = worker.TASK_KINDS["rectify"]
+
+    def task(calib: Any, inputs: Any, output: str, **kw: Any) -> Any:
+        written = orig(calib, inputs, output, **kw)
+        img = tifffile.imread(written)
+        tifffile.imwrite(written, _perturb(img, lambda a: a * 1.01))
+        return written
+
+    worker.TASK_KINDS["rectify"] = task
+    return "batch worker's rectify task: written file x 1.01"
+
+
 # Features still to land: candidates for their public call; after merging, check the name and pass
 # --target if it differs (the driver says which it found).
 LATER = {
     "luminance": ("issue #10: a luminance 1 % off",
                   ("panelrectify.measure:measure_luminance*1.01", "panelrectify.measure:measure*1.01",
                    "panelrectify.luminance:measure*1.01")),
-    "batch": ("issue #13: a batch output differing from rectify",
-              ("panelrectify.batch:rectify_one*1.01", "panelrectify.batch:process_one*1.01")),
 }
 
 
@@ -181,6 +197,7 @@ MUTANTS: dict[str, Callable[[], str]] = {
     "rectify-bright": _rectify_bright,
     "smooth-shift": _smooth_shift,
     "remap-bright": _remap_bright,
+    "batch": _batch_differs,
     **{name: _later(name) for name in LATER},
 }
 DEFAULT = ("dot-shift", "rectify-bright", "smooth-shift", "remap-bright")

@@ -53,7 +53,7 @@ def _row_positions(coef, ox, col_start, col_cell, j, ty, lo, hi, xs, ys, base): 
         kk = np.float64(k)
         m0 = np.uint64(k - base)  # unsigned offsets: no negative-index fix-up in the vector loop
         for m in range(np.uint64(ke - k)):
-            t = (kk + np.float64(m)) - o
+            t = (kk + np.float64(np.int32(m))) - o  # via int32: uint64 -> float64 is AVX-512 only
             xs[m0 + m] = cubic(a0, a1, a2, a3, t)
             ys[m0 + m] = cubic(b0, b1, b2, b3, t)
         k = ke
@@ -65,12 +65,15 @@ def _positions(coef, ox, col_start, col_cell, j, ty, c, e, xmax, ymax, wc, xs, y
     """Pass 1 for pixels ``[c, e)`` of one row: ``idx[m]`` (flat index of the top-left neighbour),
     ``fx[m]``, ``fy[m]`` (fractional offsets) for ``m = k - c``."""
     _row_positions(coef, ox, col_start, col_cell, j, ty, c, e, xs, ys, c)
+    fxmax, fymax = np.float64(xmax), np.float64(ymax)
     for m in range(e - c):
-        x0 = min(max(np.int64(xs[m]), 0), xmax)
-        y0 = min(max(np.int64(ys[m]), 0), ymax)
-        idx[m] = y0 * wc + x0
-        fx[m] = xs[m] - np.float64(x0)
-        fy[m] = ys[m] - np.float64(y0)
+        # floor and clamp in float64, then int32: float64 <-> int64 conversions have no AVX2
+        # instruction (AVX-512DQ only) and kept this loop scalar on AVX2 CPUs; int32 ones do
+        x0 = min(max(np.floor(xs[m]), 0.0), fxmax)
+        y0 = min(max(np.floor(ys[m]), 0.0), fymax)
+        idx[m] = np.int64(np.int32(y0)) * wc + np.int64(np.int32(x0))
+        fx[m] = xs[m] - x0
+        fy[m] = ys[m] - y0
 
 
 def _new_buffer(flat):  # type: ignore[no-untyped-def]  # pragma: no cover - replaced by overload
@@ -100,9 +103,9 @@ def _gather_blend_impl(flat, wc, idx, fx, fy, n, buf, orow, c, to_int):  # type:
             mask = np.uint64(0xFFFF)
             for m in range(np.uint64(n)):
                 v = q[m]
-                t = lerp2(np.int64(v & mask), np.int64((v >> np.uint64(16)) & mask),
-                          np.int64((v >> np.uint64(32)) & mask), np.int64(v >> np.uint64(48)),
-                          fx[m], fy[m])
+                t = lerp2(np.int32(v & mask), np.int32((v >> np.uint64(16)) & mask),
+                          np.int32((v >> np.uint64(32)) & mask), np.int32(v >> np.uint64(48)),
+                          fx[m], fy[m])  # int32 -> float64 vectorises on AVX2, int64 does not
                 if to_int:
                     orow[base + m] = to_u16(t)
                 else:

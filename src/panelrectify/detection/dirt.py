@@ -103,8 +103,9 @@ def spike_pull(
     for q in bad:
         j_, i_ = divmod(int(k_flat[q]), cols)
         rejected.append(RejectedDot(i_, j_, float(xy[q, 0]), float(xy[q, 1]),
-                                    f"a single-pixel spike of {e_at[q]:.0f} DN {r_at[q]:.1f} px "
-                                    f"from the centre pulls it by ~{pm[q]:.2f} px (hot pixel?)"))
+                                    f"a single-pixel spike pulls the centre (hot pixel?): "
+                                    f"{e_at[q]:.0f} DN at {r_at[q]:.1f} px from it pulls it by "
+                                    f"~{pm[q]:.2f} px"))
     return k_flat[bad]
 
 

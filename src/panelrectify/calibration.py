@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .errors import CalibrationFileError, EstimationError, InvalidInputError
 from .io import as_points, atomic_path, check_image
@@ -123,6 +124,7 @@ class Calibration:
 
     # ------------------------------------------------------------------ building
     @classmethod
+    @threadpool_limits.wrap(limits=1, user_api="blas")  # small products only: see mapping/smoother.py
     def from_capture(
         cls,
         image: np.ndarray,

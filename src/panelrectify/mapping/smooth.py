@@ -12,6 +12,7 @@ import math
 from typing import Any, Literal
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InvalidInputError
 from ..io import as_points
@@ -104,6 +105,7 @@ class SmoothMap(PanelToCamera):
 
     # ------------------------------------------------------------------ estimation
     @classmethod
+    @threadpool_limits.wrap(limits=1, user_api="blas")  # small products only: see smoother.py
     def from_estimate(
         cls,
         spec: DotGridSpec,

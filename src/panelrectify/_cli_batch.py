@@ -17,6 +17,10 @@ _MAX_FAILURES_SHOWN = 10
 EPILOG = """\
 outputs are named and made exactly as by `panelrectify rectify` (OUTDIR/STEM.tiff), each written
 atomically; OUTDIR/manifest.jsonl gets one line per finished image, and a rerun skips what is done.
+--measure: each job is one luminance measurement, as `panelrectify measure` makes it: its images
+are the S^2 sparse captures in sparse.json order (--sparse S) or one full-field capture, and it
+writes OUTDIR/lum.tiff, sigma.tiff, mura.tiff, defects.json and measure.json; in a jobs file each
+entry then also has "dark": [paths], "flat": [paths] and optionally "sparse": S.
 exit codes: 0 every image done, 1 some images failed (the manifest says which and why),
 2 usage or user error (bad calibration, bad jobs file, unreachable scheduler): nothing was run.
 """
@@ -35,6 +39,15 @@ def add_batch(p: argparse.ArgumentParser) -> None:
                    help="a running Dask scheduler, e.g. tcp://HOST:8786 (default: a local cluster)")
     p.add_argument("--workers", type=int, default=None,
                    help="workers of the local cluster (default: one per core, at most 8)")
+    m = p.add_argument_group("luminance measurement (--measure)")
+    m.add_argument("--measure", action="store_true",
+                   help="each job is one measurement of its captures (see below), not rectification")
+    m.add_argument("--sparse", type=int, metavar="S", default=None,
+                   help="the captures are the S^2 sparse frames (CALIB IMAGE... form)")
+    m.add_argument("--dark", type=Path, nargs="+", default=None, metavar="D",
+                   help="dark frames (CALIB IMAGE... form)")
+    m.add_argument("--flat", type=Path, nargs="+", default=None, metavar="F",
+                   help="flat frames, at least 2 (CALIB IMAGE... form)")
     add_output_options(p)
 
 
@@ -43,20 +56,32 @@ def run_batch_command(args: argparse.Namespace) -> int:
 
     import distributed  # noqa: F401 - configures its loggers on import; quiet them after
 
-    from .batch import MANIFEST_NAME, Job, load_jobs, run_batch
+    from .batch import MANIFEST_NAME, Job, MeasureSet, load_jobs, run_batch
 
     logging.getLogger("distributed").setLevel(logging.ERROR)  # Dask's own info and warning lines
 
+    frame_flags = [f for f, v in (("--sparse", args.sparse), ("--dark", args.dark), ("--flat", args.flat))
+                   if v is not None]
+    if frame_flags and not args.measure:
+        raise InvalidInputError(f"{', '.join(frame_flags)} belong to a luminance batch: add --measure")
     if args.jobs is not None:
         if args.calibration is not None or args.images or args.out is not None:
             raise InvalidInputError("give either --jobs JOBS.json or CALIB IMAGE... -o OUTDIR, not both")
-        jobs = load_jobs(args.jobs)
+        if frame_flags:
+            raise InvalidInputError(f"with --jobs each entry holds its own dark, flat and sparse; drop "
+                                    f"{', '.join(frame_flags)}")
+        jobs = load_jobs(args.jobs, measure=args.measure)
     else:
         if args.calibration is None or not args.images or args.out is None:
             raise InvalidInputError(
                 "batch needs CALIB IMAGE... -o OUTDIR (or --jobs JOBS.json); see panelrectify batch --help"
             )
-        jobs = [Job(args.calibration, args.images, args.out)]
+        mset = None
+        if args.measure:
+            if not args.dark or not args.flat:
+                raise InvalidInputError("batch --measure needs --dark D... and --flat F... (or --jobs)")
+            mset = MeasureSet(args.dark, args.flat, args.sparse)
+        jobs = [Job(args.calibration, args.images, args.out, mset)]
     res = run_batch(jobs, scheduler=args.scheduler, workers=args.workers, dtype=args.dtype,
                     fill=args.fill, progress=args.progress)
     for w in res.warnings:

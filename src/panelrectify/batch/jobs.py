@@ -1,4 +1,10 @@
-"""Batch jobs: one calibration, its captures and an output folder; the ``--jobs`` JSON file."""
+"""Batch jobs: one calibration, its captures and an output folder; the ``--jobs`` JSON file.
+
+A job rectifies its images (one output each), or, with a :class:`MeasureSet`, is one luminance
+measurement (``panelrectify measure``): its images are the S² sparse captures in ``sparse.json``
+order (or one full-field capture) and its outputs are ``OUT/lum.tiff`` with ``sigma.tiff``,
+``mura.tiff``, ``defects.json`` and ``measure.json`` beside it.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +17,47 @@ from pathlib import Path
 from ..errors import InvalidInputError
 from ..rectify import output_paths
 
-__all__ = ["Job", "load_jobs", "plan_outputs"]
+__all__ = ["MEASURE_OUTPUTS", "Job", "MeasureSet", "load_jobs", "plan_outputs"]
 
 _KEYS = ("calibration", "images", "out")
+_MEASURE_KEYS = ("dark", "flat", "sparse")  # with --measure: required, required, optional
+# what a measurement job writes into its folder (the first is the manifest's output)
+MEASURE_OUTPUTS = {"output": "lum.tiff", "sigma": "sigma.tiff", "mura": "mura.tiff",
+                   "defects": "defects.json", "report": "measure.json"}
 
 
 def _absolute(p: str | os.PathLike[str]) -> Path:
     # abspath, not resolve(): keep the path as the user wrote it (symlinks may differ per host)
     return Path(os.path.abspath(os.fspath(p)))
+
+
+@dataclass(frozen=True, init=False)
+class MeasureSet:
+    """The frames of one luminance measurement besides its captures: dark and flat frames, and
+    ``sparse`` (S, for S² interleaved sparse captures; ``None``: one full-field capture)."""
+
+    darks: tuple[Path, ...]
+    flats: tuple[Path, ...]
+    sparse: int | None
+
+    def __init__(self, darks: Sequence[str | os.PathLike[str]], flats: Sequence[str | os.PathLike[str]],
+                 sparse: int | None = None) -> None:
+        for name, seq in (("darks", darks), ("flats", flats)):
+            if isinstance(seq, (str, os.PathLike)):
+                raise InvalidInputError(f"{name} must be a list of paths, got one path {os.fspath(seq)!r}")
+        if sparse is not None and (isinstance(sparse, bool) or not isinstance(sparse, int) or sparse < 2):
+            raise InvalidInputError(f"sparse must be an integer >= 2 (S of the sparse patterns), got {sparse!r}")
+        object.__setattr__(self, "darks", tuple(_absolute(p) for p in darks))
+        object.__setattr__(self, "flats", tuple(_absolute(p) for p in flats))
+        object.__setattr__(self, "sparse", sparse)
+        if not self.darks or not self.flats:
+            raise InvalidInputError("a measurement needs dark frames and flat frames (at least one dark, "
+                                    "two flats); give --dark and --flat")
+
+    def settings(self) -> dict[str, object]:
+        """What the manifest records of it (compared on a rerun)."""
+        return {"sparse": self.sparse, "dark": [str(p) for p in self.darks],
+                "flat": [str(p) for p in self.flats]}
 
 
 @dataclass(frozen=True, init=False)
@@ -36,12 +75,14 @@ class Job:
     calibration: Path
     images: tuple[Path, ...]
     out: Path
+    measure: MeasureSet | None
 
     def __init__(
         self,
         calibration: str | os.PathLike[str],
         images: Sequence[str | os.PathLike[str]],
         out: str | os.PathLike[str],
+        measure: MeasureSet | None = None,
     ) -> None:
         if isinstance(images, (str, os.PathLike)):
             raise InvalidInputError(
@@ -50,15 +91,19 @@ class Job:
         object.__setattr__(self, "calibration", _absolute(calibration))
         object.__setattr__(self, "images", tuple(_absolute(p) for p in images))
         object.__setattr__(self, "out", _absolute(out))
+        object.__setattr__(self, "measure", measure)
         if not self.images:
             raise InvalidInputError(
                 f"the job for calibration {str(self.calibration)!r} lists no images; give at least one"
             )
 
 
-def load_jobs(path: str | os.PathLike[str]) -> list[Job]:
+def load_jobs(path: str | os.PathLike[str], *, measure: bool = False) -> list[Job]:
     """Read a jobs file: a JSON list of ``{"calibration": path, "images": [paths], "out": dir}``.
 
+    With ``measure``, each entry is one luminance measurement and also holds ``"dark": [paths]``,
+    ``"flat": [paths]`` and optionally ``"sparse": S`` (its ``images`` are then the S² sparse
+    captures in ``sparse.json`` order, or one full-field capture without ``sparse``).
     Relative paths inside the file are relative to the folder of the jobs file.
 
     Raises
@@ -85,12 +130,15 @@ def load_jobs(path: str | os.PathLike[str]) -> list[Job]:
         where = f"jobs file {str(p)!r}, entry {n}"
         if not isinstance(entry, dict):
             raise InvalidInputError(f"{where}: expected a JSON object, got {_describe(entry)}")
-        missing = [k for k in _KEYS if k not in entry]
-        unknown = sorted(set(entry) - set(_KEYS))
+        keys = _KEYS + _MEASURE_KEYS if measure else _KEYS
+        missing = [k for k in (_KEYS + _MEASURE_KEYS[:2] if measure else _KEYS) if k not in entry]
+        unknown = sorted(set(entry) - set(keys))
         if missing or unknown:
             what = "; ".join(([f"missing {', '.join(map(repr, missing))}"] if missing else [])
                              + ([f"unknown {', '.join(map(repr, unknown))}"] if unknown else []))
-            raise InvalidInputError(f"{where}: {what}; the keys are {', '.join(map(repr, _KEYS))}")
+            hint = ("" if measure or not set(unknown) & set(_MEASURE_KEYS)
+                    else " ('dark', 'flat' and 'sparse' belong to luminance jobs: pass --measure)")
+            raise InvalidInputError(f"{where}: {what}; the keys are {', '.join(map(repr, keys))}{hint}")
         images = entry["images"]
         if not isinstance(images, list) or not all(isinstance(i, str) and i for i in images):
             raise InvalidInputError(
@@ -103,14 +151,27 @@ def load_jobs(path: str | os.PathLike[str]) -> list[Job]:
                 )
         if not images:
             raise InvalidInputError(f"{where}: 'images' is empty; list at least one capture")
-        jobs.append(Job(base / entry["calibration"], [base / i for i in images], base / entry["out"]))
+        mset = None
+        if measure:
+            for key in ("dark", "flat"):
+                v = entry[key]
+                if not isinstance(v, list) or not v or not all(isinstance(i, str) and i for i in v):
+                    raise InvalidInputError(f"{where}: {key!r} must be a non-empty list of path strings, "
+                                            f"got {_describe(v)}")
+            try:
+                mset = MeasureSet([base / d for d in entry["dark"]], [base / f for f in entry["flat"]],
+                                  entry.get("sparse"))
+            except InvalidInputError as exc:
+                raise InvalidInputError(f"{where}: {exc}") from None
+        jobs.append(Job(base / entry["calibration"], [base / i for i in images], base / entry["out"], mset))
     return jobs
 
 
 def plan_outputs(jobs: Sequence[Job]) -> list[list[Path]]:
     """The output file of every image of every job, checked before anything runs.
 
-    Returns one list per job, in image order (:func:`panelrectify.rectify.output_path`).
+    Returns one list per job, in image order (:func:`panelrectify.rectify.output_path`); a
+    measurement job's list is its ``OUT/lum.tiff``.
 
     Raises
     ------
@@ -122,11 +183,24 @@ def plan_outputs(jobs: Sequence[Job]) -> list[list[Path]]:
     for job in jobs:
         if job.out.exists() and not job.out.is_dir():
             raise InvalidInputError(f"output folder {str(job.out)!r} exists and is not a folder")
-        by_folder.setdefault(job.out, []).extend(job.images)
+        if job.measure is None:
+            by_folder.setdefault(job.out, []).extend(job.images)
     for folder, images in by_folder.items():
         output_paths(images, folder)  # distinct names within each folder
     inputs = {p.resolve() for job in jobs for p in job.images}
-    plan = [output_paths(job.images, job.out) for job in jobs]
+    if any(job.measure is not None for job in jobs):
+        inputs |= {p.resolve() for job in jobs if job.measure for p in job.measure.darks + job.measure.flats}
+    plan = [output_paths(job.images, job.out) if job.measure is None
+            else [job.out / name for name in MEASURE_OUTPUTS.values()] for job in jobs]
+    owner: dict[Path, int] = {}
+    for n, outs in enumerate(plan):
+        for o in outs:
+            if owner.setdefault(o.resolve(), n) != n:
+                raise InvalidInputError(
+                    f"two jobs would write {str(o)!r} (a luminance measurement writes "
+                    f"{', '.join(MEASURE_OUTPUTS.values())} into its folder); give each its own out"
+                )
+    plan = [outs if job.measure is None else outs[:1] for job, outs in zip(jobs, plan)]
     for job, outs in zip(jobs, plan):
         for o in outs:
             if o.resolve() in inputs:

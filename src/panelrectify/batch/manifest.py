@@ -21,7 +21,8 @@ __all__ = ["MANIFEST_NAME", "SETTINGS", "Manifest"]
 
 MANIFEST_NAME = "manifest.jsonl"
 # the fields of a record that must match for an output to count as done with this batch's settings
-SETTINGS = ("kind", "calibration", "dtype", "fill")
+# (a measurement's: its sparse S and its dark and flat frames; absent, i.e. None, for rectify)
+SETTINGS = ("kind", "calibration", "dtype", "fill", "sparse", "dark", "flat")
 
 
 class Manifest:

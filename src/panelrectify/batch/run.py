@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 from ..errors import InvalidInputError
 from ..rectify.stream import Progress
-from .jobs import Job, plan_outputs
+from .jobs import MEASURE_OUTPUTS, Job, plan_outputs
 from .manifest import Manifest
 from .worker import available_cores, failure_record, run_task, worker_info
 
@@ -118,7 +118,9 @@ def run_batch(
     progress: bool | None = None,
     connect_timeout: float = 10.0,
 ) -> BatchResult:
-    """Rectify every image of every job on Dask; skip what each folder's manifest says is done.
+    """Rectify every image of every job on Dask (or run each measurement job: :class:`Job`
+    with a :class:`~panelrectify.batch.jobs.MeasureSet`); skip what each folder's manifest says is
+    done.
 
     Parameters
     ----------
@@ -129,7 +131,7 @@ def run_batch(
     workers : int, optional
         Workers of the local cluster (not allowed with ``scheduler``).
     dtype, fill
-        As in :func:`panelrectify.rectify.rectify_file`.
+        As in :func:`panelrectify.rectify.rectify_file` (rectify jobs only).
     progress : bool, optional
         Progress bar on stderr; ``None``: only when stderr is a terminal.
     connect_timeout : float
@@ -165,6 +167,9 @@ def run_batch(
             if job.out not in manifests:
                 manifests[job.out] = Manifest.open(job.out)
             m = manifests[job.out]
+            if job.measure is not None:
+                tasks += _measure_tasks(job, outs[0], m, sizes, result)
+                continue
             task_settings = {"kind": "rectify", "calibration": str(job.calibration), **settings}
             for src, out in zip(job.images, outs):
                 m.remove_stale_temporaries(out)
@@ -186,6 +191,27 @@ def run_batch(
             m.close()
     result.seconds = time.perf_counter() - t0
     return result
+
+
+def _measure_tasks(job: Job, out: Path, m: Manifest, sizes: dict[Path, int],
+                   result: BatchResult) -> list[dict[str, Any]]:
+    """The task of one measurement job (none when its manifest says it is done)."""
+    assert job.measure is not None
+    settings = {"dtype": None, "fill": None, **job.measure.settings()}
+    inputs = [str(p) for p in job.images]
+    for name in MEASURE_OUTPUTS.values():
+        m.remove_stale_temporaries(out.parent / name)
+    if m.is_done(inputs if len(inputs) > 1 else inputs[0], out,
+                 {"kind": "measure", "calibration": str(job.calibration), **settings}):
+        result.skipped += 1
+        return []
+    return [{
+        "kind": "measure", "calibration": str(job.calibration),
+        "calibration_bytes": sizes[job.calibration], "inputs": inputs, "output": str(out),
+        "settings": settings,
+        "options": {"calibration": str(job.calibration), "darks": settings["dark"],
+                    "flats": settings["flat"], "sparse": job.measure.sparse},
+    }]
 
 
 def _run_tasks(client: Any, tasks: list[dict[str, Any]], manifests: dict[Path, Manifest],

@@ -2,7 +2,7 @@
 
 Each task is one output: a function of a calibration, its input captures and the output path
 (:data:`TASK_KINDS`; ``"rectify"`` runs :func:`panelrectify.rectify.rectify_file`, exactly what
-``panelrectify rectify`` runs). A worker process loads each calibration once and keeps it
+``panelrectify rectify`` runs; ``"measure"`` runs what ``panelrectify measure`` runs). A worker process loads each calibration once and keeps it
 (:class:`CalibrationCache`); :func:`run_task` turns any failure of an input into its record.
 """
 
@@ -41,9 +41,25 @@ def _rectify_task(calib: Any, inputs: Sequence[str], output: str, *, dtype: str,
     return written
 
 
-# kind -> fn(calibration, input paths, output path, **options) -> the file written. The luminance
-# measurement (one set of S² captures per job) is to be one more kind here.
-TASK_KINDS: dict[str, TaskFn] = {"rectify": _rectify_task}
+def _measure_task(calib: Any, inputs: Sequence[str], output: str, *, calibration: str,
+                  darks: Sequence[str], flats: Sequence[str], sparse: int | None) -> Path:
+    """One luminance measurement, exactly :func:`panelrectify.measure.run.measure_files` (what
+    ``panelrectify measure`` runs): every output into ``output``'s folder (``MEASURE_OUTPUTS``),
+    each written atomically, ``lum.tiff`` first and ``measure.json`` last."""
+    from ..measure.run import measure_files
+    from .jobs import MEASURE_OUTPUTS
+
+    del calib  # measure_files loads the file itself (and checks it is a display calibration)
+    folder = Path(output).parent
+    outs = {k: folder / name for k, name in MEASURE_OUTPUTS.items()}
+    if str(outs["output"]) != output:
+        raise RuntimeError(f"the batch planned {output!r}, a measurement writes {str(outs['output'])!r}")
+    measure_files(calibration, list(inputs), darks=list(darks), flats=list(flats), S=sparse, **outs)
+    return outs["output"]
+
+
+# kind -> fn(calibration, input paths, output path, **options) -> the file written.
+TASK_KINDS: dict[str, TaskFn] = {"rectify": _rectify_task, "measure": _measure_task}
 
 
 def available_cores() -> int:

@@ -132,6 +132,7 @@ class Calibration:
         centroid: Literal["threshold", "weighted"] | None = None,
         k: float | None = None,
         half_window: int | None = None,
+        systematics: Literal["correct", "measure", "off"] | None = None,
     ) -> "Calibration":
         """Calibrate from one capture of the dot pattern.
 
@@ -156,6 +157,13 @@ class Calibration:
             Threshold factor of the paper's centroid (th = μ + k·σ).
         half_window : int, optional
             Half size of the centroid window in camera px (default from the pitch).
+        systematics : {"correct", "measure", "off"}, optional
+            The smooth method on a display pattern (the default there: ``"correct"``): measure
+            the systematic and model terms of the σ map from the data
+            (:func:`panelrectify.uncertainty.measure_systematics`: one more detection of a
+            perturbed copy of the capture), and with ``"correct"`` subtract the estimated
+            illumination-gradient bias from the dots before the fit. ``"off"``: the σ map holds
+            the noise part only (as before). Other methods: ``"off"`` only.
 
         Raises
         ------
@@ -176,18 +184,43 @@ class Calibration:
             raise InvalidInputError(f"centroid must be 'threshold' or 'weighted', got {centroid!r}")
         if centroid is None:
             centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
+        if systematics not in (None, "correct", "measure", "off"):
+            raise InvalidInputError(
+                f"systematics must be 'correct', 'measure' or 'off', got {systematics!r}")
+        if systematics is None:
+            systematics = "correct" if method == "smooth" and spec.unit == "px" else "off"
+        if systematics != "off" and (method != "smooth" or spec.unit != "px"):
+            raise InvalidInputError(
+                f"systematics={systematics!r} needs method 'smooth' on a display pattern (the "
+                f"σ map is the smooth map's); got method {method!r}, unit {spec.unit!r}; use "
+                f"systematics='off'")
         t0 = time.perf_counter()
+        detect = None
         if spec.unit == "px":
             options = {"k": k, "half_window": half_window}
-            det = detect_grid(image, spec, method="local" if method == "local" else "guided",
-                              centroid=centroid, **{n: v for n, v in options.items() if v is not None})
+            opts = {n: v for n, v in options.items() if v is not None}
+            dmethod = "local" if method == "local" else "guided"
+            det = detect_grid(image, spec, method=dmethod, centroid=centroid, **opts)
+
+            def detect(img: np.ndarray) -> Any:
+                return detect_grid(img, spec, method=dmethod, centroid=centroid, **opts)
         else:  # a photograph of a printed target (dark dots on paper, clutter, partial view)
             det = detect_printed_grid(image, spec)
         if not det.H_cam_panel:
             raise EstimationError(f"no homography through the detected dots: {det.H_cam_panel.reason}")
         t1 = time.perf_counter()
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
-        model = _fit_model(method, spec, camera_xy)
+        terms = None
+        if systematics == "off":
+            model = _fit_model(method, spec, camera_xy)
+        else:
+            from .uncertainty import measure_systematics
+
+            flux = None if det.measurement is None else det.measurement.flux
+            model, camera_xy, terms = measure_systematics(
+                image, spec, camera_xy, flux, detect, lambda xy: _fit_model(method, spec, xy),
+                correct=systematics == "correct")
+            model.set_error_terms(terms.sigma_systematic, terms.sigma_model)
         t2 = time.perf_counter()
         n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
         model_rejected = tuple(getattr(model, "rejected", ()))
@@ -208,6 +241,8 @@ class Calibration:
             "time_detect_s": t1 - t0,
             "time_fit_s": t2 - t1,
         }
+        if terms is not None:
+            report["systematics"] = _jsonable({"mode": systematics, **terms.summary})
         return cls(
             spec=spec,
             method=method,

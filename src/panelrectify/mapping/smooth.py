@@ -74,7 +74,9 @@ class SmoothMap(PanelToCamera):
     def __init__(self, spec: DotGridSpec, lens: ParametricMap, z: np.ndarray, *,
                  order: int, lam: float, measured: np.ndarray, sigma_hat: float,
                  weights: np.ndarray | None = None, rejections: np.ndarray | None = None,
-                 cv_score: float = float("nan"), sigma_given: bool = False) -> None:
+                 cv_score: float = float("nan"), sigma_given: bool = False,
+                 sigma_systematic: np.ndarray | None = None,
+                 sigma_model: np.ndarray | None = None) -> None:
         self.spec = _grid.check_spec(spec)
         self.lens = lens
         self.z = np.array(z, dtype=np.float64)
@@ -101,6 +103,9 @@ class SmoothMap(PanelToCamera):
         self._ys = y0 + spec.pitch_y * np.arange(spec.rows)
         self._spline = _grid.GridSpline(self._xs, self._ys, self.z)
         self._unc: dict[str, Any] | None = None
+        self.sigma_systematic: np.ndarray | None = None
+        self.sigma_model: np.ndarray | None = None
+        self.set_error_terms(sigma_systematic, sigma_model)
 
     # ------------------------------------------------------------------ estimation
     @classmethod
@@ -265,6 +270,48 @@ class SmoothMap(PanelToCamera):
         return _grid.points_valid(self.spec, cell_ok, as_points(points))
 
     # ------------------------------------------------------------------ uncertainty
+    def set_error_terms(self, sigma_systematic: object = None, sigma_model: object = None) -> None:
+        """Attach the per-dot systematic and model terms of the σ map (camera px, per axis).
+
+        Parameters
+        ----------
+        sigma_systematic : None or (rows, cols, 2) array_like of float
+            1-σ per axis of the centre errors shared by neighbouring dots (measured by
+            :func:`panelrectify.uncertainty.measure_systematics`); None: not estimated.
+        sigma_model : None or (rows, cols) array_like of float
+            1-σ per axis of the model's own error at the dots; None: not estimated.
+        """
+        rc = (self.spec.rows, self.spec.cols)
+        for name, v, shape in (("sigma_systematic", sigma_systematic, (*rc, 2)),
+                               ("sigma_model", sigma_model, rc)):
+            if v is None:
+                setattr(self, name, None)
+                continue
+            a = np.array(v, dtype=np.float64)
+            if a.shape != shape or not np.isfinite(a).all() or (a < 0).any():
+                raise InvalidInputError(
+                    f"{name} must be finite and >= 0 with shape {shape}, got shape {a.shape}")
+            setattr(self, name, a)
+        self._terms: dict[str, Any] | None = None
+
+    @property
+    def error_terms(self) -> tuple[str, ...]:
+        """The parts of :meth:`map_uncertainty` this map carries: ``"noise"`` and, when measured
+        at calibration, ``"systematic"`` and ``"model"``."""
+        return ("noise",) + tuple(n for n, v in (("systematic", self.sigma_systematic),
+                                                ("model", self.sigma_model)) if v is not None)
+
+    def _terms_setup(self) -> dict[str, Any]:
+        if self._terms is None:
+            t: dict[str, Any] = {}
+            if self.sigma_systematic is not None:
+                t["systematic"] = _grid.GridSpline(self._xs, self._ys, self.sigma_systematic**2)
+            if self.sigma_model is not None:
+                m2 = self.sigma_model[:, :, None] ** 2
+                t["model"] = _grid.GridSpline(self._xs, self._ys, np.concatenate([m2, m2], 2))
+            self._terms = t
+        return self._terms
+
     def _unc_setup(self) -> dict[str, Any]:
         if self._unc is not None:
             return self._unc
@@ -295,8 +342,10 @@ class SmoothMap(PanelToCamera):
         return self._unc
 
     def map_uncertainty(self, where: object, *, units: Literal["panel", "camera"] = "panel",
-                        per_axis: bool = False, step: int = 16) -> np.ndarray:
-        """Predicted 1-σ map error per axis from the dot noise, by linear propagation.
+                        per_axis: bool = False, step: int = 16,
+                        part: Literal["total", "noise", "systematic", "model"] = "total"
+                        ) -> np.ndarray:
+        """Predicted 1-σ map error per axis: noise, systematic and model parts, or their total.
 
         Parameters
         ----------
@@ -311,6 +360,14 @@ class SmoothMap(PanelToCamera):
             quadrature mean ``sqrt((σx² + σy²) / 2)``.
         step : int
             Coarse-grid spacing (panel px) for a panel shape.
+        part : {"total", "noise", "systematic", "model"}
+            ``"noise"``: the dot noise propagated through the fit (below). ``"systematic"``:
+            the centre errors shared by neighbouring dots (pixel phase, what is left of the
+            illumination-gradient bias), which a smooth fit passes on whole: the per-dot 1-σ
+            (:attr:`sigma_systematic`) interpolated between the dots. ``"model"``: the model's
+            own error (:attr:`sigma_model`, from the leave-one-out gap), interpolated likewise.
+            ``"total"``: the three added in quadrature (the parts not estimated count as 0).
+            A part this map does not carry (see :attr:`error_terms`) is NaN.
 
         Returns
         -------
@@ -319,7 +376,7 @@ class SmoothMap(PanelToCamera):
 
         Notes
         -----
-        With the smoothing fixed, the fit is linear in the dot positions ``y``: the lens fit
+        *Noise part.* With the smoothing fixed, the fit is linear in the dot positions ``y``: the lens fit
         (linearised, ``δθ = V Σ⁻¹ Uᵀ δy`` from the SVD of its Jacobian ``J = U Σ Vᵀ`` at the dots)
         plus the smoother ``S`` of the remaining residuals. For axis c at point p,
 
@@ -333,28 +390,60 @@ class SmoothMap(PanelToCamera):
         Approximations: the complete-grid, unit-weight ``S`` stands for the weighted one (missing
         dots make the true uncertainty slightly larger near them); the robust weights and the
         choice of λ itself are not propagated. Checked against Monte Carlo in the tests.
+
+        *Systematic and model parts* are per-dot 1-σ fields interpolated by the cubic spline of
+        the grid (their variances, clipped at 0); the total against the simulator's truth:
+        ``docs/uncertainty.md``.
         """
         if units not in ("panel", "camera"):
             raise InvalidInputError(f"units must be 'panel' or 'camera', got {units!r}")
+        if part not in ("total", "noise", "systematic", "model"):
+            raise InvalidInputError(
+                f"part must be 'total', 'noise', 'systematic' or 'model', got {part!r}")
         if isinstance(where, tuple) and len(where) == 2 and all(
             isinstance(v, (int, np.integer)) for v in where
         ):
             h, w = _grid.check_panel_shape(where)
             xs, ys = _grid.coarse_nodes(w, int(step)), _grid.coarse_nodes(h, int(step))
             X, Y = np.meshgrid(xs, ys)
-            v = self._unc_points(np.stack([X.ravel(), Y.ravel()], axis=1), units, grid=(xs, ys))
+            v = self._unc_points(np.stack([X.ravel(), Y.ravel()], axis=1), units, grid=(xs, ys),
+                                 part=part)
             gs = _grid.GridSpline(xs, ys, v.reshape(len(ys), len(xs), 2))
             out = np.stack(gs.grid(np.arange(w, dtype=np.float64),
                                    np.arange(h, dtype=np.float64)), axis=-1)
         else:
-            out = self._unc_points(as_points(where), units)
+            out = self._unc_points(as_points(where), units, part=part)
         if per_axis:
             return out
         return np.sqrt(0.5 * (out**2).sum(axis=-1))
 
     def _unc_points(self, p: np.ndarray, units: str,
-                    grid: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                    grid: tuple[np.ndarray, np.ndarray] | None = None,
+                    part: str = "total") -> np.ndarray:
         """Per-axis σ at points ``p``; with ``grid = (xs, ys)``, ``p`` is their meshgrid."""
+        var = np.zeros((len(p), 2))
+        if part in ("total", "noise"):
+            var += self._noise_var(p, grid)
+        terms = self._terms_setup()
+        for name in ("systematic", "model"):
+            if part not in ("total", name):
+                continue
+            if name not in terms:
+                if part == name:
+                    var[:] = np.nan
+                continue
+            gs = terms[name]
+            v = (gs.points(p) if grid is None
+                 else np.stack(gs.grid(grid[0], grid[1]), axis=-1).reshape(len(p), 2))
+            var += np.clip(v, 0.0, None)
+        out = np.sqrt(var)
+        if units == "panel":
+            J = self.jacobian(p)
+            out /= np.sqrt(np.abs(np.linalg.det(J)))[:, None]
+        return out
+
+    def _noise_var(self, p: np.ndarray, grid: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+        """Per-axis variance (camera px²) of the map from the dot noise at points ``p``."""
         u = self._unc_setup()
         sm: GridSmoother = u["sm"]
         out = np.empty((len(p), 2))
@@ -374,11 +463,7 @@ class SmoothMap(PanelToCamera):
             else:
                 b = np.stack(u["SU"][c].grid(grid[0], grid[1]), axis=-1).reshape(len(p), -1)
             out[:, c] = np.clip((a * a).sum(axis=1) - (b * b).sum(axis=1) + sv2, 0.0, None)
-        out = np.sqrt(out) * self.sigma_hat
-        if units == "panel":
-            J = self.jacobian(p)
-            out /= np.sqrt(np.abs(np.linalg.det(J)))[:, None]
-        return out
+        return out * self.sigma_hat**2
 
     # ------------------------------------------------------------------ serialisation
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -387,6 +472,10 @@ class SmoothMap(PanelToCamera):
              "measured": self.measured.copy()}
         if self.weights is not None:
             a["weights"] = self.weights.copy()
+        if self.sigma_systematic is not None:
+            a["sigma_systematic"] = self.sigma_systematic.copy()
+        if self.sigma_model is not None:
+            a["sigma_model"] = self.sigma_model.copy()
         if len(self.rejections):
             a["rejected"] = self.rejections[:, :5].copy()  # i, j, k, residual, threshold
             a["rejected_xy"] = self.rejections[:, 5:].copy()
@@ -417,7 +506,9 @@ class SmoothMap(PanelToCamera):
                        measured=arrays["measured"], sigma_hat=params["sigma_hat"],
                        weights=arrays.get("weights"), rejections=rej,
                        cv_score=params.get("cv_score") or float("nan"),
-                       sigma_given=params.get("sigma_given", False))
+                       sigma_given=params.get("sigma_given", False),
+                       sigma_systematic=arrays.get("sigma_systematic"),  # absent in older files
+                       sigma_model=arrays.get("sigma_model"))
         except KeyError as exc:
             raise InvalidInputError(f"SmoothMap arrays/params lack {exc}") from None
 

@@ -1,0 +1,385 @@
+"""The σ map's systematic and model terms, measured from the data when a capture is calibrated.
+
+:func:`measure_systematics` is called from one place, :meth:`Calibration.from_capture`. It measures
+the centre estimator's bias from an illumination gradient (by re-detecting a perturbed copy of the
+capture with the same estimator, whichever it is), the illumination gradient at each dot (from the
+dots' fluxes), the pixel-phase S-curve (the residuals binned by sub-pixel phase) and the model term
+(the gap between leave-one-out residuals and the noise alone). Method, limits and measured figures:
+``docs/uncertainty.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .pattern import DotGridSpec
+
+__all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
+           "phase_curve", "difference_noise", "model_gap"]
+
+#: relative amplitude of the synthetic illumination ramp (0.2: the capture is scaled by 0.9 at
+#: the top-left corner and 1.1 at the bottom-right); the response is linear in it (measured: the
+#: estimator's β changes by < 0.1 % between 0.2 and 0.4)
+RAMP_AMPLITUDE = 0.2
+#: the gradient correction's own 1-σ, as a fraction of the correction: the measured bias left after
+#: correcting is 8–12 % of the correction on the simulator (docs/uncertainty.md), most of it the
+#: pixel-phase term that is counted separately
+CORRECTION_REL_SIGMA = 0.1
+#: a term is "detected" when its estimate exceeds this many standard errors
+DETECT_SE = 2.0
+
+
+@dataclass(frozen=True)
+class Systematics:
+    """What :func:`measure_systematics` found, per dot and in summary.
+
+    Attributes
+    ----------
+    correction : (rows, cols, 2) ndarray of float64
+        The estimated illumination-gradient bias of each dot's measured centre, camera (x, y) px
+        (0 where it could not be estimated); subtracted from the dots when ``corrected``.
+    corrected : bool
+    sigma_systematic : (rows, cols, 2) ndarray of float64
+        1-σ per axis of the centre error that is common to neighbouring dots (so not averaged by
+        the fit), camera px: the pixel-phase term plus the uncertainty of the gradient
+        correction (or the whole gradient bias where it is not corrected).
+    sigma_model : (rows, cols) ndarray of float64
+        1-σ per axis of the model's own error at the dots (smoother bias, interpolation), camera
+        px; 0 where not detected.
+    summary : dict
+        JSON-able figures: ``gradient`` (β per axis, px², correction RMS and max), ``phase``
+        (S-curve coefficients, RMS, standard error, detected), ``model`` (gap, its standard
+        error, detected), ``noise`` (the difference-based noise per dot) and ``notes``.
+    """
+
+    correction: np.ndarray
+    corrected: bool
+    sigma_systematic: np.ndarray
+    sigma_model: np.ndarray
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def notes(self) -> list[str]:
+        return list(self.summary.get("notes", []))
+
+
+# ---------------------------------------------------------------------------------- gradient
+def ramp(shape: tuple[int, int], xy: np.ndarray | None = None,
+         amplitude: float = RAMP_AMPLITUDE) -> tuple[np.ndarray, np.ndarray | None]:
+    """The synthetic illumination ``f = 1 + a (u + v) / 2`` (u, v in -1..1 across the frame) and,
+    at camera points ``xy`` (..., 2), its log-gradient ``∇ ln f`` per camera px (..., 2)."""
+    h, w = shape
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    fx = (0.5 * amplitude / cx) * (np.arange(w) - cx)
+    fy = (0.5 * amplitude / cy) * (np.arange(h) - cy)
+    f = 1.0 + fy[:, None] + fx[None, :]
+    if xy is None:
+        return f, None
+    fk = 1.0 + 0.5 * amplitude * ((xy[..., 0] - cx) / cx + (xy[..., 1] - cy) / cy)
+    g = np.stack([0.5 * amplitude / cx / fk, 0.5 * amplitude / cy / fk], axis=-1)
+    return f, g
+
+
+def gradient_response(image: np.ndarray, detect: Callable[[np.ndarray], Any],
+                      camera_xy: np.ndarray, *, amplitude: float = RAMP_AMPLITUDE) -> np.ndarray:
+    """β: how far the centre estimator moves a dot per unit illumination log-gradient, px².
+
+    The capture above its background (its median) is multiplied by a known ramp (:func:`ramp`)
+    and detected again by ``detect`` (the same detection and estimator); each dot's shift over
+    the ramp's log-gradient at the dot is its β, per axis. The noise is the same in both images,
+    so the shift is measured almost without noise.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        The capture.
+    detect : callable
+        ``image -> GridDetection``, the detection that measured ``camera_xy``.
+    camera_xy : (rows, cols, 2) ndarray of float64
+        The dots it measured ((x, y), not numpy axis order), NaN where not found.
+
+    Returns
+    -------
+    (rows, cols, 2) ndarray of float64
+        β per dot and axis, NaN where a dot was not found in both images.
+    """
+    img = np.asarray(image)
+    bg = float(np.median(img[::4, ::4]))
+    f, g = ramp(img.shape[:2], camera_xy, amplitude)
+    pert = (bg + (img.astype(np.float32) - np.float32(bg)) * f.astype(np.float32)).astype(np.float32)
+    det = detect(pert)
+    return (np.asarray(det.camera_xy, dtype=np.float64) - camera_xy) / g
+
+
+def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
+                  jacobian: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """``∇ ln(flux)`` at every dot, per camera px ``(rows, cols, 2)``, from a smooth fit to the
+    dots' log-fluxes on the grid (the fiducials, brighter by design, left out).
+
+    The log-flux is smoothed by the grid smoother (order 3, strength by cross-validation), its
+    gradient taken in panel coordinates and carried to camera coordinates by ``J⁻ᵀ``, ``J`` the
+    map's Jacobian d camera / d panel (``jacobian(panel_xy) -> (N, 2, 2)``).
+    """
+    from .mapping import _grid
+    from .mapping.smoother import choose_smoothing, grid_smoother
+
+    ok = use & np.isfinite(flux) & (flux > 0) & ~spec.fiducial_mask()
+    lf = np.where(ok, np.log(np.where(ok, flux, 1.0)), 0.0)[:, :, None]
+    w = ok.astype(np.float64)
+    sm = grid_smoother(spec.rows, spec.cols, spec.pitch_x, spec.pitch_y, 3)
+    lams = 10.0 ** np.arange(-2.0, 12.01, 0.5)
+    fill = np.where(ok[:, :, None], lf, float(lf[ok].mean()))
+    for _ in range(2):  # impute the missing dots, then choose again (as the map's smoother does)
+        _, lam, _ = choose_smoothing({3: sm}, fill, w, lams)
+        Z = sm.solve_weighted(lf, w, lam)
+        fill = np.where(ok[:, :, None], lf, Z)
+    x0, y0, _, _ = spec.grid_bounds()
+    xs = x0 + spec.pitch_x * np.arange(spec.cols)
+    ys = y0 + spec.pitch_y * np.arange(spec.rows)
+    gs = _grid.GridSpline(xs, ys, Z)
+    p = spec.dot_centers()
+    e = 0.25 * min(spec.pitch_x, spec.pitch_y)
+    gp = np.stack([(gs.points(p + [e, 0.0]) - gs.points(p - [e, 0.0]))[:, 0],
+                   (gs.points(p + [0.0, e]) - gs.points(p - [0.0, e]))[:, 0]], axis=1) / (2 * e)
+    Jinv = np.linalg.inv(jacobian(p))
+    gc = np.einsum("nji,nj->ni", Jinv, gp)  # J^-T g_panel
+    return gc.reshape(spec.rows, spec.cols, 2)
+
+
+# ---------------------------------------------------------------------------------- phase
+def phase_curve(residual: np.ndarray, camera_xy: np.ndarray, use: np.ndarray,
+                harmonics: int = 2) -> dict[str, Any]:
+    """The pixel-phase S-curve of the dot centres from their residuals against the map.
+
+    Each axis c is regressed on ``sin 2πnφ_c, cos 2πnφ_c`` (n = 1 … ``harmonics``), φ_c the
+    sub-pixel phase of the measured centre (``x - round(x)``). The RMS of the fitted curve over
+    the dots is debiased by the noise (``E|Xβ̂|²/n = |Xβ|²/n + σ² p/n``).
+
+    Returns
+    -------
+    dict
+        ``coef`` (2, 2·harmonics) px, ``se`` (2, 2·harmonics) px, ``rms`` (2,) debiased RMS of
+        the curve, px, ``se_rms`` (2,) its noise floor ``σ sqrt(p/n)``, ``detected`` (2,) bool,
+        ``n`` dots.
+    """
+    ok = use & np.isfinite(residual).all(axis=2) & np.isfinite(camera_xy).all(axis=2)
+    n = int(ok.sum())
+    out: dict[str, Any] = {"coef": [], "se": [], "rms": [], "se_rms": [], "detected": [], "n": n}
+    for c in range(2):
+        phi = camera_xy[..., c][ok] - np.round(camera_xy[..., c][ok])
+        X = np.column_stack([f(2 * math.pi * k * phi) for k in range(1, harmonics + 1)
+                             for f in (np.sin, np.cos)])
+        r = residual[..., c][ok]
+        p = X.shape[1]
+        if n <= 4 * p:
+            out["coef"].append([math.nan] * p)
+            out["se"].append([math.nan] * p)
+            out["rms"].append(math.nan)
+            out["se_rms"].append(math.nan)
+            out["detected"].append(False)
+            continue
+        beta, *_ = np.linalg.lstsq(X, r, rcond=None)
+        s2 = float(((r - X @ beta) ** 2).sum() / (n - p))
+        cov = s2 * np.linalg.inv(X.T @ X)
+        fit2 = float(np.mean((X @ beta) ** 2))
+        floor = s2 * p / n
+        out["coef"].append(beta.tolist())
+        out["se"].append(np.sqrt(np.diag(cov)).tolist())
+        out["rms"].append(math.sqrt(max(fit2 - floor, 0.0)))
+        out["se_rms"].append(math.sqrt(floor))
+        # chi-square with p dof: fit2 / floor ~ chi2_p / p; 2 SE on its mean (sqrt(2/p)) above 1
+        out["detected"].append(bool(fit2 > floor * (1 + DETECT_SE * math.sqrt(2.0 / p))))
+    return out
+
+
+# ---------------------------------------------------------------------------------- noise, model
+def difference_noise(residual: np.ndarray, use: np.ndarray) -> tuple[float, int]:
+    """Per-axis 1-σ of the dots' white noise from 4th differences along the rows and columns.
+
+    ``(r[i-2] - 4 r[i-1] + 6 r[i] - 4 r[i+1] + r[i+2]) / √70`` has the noise's variance and
+    removes any field that is smooth over five dots (the lens, its residual field, the
+    illumination bias, a ripple of ≥ 15 pitches to < 1 %). Returns ``(σ, number of
+    differences)``; NaN when fewer than 20.
+    """
+    kern = np.array([1.0, -4.0, 6.0, -4.0, 1.0]) / math.sqrt(70.0)
+    vals = []
+    r = np.where(use[:, :, None], residual, np.nan)
+    for axis in (0, 1):
+        n = r.shape[axis]
+        if n < 5:
+            continue
+        d = sum(kern[t] * np.take(r, np.arange(t, n - 4 + t), axis=axis) for t in range(5))
+        vals.append(d[np.isfinite(d)])
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    if v.size < 20:
+        return math.nan, int(v.size)
+    # robust: the median of squares over its chi2_1 median (0.4549); a rejected-dot's neighbours
+    # would otherwise inflate it
+    return math.sqrt(float(np.median(v**2)) / 0.45493642311957283), int(v.size)
+
+
+def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, sigma_noise: float,
+              n_differences: int, *, box: int = 9) -> dict[str, Any]:
+    """The model term: leave-one-out residuals of the map's smoother beyond what noise explains.
+
+    For the linear smoother ``S`` (complete grid) the leave-one-out residual is
+    ``(r_k - z_k) / (1 - h_kk)`` and its noise-only expectation ``σ² [(I - S)²]_kk / (1 - h_kk)²``
+    per axis; the excess, averaged over the dots, is the squared bias of the map at a point it
+    did not see. It is *detected* when it exceeds 2 standard errors (of the noise-only mean and of
+    σ² itself, whose relative error is taken as ``sqrt(2 / m)``, m the difference count; see
+    :func:`difference_noise`). Where detected, its spatial shape is the excess smoothed over
+    ``box × box`` dots, scaled to the global mean.
+
+    Returns
+    -------
+    dict
+        ``gap`` (per-axis RMS bias, camera px, 0 when not detected), ``gap_estimate`` (the
+        estimate, px², may be negative), ``se`` (px²), ``detected``, ``field`` (rows, cols) px.
+    """
+    from scipy.ndimage import uniform_filter
+
+    from .mapping.smoother import grid_smoother
+
+    spec = model.spec
+    rows, cols = spec.rows, spec.cols
+    sm = grid_smoother(rows, cols, spec.pitch_x, spec.pitch_y, model.order)
+    g = sm.gains(model.lam)
+    h = sm.Uy2 @ g @ sm.Ux2.T
+    var_f = 1.0 - 2.0 * h + sm.Uy2 @ (g**2) @ sm.Ux2.T
+    R = residual
+    ok = use & np.isfinite(R).all(axis=2)
+    one_minus_h2 = np.maximum(1.0 - h, 1e-3) ** 2
+    loo2 = (R**2).mean(axis=2) / one_minus_h2
+    noise2 = sigma_noise**2 * var_f / one_minus_h2
+    excess = np.where(ok, loo2 - noise2, 0.0)
+    n = int(ok.sum())
+    est = float(excess[ok].mean()) if n else math.nan
+    # standard error: the spread of the per-dot excess over sqrt(n), plus σ²'s own error
+    se_mean = float(excess[ok].std(ddof=1) / math.sqrt(max(n, 2))) if n > 1 else math.inf
+    m = n_differences
+    se_sigma = float(noise2[ok].mean()) * math.sqrt(2.0 / m) if m else math.inf
+    se = math.hypot(se_mean, se_sigma)
+    detected = bool(n and est > DETECT_SE * se)
+    fld = np.zeros((rows, cols))
+    if detected:
+        num = uniform_filter(excess, box, mode="nearest")
+        den = uniform_filter(ok.astype(np.float64), box, mode="nearest")
+        loc = np.clip(np.where(den > 0, num / np.maximum(den, 1e-12), 0.0), 0.0, None)
+        if loc[ok].mean() > 0:
+            loc *= est / loc[ok].mean()
+        fld = np.sqrt(loc)
+    return {"gap": math.sqrt(est) if detected else 0.0, "gap_estimate": est, "se": se,
+            "detected": detected, "field": fld}
+
+
+# ---------------------------------------------------------------------------------- together
+def measure_systematics(
+    image: np.ndarray,
+    spec: DotGridSpec,
+    camera_xy: np.ndarray,
+    flux: np.ndarray | None,
+    detect: Callable[[np.ndarray], Any],
+    fit: Callable[[np.ndarray], Any],
+    *,
+    correct: bool = True,
+) -> tuple[Any, np.ndarray, Systematics]:
+    """Measure the systematic and model terms, optionally correct the gradient bias, refit.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        The capture the dots were measured in.
+    spec : DotGridSpec
+    camera_xy : (rows, cols, 2) ndarray of float64
+        The measured dots ((x, y), not numpy axis order), NaN where not found.
+    flux : (rows, cols) ndarray of float64 or None
+        The estimator's flux per dot (the detection's ``measurement.flux``).
+    detect : callable
+        ``image -> GridDetection``: the detection that measured ``camera_xy``, same options.
+    fit : callable
+        ``camera_xy -> SmoothMap``: the map fit (raises on failure).
+    correct : bool
+        Subtract the estimated gradient bias from the dots before the final fit.
+
+    Returns
+    -------
+    model, camera_xy, Systematics
+        The final map, the dots it was fitted to (corrected or as measured) and the terms.
+    """
+    from .errors import PanelRectifyError
+
+    notes: list[str] = []
+    rows, cols = spec.rows, spec.cols
+    found = np.isfinite(camera_xy).all(axis=2)
+    model = fit(camera_xy)
+    correction = np.zeros((rows, cols, 2))
+    summary: dict[str, Any] = {}
+    grad_ok = False
+    if flux is None or np.asarray(image).ndim != 2:
+        notes.append("illumination-gradient bias not estimated: the detection has no per-dot "
+                     "flux (printed target or colour capture)")
+    else:
+        try:
+            beta = gradient_response(image, detect, camera_xy)
+        except PanelRectifyError as exc:
+            beta = None
+            notes.append(f"illumination-gradient bias not estimated: the perturbed capture was "
+                         f"not detected ({exc})")
+        if beta is not None:
+            bok = np.isfinite(beta).all(axis=2) & ~spec.fiducial_mask()
+            if bok.sum() < 20:
+                notes.append("illumination-gradient bias not estimated: fewer than 20 dots were "
+                             "found in the perturbed capture")
+            else:
+                b_med = np.median(beta[bok], axis=0)
+                g = flux_gradient(spec, np.asarray(flux, dtype=np.float64).reshape(rows, cols),
+                                  found, model.jacobian)
+                correction = np.where(found[:, :, None], b_med[None, None, :] * g, 0.0)
+                grad_ok = True
+                p10, p90 = np.percentile(beta[bok], [10, 90], axis=0)
+                summary["gradient"] = {
+                    "beta_px2": b_med.tolist(), "beta_p10_p90_px2": [p10.tolist(), p90.tolist()],
+                    "log_flux_gradient_rms_per_px": float(np.sqrt(np.mean(g[found] ** 2))),
+                    "correction_rms_px": float(np.sqrt(np.mean(correction[found] ** 2))),
+                    "correction_max_px": float(np.abs(correction[found]).max()),
+                    "corrected": bool(correct),
+                }
+    used_xy = camera_xy - correction if (correct and grad_ok) else camera_xy
+    if correct and grad_ok:
+        model = fit(used_xy)
+    use = model.measured
+    src = spec.dot_centers().reshape(rows, cols, 2)
+    resid = np.full((rows, cols, 2), np.nan)
+    resid[use] = used_xy[use] - model(src[use])
+    lens_resid = np.full((rows, cols, 2), np.nan)
+    lens_resid[use] = used_xy[use] - model.lens(src[use])
+    sig_d, m = difference_noise(lens_resid, use)
+    summary["noise"] = {"difference_sigma_px": sig_d, "differences": m,
+                        "sigma_hat_px": float(model.sigma_hat)}
+    ph = phase_curve(resid, used_xy, use)
+    summary["phase"] = ph
+    phase_sig = np.array([v if d else 0.0 for v, d in zip(ph["rms"], ph["detected"])])
+    if not any(ph["detected"]):
+        notes.append(
+            f"pixel-phase S-curve not detected: its RMS is below {DETECT_SE:g} standard errors "
+            f"({DETECT_SE * max(ph['se_rms']):.2g} camera px) over {ph['n']} dots, so it is not in "
+            f"the systematic part")
+    gap = model_gap(model, resid, use, sig_d if math.isfinite(sig_d) else model.sigma_hat, m)
+    summary["model"] = {k: v for k, v in gap.items() if k != "field"}
+    if not gap["detected"]:
+        notes.append(
+            f"model term not detected: the leave-one-out residuals exceed the noise by "
+            f"{gap['gap_estimate']:.2g} px² per axis, within {DETECT_SE:g} standard errors "
+            f"({DETECT_SE * gap['se']:.2g} px²), so the smoother's bias is below "
+            f"{math.sqrt(max(DETECT_SE * gap['se'], 0.0)):.2g} camera px and not in the σ map")
+    grad_sig = np.abs(correction) * (CORRECTION_REL_SIGMA if correct else 1.0)
+    sig_sys = np.sqrt(grad_sig**2 + phase_sig[None, None, :] ** 2)
+    summary["notes"] = notes
+    return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
+                                       np.asarray(gap["field"]), summary)
+

@@ -34,7 +34,7 @@ EXPOSURES: dict[str, dict[str, float]] = {
     "vignetted": {"vignetting": 0.85},
 }
 #: size name -> rig scale, dot pitch (panel px), evaluation step (panel px)
-SIZES = {"small": (0.25, 20, 2), "full": (1.0, 40, 4)}
+SIZES = {"small": (0.25, 20, 4), "full": (1.0, 40, 8)}
 TARGET_RATIO = (0.7, 1.4)
 TARGET_BLOCKS = (0.4, 2.5)
 BLOCKS = (12, 8)  # across, down

@@ -22,9 +22,12 @@ def test_predicted_uncertainty_matches_monte_carlo_within_30_percent():
     maps, preds = [], []
     n = 16
     for s in range(n):
-        c = Calibration.from_capture(simulate_capture(img, rig, seed=100 + s).image, spec)
+        c = Calibration.from_capture(simulate_capture(img, rig, seed=100 + s).image, spec,
+                                     systematics="off")  # the noise part alone: half the time
         maps.append(c.to_camera(pts))
-        preds.append(c.model.map_uncertainty(pts, units="camera", per_axis=True))
+        # the noise part: what repeats with fresh noise measure (the systematic and model parts
+        # are the same in every repeat, so Monte Carlo cannot see them; tests below check them)
+        preds.append(c.model.map_uncertainty(pts, units="camera", per_axis=True, part="noise"))
     obs = np.asarray(maps).std(axis=0, ddof=1)  # observed 1-sigma per point and axis, camera px
     pred = np.sqrt(np.mean(np.square(preds), axis=0))
     # pooled over 300 points x 2 axes the observed RMS sigma has ~2% sampling error (n = 16),
@@ -49,12 +52,15 @@ def test_export_map_writes_uncertainty(tmp_path):
     p = np.stack([xs, ys], axis=1).astype(np.float64)
     panel = c.model.map_uncertainty(p, units="panel")
     camera = c.model.map_uncertainty(p, units="camera")
+    noise = c.model.map_uncertainty(p, units="panel", part="noise")
     # the file holds the panel-px prediction at each pixel (measured: within 3.3e-5 relative, the
     # coarse grid's interpolation and float32), not the camera-px one, which is larger by the
     # magnification (1.25 camera px per panel px here; measured median ratio 1.248)
     assert np.abs(u[ys, xs] / panel - 1).max() < 1e-3
     mag = np.sqrt(np.abs(np.linalg.det(rig.jacobian(p))))
     assert np.median(camera / panel / mag) == pytest.approx(1.0, abs=0.01)
-    # the size: dot noise (sigma_hat 0.0067 camera px) averaged by the fit; measured median
-    # 1.87e-4 panel px; within 2x either way
-    assert 0.5 * 1.87e-4 <= float(np.nanmedian(u)) <= 2 * 1.87e-4
+    # the size of the noise part: dot noise (sigma_hat 0.0067 camera px) averaged by the fit;
+    # measured median 1.87e-4 panel px; within 2x either way
+    assert 0.5 * 1.87e-4 <= float(np.nanmedian(noise)) <= 2 * 1.87e-4
+    # the total holds the noise part and never less
+    assert (panel >= noise * (1 - 1e-9)).all()

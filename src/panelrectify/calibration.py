@@ -242,7 +242,10 @@ class Calibration:
             "time_fit_s": t2 - t1,
         }
         if terms is not None:
-            report["systematics"] = _jsonable({"mode": systematics, **terms.summary})
+            from .uncertainty import sigma_summary
+
+            report["systematics"] = _jsonable({"mode": systematics, **terms.summary,
+                                               "sigma_panel_px": sigma_summary(model)})
         return cls(
             spec=spec,
             method=method,

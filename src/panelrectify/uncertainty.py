@@ -20,7 +20,7 @@ import numpy as np
 from .pattern import DotGridSpec
 
 __all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
-           "phase_curve", "difference_noise", "model_gap"]
+           "phase_curve", "difference_noise", "model_gap", "sigma_summary"]
 
 #: relative amplitude of the synthetic illumination ramp (0.2: the capture is scaled by 0.9 at
 #: the top-left corner and 1.1 at the bottom-right); the response is linear in it (measured: the
@@ -198,32 +198,52 @@ def phase_curve(residual: np.ndarray, camera_xy: np.ndarray, use: np.ndarray,
 
 
 # ---------------------------------------------------------------------------------- noise, model
-def difference_noise(residual: np.ndarray, use: np.ndarray) -> tuple[float, int]:
+def difference_noise(residual: np.ndarray, use: np.ndarray, *,
+                     box: int = 9) -> tuple[float, np.ndarray, int]:
     """Per-axis 1-σ of the dots' white noise from 4th differences along the rows and columns.
 
     ``(r[i-2] - 4 r[i-1] + 6 r[i] - 4 r[i+1] + r[i+2]) / √70`` has the noise's variance and
     removes any field that is smooth over five dots (the lens, its residual field, the
-    illumination bias, a ripple of ≥ 15 pitches to < 1 %). Returns ``(σ, number of
-    differences)``; NaN when fewer than 20.
+    illumination bias; a ripple of 15 pitches to < 1 %).
+
+    Returns
+    -------
+    sigma : float
+        Over the whole grid (RMS of the differences); NaN when fewer than 20.
+    local : (rows, cols) ndarray of float64
+        The variance around each dot (differences centred within ``box × box`` dots), px²; the
+        noise is not uniform (a vignetted corner is noisier).
+    count : int
+        Number of differences.
     """
+    from scipy.ndimage import uniform_filter
+
     kern = np.array([1.0, -4.0, 6.0, -4.0, 1.0]) / math.sqrt(70.0)
-    vals = []
     r = np.where(use[:, :, None], residual, np.nan)
+    rows, cols = use.shape
+    acc = np.zeros((rows, cols))
+    cnt = np.zeros((rows, cols))
     for axis in (0, 1):
         n = r.shape[axis]
         if n < 5:
             continue
         d = sum(kern[t] * np.take(r, np.arange(t, n - 4 + t), axis=axis) for t in range(5))
-        vals.append(d[np.isfinite(d)])
-    v = np.concatenate(vals) if vals else np.zeros(0)
-    if v.size < 20:
-        return math.nan, int(v.size)
-    # robust: the median of squares over its chi2_1 median (0.4549); a rejected-dot's neighbours
-    # would otherwise inflate it
-    return math.sqrt(float(np.median(v**2)) / 0.45493642311957283), int(v.size)
+        d2 = np.where(np.isfinite(d), d**2, 0.0).sum(axis=2)  # both coordinates
+        k = np.isfinite(d).all(axis=2) * 2.0
+        sl = (slice(2, rows - 2), slice(None)) if axis == 0 else (slice(None), slice(2, cols - 2))
+        acc[sl] += d2
+        cnt[sl] += k
+    m = int(cnt.sum())
+    if m < 20:
+        return math.nan, np.full((rows, cols), np.nan), m
+    sigma = math.sqrt(float(acc.sum() / cnt.sum()))
+    num = uniform_filter(acc, box, mode="nearest")
+    den = uniform_filter(cnt, box, mode="nearest")
+    local = np.where(den > 0, num / np.maximum(den, 1e-12), sigma**2)
+    return sigma, local, m
 
 
-def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, sigma_noise: float,
+def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, noise_var: np.ndarray,
               n_differences: int, *, box: int = 9) -> dict[str, Any]:
     """The model term: leave-one-out residuals of the map's smoother beyond what noise explains.
 
@@ -255,7 +275,7 @@ def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, sigma_noise: fl
     ok = use & np.isfinite(R).all(axis=2)
     one_minus_h2 = np.maximum(1.0 - h, 1e-3) ** 2
     loo2 = (R**2).mean(axis=2) / one_minus_h2
-    noise2 = sigma_noise**2 * var_f / one_minus_h2
+    noise2 = noise_var * var_f / one_minus_h2
     excess = np.where(ok, loo2 - noise2, 0.0)
     n = int(ok.sum())
     est = float(excess[ok].mean()) if n else math.nan
@@ -358,7 +378,7 @@ def measure_systematics(
     resid[use] = used_xy[use] - model(src[use])
     lens_resid = np.full((rows, cols, 2), np.nan)
     lens_resid[use] = used_xy[use] - model.lens(src[use])
-    sig_d, m = difference_noise(lens_resid, use)
+    sig_d, local_var, m = difference_noise(lens_resid, use)
     summary["noise"] = {"difference_sigma_px": sig_d, "differences": m,
                         "sigma_hat_px": float(model.sigma_hat)}
     ph = phase_curve(resid, used_xy, use)
@@ -369,7 +389,9 @@ def measure_systematics(
             f"pixel-phase S-curve not detected: its RMS is below {DETECT_SE:g} standard errors "
             f"({DETECT_SE * max(ph['se_rms']):.2g} camera px) over {ph['n']} dots, so it is not in "
             f"the systematic part")
-    gap = model_gap(model, resid, use, sig_d if math.isfinite(sig_d) else model.sigma_hat, m)
+    if not math.isfinite(sig_d):
+        local_var = np.full((rows, cols), model.sigma_hat**2)
+    gap = model_gap(model, resid, use, local_var, m)
     summary["model"] = {k: v for k, v in gap.items() if k != "field"}
     if not gap["detected"]:
         notes.append(
@@ -383,3 +405,20 @@ def measure_systematics(
     return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
                                        np.asarray(gap["field"]), summary)
 
+
+
+def sigma_summary(model: Any, *, nodes: int = 64) -> dict[str, dict[str, float]]:
+    """RMS, p99 and max of each part of the σ map (panel px, per axis) on a ``nodes``-wide grid
+    of panel points inside the dot grid: the figures the calibration's JSON report keeps."""
+    from .stats import error_stats
+
+    spec = model.spec
+    x0, y0, x1, y1 = spec.grid_bounds()
+    ny = max(2, round(nodes * (y1 - y0) / max(x1 - x0, 1e-9)))
+    X, Y = np.meshgrid(np.linspace(x0, x1, nodes), np.linspace(y0, y1, ny))
+    p = np.stack([X.ravel(), Y.ravel()], axis=1)
+    out = {}
+    for part in ("total", *model.error_terms):
+        st = error_stats(model.map_uncertainty(p, part=part))
+        out[part] = {k: st[k] for k in ("rms", "p99", "max")}
+    return out

@@ -179,27 +179,55 @@ def sigma_parts(calib: "Calibration", xs: np.ndarray, ys: np.ndarray,
     Returns
     -------
     parts : list of SigmaPart
-        Today at most one, ``"noise"``: the dot noise propagated linearly through the smooth map
-        (``SmoothMap.map_uncertainty``). Empty for models that predict no σ.
+        ``"total"`` first, then ``"noise"`` (the dot noise propagated linearly through the smooth
+        map) and, where the calibration measured them (``calib.report["systematics"]``),
+        ``"systematic"`` and ``"model"``. Empty for models that predict no σ.
     note : str
-        What is and is not estimated, for the reader.
+        What is and is not estimated, for the reader (the calibration's own notes).
     """
     model = calib.model
     if not hasattr(model, "map_uncertainty"):
         return [], (f"the {calib.method} method predicts no map uncertainty (only the smooth method "
                     f"does)")
     X, Y = np.meshgrid(xs, ys)
-    s = np.asarray(model.map_uncertainty(np.stack([X.ravel(), Y.ravel()], axis=1)),
-                   dtype=np.float64).reshape(X.shape)
-    s = np.where(valid, s, np.nan)
+    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+    terms = tuple(getattr(model, "error_terms", ("noise",)))
+    info = calib.report.get("systematics") or {}
+
+    def part(name: str, description: str) -> SigmaPart:
+        s = np.asarray(model.map_uncertainty(pts, part=name), dtype=np.float64).reshape(X.shape)
+        return SigmaPart(name, description, np.asarray(xs, dtype=np.float64),
+                         np.asarray(ys, dtype=np.float64), np.where(valid, s, np.nan))
+
     sig = getattr(model, "sigma_hat", float("nan"))
-    part = SigmaPart(
-        "noise",
-        f"dot-position noise (σ̂ {sig:.3g} camera px per axis, estimated from the residuals) "
-        f"propagated linearly through the fit",
-        np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64), s,
-    )
-    note = ("only the noise part is estimated: the centre estimator's systematic (pixel-phase) "
-            "error and the model's own error (smoother bias, interpolation between dots) are not "
-            "in this σ, so it can understate the real map error")
-    return [part], note
+    parts = [part("noise", f"dot-position noise (σ̂ {sig:.3g} camera px per axis, estimated from "
+                           f"the residuals) propagated linearly through the fit")]
+    if "systematic" in terms:
+        g = info.get("gradient") or {}
+        if g:
+            corr = (f"the illumination-gradient bias (RMS {g.get('correction_rms_px', float('nan')):.2g} "
+                    f"camera px, β {np.mean(g.get('beta_px2', [np.nan])):.3g} px² measured on a "
+                    f"perturbed capture) " + ("was subtracted; its 10 % allowance" if g.get("corrected")
+                                               else "was not subtracted; it"))
+        else:
+            corr = "the illumination-gradient bias was not estimated"
+        parts.append(part("systematic", f"centre errors shared by neighbouring dots, passed on by "
+                                        f"the fit: the pixel-phase S-curve where detected; {corr}"
+                                        + (" is included" if g else "")))
+    if "model" in terms:
+        m = info.get("model") or {}
+        parts.append(part("model", "the map's own error (smoother bias, interpolation between "
+                                   "dots): leave-one-out residuals beyond the noise"
+                                   + ("" if m.get("detected") else " (not detected: 0)")))
+    if len(parts) > 1:
+        tot = part("total", "noise, systematic and model parts added in quadrature")
+        parts.insert(0, tot)
+    if "systematic" not in terms:
+        note = ("only the noise part is estimated: the centre estimator's systematic (pixel-phase) "
+                "error and the model's own error (smoother bias, interpolation between dots) are not "
+                "in this σ, so it can understate the real map error")
+    else:
+        notes = list(info.get("notes", []))
+        note = ("the σ map's parts were measured from the data at calibration"
+                + (": " + "; ".join(notes) if notes else "; every term was estimated"))
+    return parts, note

@@ -54,7 +54,8 @@ class CalibrationFindings:
     in_grid : (len(ys), len(xs)) ndarray of bool
         The node lies inside the dot grid (between the outermost dot centres).
     sigma_stats : dict
-        :func:`~panelrectify.stats.error_stats` of the first σ part at the valid nodes inside the dot grid.
+        :func:`~panelrectify.stats.error_stats` of the first σ part (the total, where there are
+        several) at the valid nodes inside the dot grid.
     coverage : dict or None
         ``panel`` and ``grid``: fraction of panel pixels whose map is valid, over the whole panel
         and inside the dot grid; None for a printed target (no panel pixel grid).

@@ -10,7 +10,11 @@ systematic terms (``"off"``: the σ map of before issue 16, dots uncorrected). I
 - *predicted*: RMS of the σ map (``map_uncertainty``, per axis, panel px);
 - *ratio* = predicted / real; *blocks p10–p90*: the same ratio over 12 × 8 blocks of the grid.
 
-Targets (issue 16): ratio in 0.7–1.4, blocks p10–p90 within 0.4–2.5.
+Targets (issue 16): ratio in 0.7–1.4, blocks p10–p90 within 0.4–2.5. Where the noise dominates,
+one capture's error field has few degrees of freedom per block (the lens fit's error is smooth
+over the whole panel), so even a σ that is exactly right gives a block ratio of ``1 / sqrt(χ²_k /
+k)`` with k ≈ 2–4: its p90 is ~2.2–3.1. ``--seeds N`` therefore also pools each block over N
+captures (seeds 0..N-1: σ² and error² averaged before the ratio), which tests the σ map's shape.
 
 Usage: ``nice .venv/bin/python bench/bench_uncertainty.py [--size full|small]
 [--lenses ideal,paper,...] [--exposures bright,dim,vignetted]``.
@@ -75,17 +79,26 @@ def compare(calib: Any, rig: Any, xs: np.ndarray, ys: np.ndarray,
     nx, ny = BLOCKS
     bx = np.array_split(np.arange(len(xs)), nx)
     by = np.array_split(np.arange(len(ys)), ny)
-    ratios = np.array([math.sqrt(s2[np.ix_(jy, ix)].mean() / e2[np.ix_(jy, ix)].mean())
-                       for jy in by for ix in bx])
-    p10, p90 = np.percentile(ratios, [10, 90])
+    bs2 = np.array([s2[np.ix_(jy, ix)].mean() for jy in by for ix in bx])
+    be2 = np.array([e2[np.ix_(jy, ix)].mean() for jy in by for ix in bx])
+    p10, p90 = np.percentile(np.sqrt(bs2 / be2), [10, 90])
     return {"pred": pred, "real": real, "ratio": pred / real, "p10": float(p10),
-            "p90": float(p90)}
+            "p90": float(p90), "blocks_s2": bs2, "blocks_e2": be2}
 
 
-def run_one(lens: str, exposure: str, size: str) -> dict[str, Any]:
+def pooled_blocks(runs: list[dict[str, Any]]) -> tuple[float, float]:
+    """p10, p90 over the blocks of sqrt(mean over seeds of σ² / mean over seeds of error²)."""
+    s2 = np.mean([r["blocks_s2"] for r in runs], axis=0)
+    e2 = np.mean([r["blocks_e2"] for r in runs], axis=0)
+    p10, p90 = np.percentile(np.sqrt(s2 / e2), [10, 90])
+    return float(p10), float(p90)
+
+
+def run_one(lens: str, exposure: str, size: str, seed: int = 0,
+            before: bool = True) -> dict[str, Any]:
     from panelrectify import Calibration
 
-    spec, cap = scene(lens, exposure, size)
+    spec, cap = scene(lens, exposure, size, seed)
     xs, ys = grid_points(spec, SIZES[size][2])
     out: dict[str, Any] = {}
     t = time.perf_counter()
@@ -96,8 +109,9 @@ def run_one(lens: str, exposure: str, size: str) -> dict[str, Any]:
     out["systematic"] = compare(c, cap.rig, xs, ys, part="systematic")["pred"]
     out["model"] = compare(c, cap.rig, xs, ys, part="model")["pred"]
     out["report"] = c.report.get("systematics", {})
-    c0 = Calibration.from_capture(cap.image, spec, systematics="off")
-    out["old"] = compare(c0, cap.rig, xs, ys)
+    if before:
+        c0 = Calibration.from_capture(cap.image, spec, systematics="off")
+        out["old"] = compare(c0, cap.rig, xs, ys)
     return out
 
 
@@ -112,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", choices=tuple(SIZES), default="full")
     ap.add_argument("--lenses", default=",".join(LENSES))
     ap.add_argument("--exposures", default=",".join(EXPOSURES))
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="also pool the blocks over seeds 0..N-1 (the last column)")
     a = ap.parse_args(argv)
     lenses = [x for x in a.lenses.split(",") if x]
     exposures = [x for x in a.exposures.split(",") if x]
@@ -119,19 +135,26 @@ def main(argv: list[str] | None = None) -> int:
     print(f"## Predicted σ against the real map error ({a.size}: scale {scale:g}, pitch {pitch} "
           f"panel px, seed 0, every {step}th panel px inside the dot grid; panel px per axis)\n")
     print("| lens | exposure | predicted σ | (noise, systematic, model) | real error | ratio | "
-          "blocks p10–p90 | target | before: real | before: ratio | before: blocks p10–p90 |")
-    print("|---|---|---:|---|---:|---:|---|---|---:|---:|---|")
+          "blocks p10–p90 | target | before: real | before: ratio | before: blocks p10–p90 | "
+          f"{a.seeds} seeds: ratio, pooled blocks p10–p90 |")
+    print("|---|---|---:|---|---:|---:|---|---|---:|---:|---|---|")
     n_bad = 0
     for lens in lenses:
         for ex in exposures:
             r = run_one(lens, ex, a.size)
+            more = [r["new"]] + [run_one(lens, ex, a.size, s, before=False)["new"]
+                                 for s in range(1, a.seeds)]
+            q10, q90 = pooled_blocks(more)
+            qr = math.sqrt(np.mean([m["pred"] ** 2 for m in more])
+                           / np.mean([m["real"] ** 2 for m in more]))
             f, o = r["new"], r["old"]
             ok = met(f)
             n_bad += not ok
             print(f"| {lens} | {ex} | {f['pred']:.5f} | ({r['noise']:.5f}, {r['systematic']:.5f}, "
                   f"{r['model']:.5f}) | {f['real']:.5f} | {f['ratio']:.2f} | {f['p10']:.2f}–"
                   f"{f['p90']:.2f} | {'met' if ok else 'NOT MET'} | {o['real']:.5f} | "
-                  f"{o['ratio']:.2f} | {o['p10']:.2f}–{o['p90']:.2f} |", flush=True)
+                  f"{o['ratio']:.2f} | {o['p10']:.2f}–{o['p90']:.2f} | {qr:.2f}, {q10:.2f}–{q90:.2f} |",
+                  flush=True)
             g = r["report"].get("gradient", {})
             print(f"<!-- {lens} {ex}: calibrate {r['time_s']:.1f} s; beta {g.get('beta_px2')} "
                   f"correction RMS {g.get('correction_rms_px')} px; notes: "

@@ -220,7 +220,7 @@ class Calibration:
             model, camera_xy, terms = measure_systematics(
                 image, spec, camera_xy, flux, detect, lambda xy: _fit_model(method, spec, xy),
                 correct=systematics == "correct")
-            model.set_error_terms(terms.sigma_systematic, terms.sigma_model)
+            model.set_error_terms(terms.sigma_systematic, terms.sigma_model, terms.noise_rel)
         t2 = time.perf_counter()
         n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
         model_rejected = tuple(getattr(model, "rejected", ()))

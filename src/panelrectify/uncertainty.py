@@ -29,9 +29,11 @@ RAMP_AMPLITUDE = 0.2
 #: the gradient correction's own 1-σ, as a fraction of the correction: the measured bias left after
 #: correcting is 8–12 % of the correction on the simulator (docs/uncertainty.md), most of it the
 #: pixel-phase term that is counted separately
-CORRECTION_REL_SIGMA = 0.1
-#: a term is "detected" when its estimate exceeds this many standard errors
+CORRECTION_REL_SIGMA = 0.05
+#: a term is "detected" when its estimate exceeds this many standard errors (the model term,
+#: whose false detection would add a whole spurious field, 3: a false rate of 0.13 %)
 DETECT_SE = 2.0
+MODEL_DETECT_SE = 3.0
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,9 @@ class Systematics:
     sigma_model : (rows, cols) ndarray of float64
         1-σ per axis of the model's own error at the dots (smoother bias, interpolation), camera
         px; 0 where not detected.
+    noise_rel : (rows, cols) ndarray of float64 or None
+        The dots' local noise variance over its mean over the used dots (from
+        :func:`difference_noise`), None where it could not be measured.
     summary : dict
         JSON-able figures: ``gradient`` (β per axis, px², correction RMS and max), ``phase``
         (S-curve coefficients, RMS, standard error, detected), ``model`` (gap, its standard
@@ -61,6 +66,7 @@ class Systematics:
     corrected: bool
     sigma_systematic: np.ndarray
     sigma_model: np.ndarray
+    noise_rel: np.ndarray | None = None
     summary: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -250,8 +256,8 @@ def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, noise_var: np.n
     For the linear smoother ``S`` (complete grid) the leave-one-out residual is
     ``(r_k - z_k) / (1 - h_kk)`` and its noise-only expectation ``σ² [(I - S)²]_kk / (1 - h_kk)²``
     per axis; the excess, averaged over the dots, is the squared bias of the map at a point it
-    did not see. It is *detected* when it exceeds 2 standard errors (of the noise-only mean and of
-    σ² itself, whose relative error is taken as ``sqrt(2 / m)``, m the difference count; see
+    did not see. It is *detected* when it exceeds 3 standard errors (of the noise-only mean and of
+    σ² itself, whose relative error is ``sqrt(2 · 2.63 / m)``, m the difference count; see
     :func:`difference_noise`). Where detected, its spatial shape is the excess smoothed over
     ``box × box`` dots, scaled to the global mean.
 
@@ -281,10 +287,12 @@ def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, noise_var: np.n
     est = float(excess[ok].mean()) if n else math.nan
     # standard error: the spread of the per-dot excess over sqrt(n), plus σ²'s own error
     se_mean = float(excess[ok].std(ddof=1) / math.sqrt(max(n, 2))) if n > 1 else math.inf
+    # overlapping 4th differences are correlated: Σ_lag ρ² = 1 + 2 (56² + 28² + 8² + 1²) / 70²
+    # = 2.63, so σ²'s relative error is sqrt(2 · 2.63 / m)
     m = n_differences
-    se_sigma = float(noise2[ok].mean()) * math.sqrt(2.0 / m) if m else math.inf
+    se_sigma = float(noise2[ok].mean()) * math.sqrt(2.0 * 2.63 / m) if m else math.inf
     se = math.hypot(se_mean, se_sigma)
-    detected = bool(n and est > DETECT_SE * se)
+    detected = bool(n and est > MODEL_DETECT_SE * se)
     fld = np.zeros((rows, cols))
     if detected:
         num = uniform_filter(excess, box, mode="nearest")
@@ -389,21 +397,26 @@ def measure_systematics(
             f"pixel-phase S-curve not detected: its RMS is below {DETECT_SE:g} standard errors "
             f"({DETECT_SE * max(ph['se_rms']):.2g} camera px) over {ph['n']} dots, so it is not in "
             f"the systematic part")
+    noise_rel = None
     if not math.isfinite(sig_d):
         local_var = np.full((rows, cols), model.sigma_hat**2)
+    else:
+        noise_rel = local_var / float(local_var[use].mean())
+        summary["noise"]["local_sigma_p10_p90_px"] = np.sqrt(
+            np.percentile(local_var[use], [10, 90])).tolist()
     gap = model_gap(model, resid, use, local_var, m)
     summary["model"] = {k: v for k, v in gap.items() if k != "field"}
     if not gap["detected"]:
         notes.append(
             f"model term not detected: the leave-one-out residuals exceed the noise by "
-            f"{gap['gap_estimate']:.2g} px² per axis, within {DETECT_SE:g} standard errors "
-            f"({DETECT_SE * gap['se']:.2g} px²), so the smoother's bias is below "
-            f"{math.sqrt(max(DETECT_SE * gap['se'], 0.0)):.2g} camera px and not in the σ map")
+            f"{gap['gap_estimate']:.2g} px² per axis, within {MODEL_DETECT_SE:g} standard errors "
+            f"({MODEL_DETECT_SE * gap['se']:.2g} px²), so the smoother's bias is below "
+            f"{math.sqrt(max(MODEL_DETECT_SE * gap['se'], 0.0)):.2g} camera px and not in the σ map")
     grad_sig = np.abs(correction) * (CORRECTION_REL_SIGMA if correct else 1.0)
     sig_sys = np.sqrt(grad_sig**2 + phase_sig[None, None, :] ** 2)
     summary["notes"] = notes
     return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
-                                       np.asarray(gap["field"]), summary)
+                                       np.asarray(gap["field"]), noise_rel, summary)
 
 
 

@@ -76,7 +76,8 @@ class SmoothMap(PanelToCamera):
                  weights: np.ndarray | None = None, rejections: np.ndarray | None = None,
                  cv_score: float = float("nan"), sigma_given: bool = False,
                  sigma_systematic: np.ndarray | None = None,
-                 sigma_model: np.ndarray | None = None) -> None:
+                 sigma_model: np.ndarray | None = None,
+                 noise_rel: np.ndarray | None = None) -> None:
         self.spec = _grid.check_spec(spec)
         self.lens = lens
         self.z = np.array(z, dtype=np.float64)
@@ -105,7 +106,8 @@ class SmoothMap(PanelToCamera):
         self._unc: dict[str, Any] | None = None
         self.sigma_systematic: np.ndarray | None = None
         self.sigma_model: np.ndarray | None = None
-        self.set_error_terms(sigma_systematic, sigma_model)
+        self.noise_rel: np.ndarray | None = None
+        self.set_error_terms(sigma_systematic, sigma_model, noise_rel)
 
     # ------------------------------------------------------------------ estimation
     @classmethod
@@ -270,7 +272,8 @@ class SmoothMap(PanelToCamera):
         return _grid.points_valid(self.spec, cell_ok, as_points(points))
 
     # ------------------------------------------------------------------ uncertainty
-    def set_error_terms(self, sigma_systematic: object = None, sigma_model: object = None) -> None:
+    def set_error_terms(self, sigma_systematic: object = None, sigma_model: object = None,
+                        noise_rel: object = None) -> None:
         """Attach the per-dot systematic and model terms of the σ map (camera px, per axis).
 
         Parameters
@@ -280,10 +283,15 @@ class SmoothMap(PanelToCamera):
             :func:`panelrectify.uncertainty.measure_systematics`); None: not estimated.
         sigma_model : None or (rows, cols) array_like of float
             1-σ per axis of the model's own error at the dots; None: not estimated.
+        noise_rel : None or (rows, cols) array_like of float
+            The dots' noise variance relative to its mean (the noise is not uniform: a dim,
+            vignetted corner is noisier); the noise part then propagates it (exactly through the
+            lens fit, locally through the smoother). None: uniform (:attr:`sigma_hat`).
         """
         rc = (self.spec.rows, self.spec.cols)
+        self._unc = None
         for name, v, shape in (("sigma_systematic", sigma_systematic, (*rc, 2)),
-                               ("sigma_model", sigma_model, rc)):
+                               ("sigma_model", sigma_model, rc), ("noise_rel", noise_rel, rc)):
             if v is None:
                 setattr(self, name, None)
                 continue
@@ -339,6 +347,11 @@ class SmoothMap(PanelToCamera):
             F[use] = Un[:, c, :]
             SU.append(_grid.GridSpline(self._xs, self._ys, sm.smooth(F, self.lam)))
         self._unc = {"sm": sm, "g2": g**2, "SU": SU, "VS": Vt.T / s, "free": free}
+        if self.noise_rel is not None:  # sandwich: Uᵀ diag(relative variance) U
+            w2 = np.repeat(self.noise_rel[use], 2)
+            self._unc["M"] = (U * w2[:, None]).T @ U
+            self._unc["rel"] = _grid.GridSpline(self._xs, self._ys,
+                                                np.repeat(self.noise_rel[:, :, None], 2, axis=2))
         return self._unc
 
     def map_uncertainty(self, where: object, *, units: Literal["panel", "camera"] = "panel",
@@ -456,13 +469,22 @@ class SmoothMap(PanelToCamera):
             vy = _grid.interp_operator(self._ys, grid[1]) @ sm.Uy
             sv2 = ((vy**2) @ u["g2"] @ (vx**2).T).ravel()
         G = self.lens.theta_jacobian(p)[:, :, u["free"]]  # (N, 2, p)
+        rel = None
+        if "rel" in u:
+            rel = (u["rel"].points(p)[:, 0] if grid is None
+                   else u["rel"].grid(grid[0], grid[1])[0].ravel())
+            rel = np.clip(rel, 0.0, None)
         for c in range(2):
             a = G[:, c, :] @ u["VS"]
             if grid is None:
                 b = u["SU"][c].points(p)
             else:
                 b = np.stack(u["SU"][c].grid(grid[0], grid[1]), axis=-1).reshape(len(p), -1)
-            out[:, c] = np.clip((a * a).sum(axis=1) - (b * b).sum(axis=1) + sv2, 0.0, None)
+            if rel is None:
+                out[:, c] = np.clip((a * a).sum(axis=1) - (b * b).sum(axis=1) + sv2, 0.0, None)
+            else:  # the lens fit's sandwich exactly; the smoother's terms at the local level
+                out[:, c] = np.clip(((a @ u["M"]) * a).sum(axis=1)
+                                    + rel * (sv2 - (b * b).sum(axis=1)), 0.0, None)
         return out * self.sigma_hat**2
 
     # ------------------------------------------------------------------ serialisation
@@ -476,6 +498,8 @@ class SmoothMap(PanelToCamera):
             a["sigma_systematic"] = self.sigma_systematic.copy()
         if self.sigma_model is not None:
             a["sigma_model"] = self.sigma_model.copy()
+        if self.noise_rel is not None:
+            a["noise_rel"] = self.noise_rel.copy()
         if len(self.rejections):
             a["rejected"] = self.rejections[:, :5].copy()  # i, j, k, residual, threshold
             a["rejected_xy"] = self.rejections[:, 5:].copy()
@@ -508,7 +532,7 @@ class SmoothMap(PanelToCamera):
                        cv_score=params.get("cv_score") or float("nan"),
                        sigma_given=params.get("sigma_given", False),
                        sigma_systematic=arrays.get("sigma_systematic"),  # absent in older files
-                       sigma_model=arrays.get("sigma_model"))
+                       sigma_model=arrays.get("sigma_model"), noise_rel=arrays.get("noise_rel"))
         except KeyError as exc:
             raise InvalidInputError(f"SmoothMap arrays/params lack {exc}") from None
 

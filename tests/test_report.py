@@ -341,8 +341,13 @@ def test_sigma_parts_each_get_a_figure_and_a_row():
     rms = {k: float(v) for k, (v, _) in p.keys.items() if k.endswith(".rms")}
     assert rms["sigma_part.systematic.rms"] == pytest.approx(3 * rms["sigma_part.noise.rms"])
 
-def test_sigma_note_says_only_the_noise_part_is_estimated(files):
-    assert "only the noise part is estimated" in (files / "report.html").read_text(encoding="utf-8")
+def test_sigma_note_says_what_was_measured_and_what_was_not(files):
+    text = (files / "report.html").read_text(encoding="utf-8")
+    assert "measured from the data at calibration" in text
+    for part in ("total", "noise", "systematic", "model"):
+        assert f'id="fig-sigma-{part}"' in text
+    # a term below its detection limit is named as such, not left out silently
+    assert "not detected" in text
 
 
 def test_report_without_capture_draws_the_dots_alone():

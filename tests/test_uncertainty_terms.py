@@ -153,14 +153,14 @@ def test_phase_curve_recovers_an_s_curve_and_sees_none_in_noise():
 def _lens_dots(bump: float):
     spec = DotGridSpec.for_panel(width=960, height=540, pitch=20, dot=3)
     p = spec.dot_centers()
-    cam = 1.25 * p + 3e-6 * p**2 + 5.0
+    cam = preset_rig("paper", scale=0.25)(p)  # a lens the lens model holds exactly
     d2 = ((p - [480.0, 270.0]) ** 2).sum(axis=1)
-    cam[:, 0] += bump * np.exp(-d2 / (2 * 12.0**2))  # a bump narrower than the pitch can follow
+    cam[:, 0] += bump * np.exp(-d2 / (2 * 60.0**2))  # a bump the lens model cannot follow
     rng = np.random.default_rng(4)
     return spec, (cam + rng.normal(0, 0.005, cam.shape)).reshape(spec.rows, spec.cols, 2)
 
 
-@pytest.mark.parametrize("bump,detected", [(0.0, False), (0.08, True)])
+@pytest.mark.parametrize("bump,detected", [(0.0, False), (0.03, True)])
 def test_model_gap_finds_what_the_smoother_misses(bump, detected):
     spec, cam = _lens_dots(bump)
     m = SmoothMap.from_estimate(spec, cam, lambdas=[np.inf], reject_sigma=1e9)  # lens model only
@@ -205,8 +205,11 @@ def test_bad_options_say_what_to_do():
         Calibration.from_capture(cap.image, spec, systematics="yes")
     with pytest.raises(InvalidInputError, match="needs method 'smooth'.*systematics='off'"):
         Calibration.from_capture(cap.image, spec, method="guided", systematics="correct")
+    before = new.model.map_uncertainty(spec.dot_centers()[:3])
     with pytest.raises(InvalidInputError, match="sigma_model must be finite and >= 0"):
-        new.model.set_error_terms(None, -np.ones((spec.rows, spec.cols)))
+        new.model.set_error_terms(new.model.sigma_systematic, -np.ones((spec.rows, spec.cols)))
+    assert new.model.error_terms == ("noise", "systematic", "model")  # a bad call changes nothing
+    np.testing.assert_array_equal(new.model.map_uncertainty(spec.dot_centers()[:3]), before)
 
 
 def test_report_parts_and_notes():

@@ -289,17 +289,18 @@ class SmoothMap(PanelToCamera):
             lens fit, locally through the smoother). None: uniform (:attr:`sigma_hat`).
         """
         rc = (self.spec.rows, self.spec.cols)
-        self._unc = None
+        checked = {}
         for name, v, shape in (("sigma_systematic", sigma_systematic, (*rc, 2)),
                                ("sigma_model", sigma_model, rc), ("noise_rel", noise_rel, rc)):
-            if v is None:
-                setattr(self, name, None)
-                continue
-            a = np.array(v, dtype=np.float64)
-            if a.shape != shape or not np.isfinite(a).all() or (a < 0).any():
+            a = None if v is None else np.array(v, dtype=np.float64)
+            if a is not None and (a.shape != shape or not np.isfinite(a).all() or (a < 0).any()):
                 raise InvalidInputError(
-                    f"{name} must be finite and >= 0 with shape {shape}, got shape {a.shape}")
+                    f"{name} must be finite and >= 0 with shape {shape}, got shape {a.shape}; "
+                    f"pass None for a term that was not estimated")
+            checked[name] = a
+        for name, a in checked.items():  # all checked first: a bad call changes nothing
             setattr(self, name, a)
+        self._unc = None
         self._terms: dict[str, Any] | None = None
 
     @property

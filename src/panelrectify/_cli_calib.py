@@ -26,6 +26,10 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
                         "the unbiased weighted centroid (default of smooth and parametric)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
+    p.add_argument("--systematics", choices=("correct", "measure", "off"), default=None,
+                   help="smooth method: measure the sigma map's systematic and model parts from the data "
+                        "and subtract the illumination-gradient bias of the dot centres (correct, the "
+                        "default), only measure them, or neither (off); see docs/uncertainty.md")
     p.add_argument("--report", type=Path, default=None, metavar="REPORT.html",
                    help="also write the calibration report (HTML, with the capture)")
 
@@ -47,7 +51,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         from .report import check_report_path
 
         check_report_path(args.report)
-    calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k, half_window=args.window)
+    calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k,
+                                     half_window=args.window, systematics=args.systematics)
     calib.save(args.out)
     print(calib.summary())
     if args.report is not None:

@@ -211,16 +211,19 @@ class Calibration:
         t1 = time.perf_counter()
         camera_xy = np.array(det.camera_xy, dtype=np.float64)
         terms = None
+        t_sys = 0.0
         if systematics == "off":
             model = _fit_model(method, spec, camera_xy)
         else:
             from .uncertainty import measure_systematics
 
             flux = None if det.measurement is None else det.measurement.flux
+            t_sys = time.perf_counter()
             model, camera_xy, terms = measure_systematics(
                 image, spec, camera_xy, flux, detect, lambda xy: _fit_model(method, spec, xy),
                 correct=systematics == "correct")
             model.set_error_terms(terms.sigma_systematic, terms.sigma_model, terms.noise_rel)
+            t_sys = time.perf_counter() - t_sys
         t2 = time.perf_counter()
         n_detected = int(np.isfinite(camera_xy[..., 0]).sum())
         model_rejected = tuple(getattr(model, "rejected", ()))
@@ -245,7 +248,8 @@ class Calibration:
             from .uncertainty import sigma_summary
 
             report["systematics"] = _jsonable({"mode": systematics, **terms.summary,
-                                               "sigma_panel_px": sigma_summary(model)})
+                                               "sigma_panel_px": sigma_summary(model),
+                                               "time_s": t_sys})
         return cls(
             spec=spec,
             method=method,
@@ -490,6 +494,15 @@ class Calibration:
             f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
             f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",
         ]
+        sy = r.get("systematics")
+        if sy:
+            sp = sy.get("sigma_panel_px", {})
+            parts = ", ".join(f"{k} {v.get('rms', float('nan')):.2g}" for k, v in sp.items())
+            g = sy.get("gradient") or {}
+            lines.insert(2, (
+                f"predicted 1-sigma map error per axis, RMS inside the dot grid (panel px): {parts}"
+                + (f"; illumination-gradient bias {g['correction_rms_px']:.2g} camera px RMS "
+                   f"{'subtracted' if g.get('corrected') else 'measured, not subtracted'}" if g else "")))
         return "\n".join(lines)
 
     def __repr__(self) -> str:

@@ -227,3 +227,18 @@ def test_report_parts_and_notes():
     assert "measured from the data" in note and "not detected" in note  # the model term, here
     parts0, note0 = sigma_parts(old, xs, ys, valid)
     assert [p.name for p in parts0] == ["noise"] and "only the noise part" in note0
+
+
+# ------------------------------------------------------------------ full size (make test-slow)
+@pytest.mark.slow
+@pytest.mark.parametrize("lens,exposure", [("paper", "bright"), ("mustache", "bright"),
+                                           ("fisheye", "vignetted")])
+def test_full_size_predicted_sigma_against_the_real_error(lens, exposure):
+    """The issue's own setting: 4896x2752 camera, 96x54 dots (bench/bench_uncertainty.py)."""
+    r = B.run_one(lens, exposure, "full")
+    f, old = r["new"], r["old"]
+    # issue 16's RMS target; measured (seed 0): paper bright 1.10, the others in docs/results.md
+    assert 0.7 <= f["ratio"] <= 1.4, f
+    # the gradient correction never makes the map worse than before (measured: 2x better on
+    # paper, 4x with strong vignetting)
+    assert f["real"] <= 1.05 * old["real"], (f, old)

@@ -367,11 +367,17 @@ def measure_systematics(
                 b_med = np.median(beta[bok], axis=0)
                 g = flux_gradient(spec, np.asarray(flux, dtype=np.float64).reshape(rows, cols),
                                   found, model.jacobian)
-                correction = np.where(found[:, :, None], b_med[None, None, :] * g, 0.0)
+                fid = spec.fiducial_mask()
+                fok = fid & np.isfinite(beta).all(axis=2)
+                # the enlarged fiducial dots are measured with a wider estimator: their own β
+                b_fid = np.median(beta[fok], axis=0) if fok.any() else b_med
+                b_dot = np.where(fid[:, :, None], b_fid[None, None, :], b_med[None, None, :])
+                correction = np.where(found[:, :, None], b_dot * g, 0.0)
                 grad_ok = True
                 p10, p90 = np.percentile(beta[bok], [10, 90], axis=0)
                 summary["gradient"] = {
                     "beta_px2": b_med.tolist(), "beta_p10_p90_px2": [p10.tolist(), p90.tolist()],
+                    "beta_fiducial_px2": b_fid.tolist(),
                     "log_flux_gradient_rms_per_px": float(np.sqrt(np.mean(g[found] ** 2))),
                     "correction_rms_px": float(np.sqrt(np.mean(correction[found] ** 2))),
                     "correction_max_px": float(np.abs(correction[found]).max()),

@@ -245,7 +245,9 @@ def difference_noise(residual: np.ndarray, use: np.ndarray, *,
     sigma = math.sqrt(float(acc.sum() / cnt.sum()))
     num = uniform_filter(acc, box, mode="nearest")
     den = uniform_filter(cnt, box, mode="nearest")
-    local = np.where(den > 0, num / np.maximum(den, 1e-12), sigma**2)
+    # a running-sum filter leaves ~1e-17 where the box holds nothing: a count needs >= 1 / box²
+    has = den > 0.5 / box**2
+    local = np.where(has, np.clip(num, 0.0, None) / np.where(has, den, 1.0), sigma**2)
     return sigma, local, m
 
 
@@ -297,7 +299,8 @@ def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, noise_var: np.n
     if detected:
         num = uniform_filter(excess, box, mode="nearest")
         den = uniform_filter(ok.astype(np.float64), box, mode="nearest")
-        loc = np.clip(np.where(den > 0, num / np.maximum(den, 1e-12), 0.0), 0.0, None)
+        has = den > 0.5 / box**2  # see difference_noise
+        loc = np.clip(np.where(has, num / np.where(has, den, 1.0), 0.0), 0.0, None)
         if loc[ok].mean() > 0:
             loc *= est / loc[ok].mean()
         fld = np.sqrt(loc)

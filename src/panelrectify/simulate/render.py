@@ -21,13 +21,16 @@ Every full-drive panel pixel emits the same flux; a flat full-drive region yield
 full_well`` electrons per camera pixel at the panel centre before vignetting. Vignetting is
 ``V(ρ) = (1 + c ρ²)^-2`` (a cos⁴ law), ``ρ`` the distance from the principal point over the frame's
 half-diagonal, ``c`` chosen so that ``V(1) = 1 − vignetting``. Then sensor dust (multiplicative),
-shot noise (Poisson in electrons), the full-well clip, gain (DN/e⁻), black level, Gaussian read
-noise, hot pixels, rounding and the 12-bit ADC clip to 0..4095.
+the camera's fixed pattern (:func:`sensor_pattern`: PRNU, fixed dust, dark current and hot pixels,
+the same in every capture of one ``camera_seed``), shot noise (Poisson in electrons), the full-well
+clip, gain (DN/e⁻), black level, Gaussian read noise, hot pixels, rounding and the 12-bit ADC clip
+to 0..4095.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -58,6 +61,7 @@ __all__ = [
     "render_dot_capture",
     "vignetting_map",
     "render_irradiance",
+    "sensor_pattern",
 ]
 
 _SPARSE_FRACTION = 0.10
@@ -97,6 +101,19 @@ class Photometry:
     subsamples : int or None
         Sub-apertures per panel pixel per axis; None: 4 for sparse images (≤ 10 % lit), 1 for
         dense ones.
+    prnu : float
+        Photo-response non-uniformity of the camera: RMS of the per-pixel gain about 1 (0.005 =
+        0.5 %), a fixed pattern of ``camera_seed``.
+    dark_current : float
+        Mean dark signal per pixel and exposure, electrons (Poisson).
+    hot_pixels : int
+        Hot pixels of the camera (fixed pattern of ``camera_seed``), each with a dark signal drawn
+        from 300..3000 electrons.
+    sensor_dust : int
+        Dust spots fixed on the sensor (``camera_seed``), 3..15 px, 10..40 % deep.
+    camera_seed : int
+        Seed of the camera's fixed pattern (PRNU, hot pixels, fixed dust); captures of one camera
+        share it whatever their own ``seed``.
     """
 
     full_well: float = 10000.0
@@ -109,6 +126,11 @@ class Photometry:
     blur_sigma: float = 0.7
     fill_factor: float = 0.8
     subsamples: int | None = None
+    prnu: float = 0.0
+    dark_current: float = 0.0
+    hot_pixels: int = 0
+    sensor_dust: int = 0
+    camera_seed: int = 0
 
     def __post_init__(self) -> None:
         def num(name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
@@ -129,6 +151,12 @@ class Photometry:
         num("fill_factor", 0, 1, lo_open=True)
         if self.gain_dn_per_e is not None:
             num("gain_dn_per_e", 0, 1e4, lo_open=True)
+        num("prnu", 0, 0.2)
+        num("dark_current", 0, 1e6)
+        for name in ("hot_pixels", "sensor_dust", "camera_seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise InvalidInputError(f"Photometry.{name} must be an int >= 0, got {v!r}")
         if self.bit_depth not in range(8, 17):
             raise InvalidInputError(f"Photometry.bit_depth must be 8..16, got {self.bit_depth!r}")
         if self.black_level >= self.adc_max:
@@ -241,6 +269,52 @@ def vignetting_map(rig: Rig, photometry: Photometry | None = None) -> np.ndarray
     x2 = ((np.arange(W) - cx) ** 2 / half_diag2)[None, :]
     y2 = ((np.arange(H) - cy) ** 2 / half_diag2)[:, None]
     return 1.0 / (1.0 + c * (x2 + y2)) ** 2
+
+
+@functools.lru_cache(maxsize=2)
+def _sensor_pattern(shape: tuple[int, int], prnu: float, dark_current: float, hot: int, dust: int,
+                    camera_seed: int) -> tuple[np.ndarray | None, np.ndarray | None, tuple]:
+    H, W = shape
+    g_prnu, g_hot, g_dust = (np.random.default_rng(s) for s in np.random.SeedSequence(
+        [int(camera_seed), 0x5E2502]).spawn(3))
+    resp = None
+    if prnu:
+        resp = 1.0 + prnu * g_prnu.standard_normal((H, W))
+    if dust:
+        rep: dict[str, np.ndarray] = {}
+        t = dust_transmission(shape, Defects(dust=int(dust), dust_depth=(0.1, 0.4)), g_dust, rep)
+        resp = t if resp is None else resp * t
+    dark = None
+    hot_xy = np.zeros((0, 2), np.int64)
+    if dark_current or hot:
+        dark = np.full((H, W), float(dark_current))
+        if hot:
+            idx = np.sort(g_hot.choice(H * W, size=min(int(hot), H * W), replace=False))
+            dark.ravel()[idx] += g_hot.uniform(300.0, 3000.0, len(idx))
+            hot_xy = np.stack([idx % W, idx // W], axis=1).astype(np.int64)
+    for a in (resp, dark):
+        if a is not None:
+            a.setflags(write=False)
+    return resp, dark, (hot_xy,)
+
+
+def sensor_pattern(shape: tuple[int, int], photometry: Photometry) -> tuple[
+        np.ndarray | None, np.ndarray | None, np.ndarray]:
+    """The camera's fixed pattern: ``(response, dark_e, hot_xy)``, the same for every capture.
+
+    ``response`` ``(H, W)`` float64 (PRNU × fixed dust, mean ≈ 1) or None; ``dark_e`` ``(H, W)``
+    float64 mean dark electrons per exposure (dark current + hot pixels) or None; ``hot_xy``
+    ``(K, 2)`` int camera (x, y) of the hot pixels. Read-only arrays (cached).
+
+    >>> r, d, hot = sensor_pattern((40, 50), Photometry(prnu=0.01, hot_pixels=3))
+    >>> round(float(r.std()), 2), d is not None, hot.shape
+    (0.01, True, (3, 2))
+    """
+    ph = photometry
+    resp, dark, (hot_xy,) = _sensor_pattern(tuple(int(v) for v in shape), float(ph.prnu),
+                                            float(ph.dark_current), int(ph.hot_pixels),
+                                            int(ph.sensor_dust), int(ph.camera_seed))
+    return resp, dark, hot_xy
 
 
 def _centre_area(rig: Rig) -> float:
@@ -405,26 +479,7 @@ def simulate_capture(
     if t is not None:
         e *= t
     hot_idx, hot_dn = hot_pixels(rig.camera_shape, df, rngs["hot_pixels"], report)
-    gain = ph.gain
-    expected = (e * gain + ph.black_level).astype(np.float32)
-    if len(hot_idx):
-        expected.ravel()[hot_idx] += hot_dn.astype(np.float32)
-
-    g = rngs["noise"]
-    if noise:
-        lit = e > 0
-        e[lit] = g.poisson(e[lit])
-    np.minimum(e, ph.full_well, out=e)
-    dn = e
-    dn *= gain
-    dn += ph.black_level
-    if noise and ph.read_noise:
-        dn += g.normal(0.0, ph.read_noise, size=dn.shape)
-    if len(hot_idx):
-        dn.ravel()[hot_idx] += hot_dn
-    np.rint(dn, out=dn)
-    np.clip(dn, 0, ph.adc_max, out=dn)
-    image = dn.astype(np.uint16)
+    image, expected = expose(e, ph, rngs["noise"], noise=noise, hot_idx=hot_idx, hot_dn=hot_dn)
     return SimCapture(
         image=image,
         rig=rig,
@@ -437,6 +492,40 @@ def simulate_capture(
         spec=spec,
         subsamples=m,
     )
+
+
+def expose(e: np.ndarray, ph: Photometry, g: np.random.Generator, *, noise: bool = True,
+           hot_idx: np.ndarray | None = None, hot_dn: np.ndarray | None = None,
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The sensor: mean electrons ``e`` (float64, overwritten) → ``(image uint16, expected float32)``.
+
+    Applies the camera's fixed pattern (:func:`sensor_pattern`), shot noise, the full-well clip,
+    gain, black level, read noise, the per-capture hot pixels ``hot_idx``/``hot_dn`` (flat indices,
+    DN), rounding and the ADC clip.
+    """
+    resp, dark_e, _ = sensor_pattern(e.shape, ph)
+    if resp is not None:
+        e *= resp
+    if dark_e is not None:
+        e += dark_e
+    gain = ph.gain
+    expected = (e * gain + ph.black_level).astype(np.float32)
+    if hot_idx is not None and len(hot_idx):
+        expected.ravel()[hot_idx] += hot_dn.astype(np.float32)
+    if noise:
+        lit = e > 0
+        e[lit] = g.poisson(e[lit])
+    np.minimum(e, ph.full_well, out=e)
+    dn = e
+    dn *= gain
+    dn += ph.black_level
+    if noise and ph.read_noise:
+        dn += g.normal(0.0, ph.read_noise, size=dn.shape)
+    if hot_idx is not None and len(hot_idx):
+        dn.ravel()[hot_idx] += hot_dn
+    np.rint(dn, out=dn)
+    np.clip(dn, 0, ph.adc_max, out=dn)
+    return dn.astype(np.uint16), expected
 
 
 def _check_spec(spec: object, rig: Rig) -> None:

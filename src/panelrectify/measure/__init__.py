@@ -1,0 +1,48 @@
+"""Luminance of every panel pixel: frames in, per-pixel flux, its 1-σ, defects and mura out.
+
+Names are imported lazily (``from panelrectify.measure import prepare`` loads only what it needs).
+Layout: :mod:`.frames` (loading, checks, dark/flat, noise model), :mod:`.noise`, :mod:`.psf`,
+:mod:`.footprint`, :mod:`.estimate`, :mod:`.floor` (the estimator), :mod:`.defects`, :mod:`.mura`,
+:mod:`.run` (the whole ``panelrectify measure``). See ``docs/measure.md``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "NoiseModel": ".noise",
+    "PixelPSF": ".psf",
+    "estimate_pixel_psf": ".psf",
+    "FluxResult": ".estimate",
+    "measure_sparse": ".estimate",
+    "measure_full": ".estimate",
+    "noise_floor": ".floor",
+    "load_frames": ".frames",
+    "estimate_noise": ".frames",
+    "prepare": ".frames",
+    "find_defects": ".defects",
+    "DefectThresholds": ".defects",
+    "mura_map": ".mura",
+    "mura_stats": ".mura",
+    "measure_files": ".run",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'panelrectify.measure' has no attribute {name!r}")
+    try:
+        return getattr(importlib.import_module(mod, __name__), name)
+    except ImportError:
+        if name == "NoiseModel":  # the stand-in of measure/frames.py until measure/noise.py exists
+            return importlib.import_module(".frames", __name__).NoiseModel
+        raise
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,325 @@
+"""Frames of a luminance measurement: loading, checking, dark/flat correction and the noise model.
+
+:func:`prepare` turns raw captures, darks and flats into dark-subtracted, flat-divided float32
+frames plus the :class:`~panelrectify.measure.noise.NoiseModel` the estimator weights them with;
+:func:`estimate_noise` is its photon-transfer step (gain from flat pairs, read noise from dark
+pairs). Every bad input of a measurement is refused here, before anything is computed or written:
+the wrong number of captures for ``S``, frames of another size or camera, NaN pixels, a flat with
+zeros or saturation, darks brighter than the captures.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import InvalidInputError
+
+try:  # the estimator helper's class (measure/noise.py); a stand-in with its API until merged
+    from .noise import NoiseModel
+except ImportError:  # pragma: no cover - replaced when the estimator's branch is merged
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class NoiseModel:  # type: ignore[no-redef]
+        gain: float
+        read_dn: float
+        flat: np.ndarray | None = None
+
+        def variance(self, corrected: np.ndarray) -> np.ndarray:
+            f = 1.0 if self.flat is None else self.flat
+            return (self.gain * corrected * f + self.read_dn**2) / (f * f)
+
+
+__all__ = ["NoiseModel", "load_frames", "average", "normalised_flat", "estimate_noise", "prepare",
+           "saturation_level", "hot_pixel_mask"]
+
+_DTYPES = (np.uint8, np.uint16, np.float32)
+_TILE = 32
+
+
+def load_frames(paths: Sequence[str | os.PathLike[str]], *, camera_shape: tuple[int, int] | None = None,
+                what: str = "frame") -> list[np.ndarray]:
+    """Read mono frames, checking every header first (size, before any pixel is decoded).
+
+    ``camera_shape`` defaults to the first frame's; every frame must have it. Raises
+    :class:`InvalidInputError` naming the file: missing, undecodable, colour, another size, NaN.
+    """
+    from ..rectify.stream import check_capture_header, read_capture
+
+    paths = list(paths)
+    if not paths:
+        raise InvalidInputError(f"no {what} files given")
+    if camera_shape is None:
+        from ..io import read_image
+
+        first = read_image(paths[0])
+        camera_shape = first.shape[:2]
+    for p in paths:
+        check_capture_header(p, camera_shape)
+    return [read_capture(p, camera_shape=tuple(camera_shape)) for p in paths]
+
+
+def saturation_level(frames: Sequence[np.ndarray]) -> float:
+    """The clip level of the data: 255 for uint8; 4095 for uint16 holding 12-bit data (max ≤ 4095),
+    else 65535; for float32 the largest value seen is not a clip, so ``inf``."""
+    a = frames[0]
+    if a.dtype == np.uint8:
+        return 255.0
+    if a.dtype == np.uint16:
+        return 4095.0 if max(int(f.max()) for f in frames) <= 4095 else 65535.0
+    return float("inf")
+
+
+def average(frames: Sequence[np.ndarray]) -> np.ndarray:
+    """Mean of equally shaped frames, float32 (accumulated in float64)."""
+    acc = np.zeros(frames[0].shape, np.float64)
+    for f in frames:
+        acc += f
+    acc /= len(frames)
+    return acc.astype(np.float32)
+
+
+def hot_pixel_mask(dark: np.ndarray, *, k: float = 12.0) -> np.ndarray:
+    """Pixels of the (averaged) dark above its median by ``k`` robust σ (MAD): hot pixels."""
+    med = float(np.median(dark))
+    mad = float(np.median(np.abs(dark - med))) * 1.4826
+    return dark > med + k * max(mad, 0.5)
+
+
+def normalised_flat(flat: np.ndarray, dark: np.ndarray, *, view: np.ndarray | None = None,
+                    name: str = "flat") -> np.ndarray:
+    """``(flat − dark) / mean`` over ``view`` (default the whole frame), float32, mean 1 in view.
+
+    Raises :class:`InvalidInputError` if the flat is at or below the dark level anywhere in view
+    (zeros: a flat that does not fill the view, or a dead source).
+    """
+    f = flat.astype(np.float32) - dark
+    sel = np.ones(f.shape, bool) if view is None else view
+    m = float(f[sel].mean()) if sel.any() else 0.0
+    if not m > 0:
+        raise InvalidInputError(
+            f"{name} is not brighter than the darks on average (mean {m:.1f} DN above dark); is the "
+            f"source on and the lens uncapped?"
+        )
+    fn = f / np.float32(m)
+    low = sel & (fn < 0.02)
+    if low.any():
+        ys, xs = np.nonzero(low)
+        raise InvalidInputError(
+            f"{name} has {len(xs)} pixel(s) at or near zero after dark subtraction (first at camera "
+            f"x={xs[0]}, y={ys[0]}); the flat source must fill the whole view: use a diffuser or an "
+            f"integrating sphere covering the lens"
+        )
+    return fn
+
+
+def _tile_stats(a: np.ndarray, mask: np.ndarray, t: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
+    """Per ``t × t`` tile: mean and variance of ``a`` over ``mask`` (tiles with < half valid dropped)."""
+    H, W = a.shape
+    h, w = H // t * t, W // t * t
+    A = a[:h, :w].astype(np.float64).reshape(h // t, t, w // t, t)
+    M = mask[:h, :w].reshape(h // t, t, w // t, t)
+    n = M.sum(axis=(1, 3))
+    s = np.where(M, A, 0).sum(axis=(1, 3))
+    s2 = np.where(M, A * A, 0).sum(axis=(1, 3))
+    ok = n > t * t // 2
+    mean = s[ok] / n[ok]
+    var = (s2[ok] - n[ok] * mean**2) / (n[ok] - 1)
+    return mean, var
+
+
+def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
+                   dark: np.ndarray | None = None) -> NoiseModel:
+    """The camera's gain (DN/e⁻) and read noise (DN) by photon transfer, without the flat field.
+
+    Read noise: half the variance of the difference of two darks (the effective noise at zero
+    signal: read noise, the dark signal's shot noise and quantisation), or with one dark its
+    robust (MAD) spatial spread. Gain: for each ``32 × 32`` tile of each flat pair,
+    ``(var(f₁ − f₂)/2 − read²) / (mean(f₁ + f₂)/2 − dark)``, the median over tiles; pairs remove
+    PRNU and vignetting, which are the same in both. Hot pixels (of the darks) and saturated
+    pixels are left out.
+
+    Raises
+    ------
+    InvalidInputError
+        Fewer than 2 flats (no pair to take photon transfer from).
+    """
+    if len(flats) < 2:
+        raise InvalidInputError(
+            f"estimating the camera gain needs at least 2 flat frames (photon transfer from their "
+            f"difference), got {len(flats)}; give another --flat"
+        )
+    d_avg = average(darks) if dark is None else dark
+    hot = hot_pixel_mask(d_avg)
+    sat = saturation_level(list(flats))
+    good = ~hot
+    if len(darks) >= 2:
+        r2 = []
+        for a, b in zip(darks[0::2], darks[1::2]):
+            diff = a.astype(np.float32) - b.astype(np.float32)
+            r2.append(float(np.var(diff[good], ddof=1)) / 2)
+        read2 = float(np.mean(r2))
+    else:
+        d = darks[0].astype(np.float32)[good]
+        read2 = (float(np.median(np.abs(d - np.median(d)))) * 1.4826) ** 2
+    gains, weights = [], []
+    for a, b in zip(flats[0::2], flats[1::2]):
+        ok = good & (a < sat) & (b < sat)
+        diff = a.astype(np.float32) - b.astype(np.float32)
+        mean_sig, _ = _tile_stats((a.astype(np.float32) + b) * 0.5 - d_avg, ok)
+        _, var = _tile_stats(diff, ok)
+        keep = mean_sig > 10 * np.sqrt(max(read2, 1e-6))
+        g = (var[keep] / 2 - read2) / mean_sig[keep]
+        gains.append(g)
+        weights.append(mean_sig[keep])
+    g_all = np.concatenate(gains)
+    if len(g_all) == 0:
+        raise InvalidInputError("the flat frames are too dark to estimate the gain; expose them longer")
+    gain = float(np.median(g_all))
+    if not gain > 0:
+        raise InvalidInputError(
+            f"the flat frames give no photon noise (gain estimate {gain:.3g} DN/e-); are they two "
+            f"copies of one file?"
+        )
+    return NoiseModel(gain=gain, read_dn=float(np.sqrt(max(read2, 0.0))))
+
+
+def prepare(
+    captures: Sequence[np.ndarray],
+    darks: Sequence[np.ndarray],
+    flats: Sequence[np.ndarray],
+    *,
+    S: int | None = None,
+    camera_shape: tuple[int, int] | None = None,
+    view: np.ndarray | None = None,
+    names: dict[str, Sequence[str]] | None = None,
+) -> tuple[list[np.ndarray], NoiseModel, dict[str, Any]]:
+    """Check and correct a measurement's frames: ``(corrected, noise, info)``.
+
+    ``corrected[k] = (captures[k] − mean(darks)) / flat`` float32, ``flat`` the normalised flat
+    (mean 1 over ``view``, default the whole frame); ``noise`` carries that ``flat``; ``info``
+    the counts (hot pixels, saturation level, levels in DN) for the report.
+
+    Parameters
+    ----------
+    captures : sequence of (H, W) arrays
+        ``S²`` sparse captures in the order of ``sparse.json`` (row-major (dy, dx)), or one
+        full-field capture when ``S`` is None.
+    darks, flats : sequences of (H, W) arrays
+        Lens-capped frames at the captures' exposure; frames of a uniform source filling the view.
+    camera_shape : (H, W), optional
+        The calibration's camera size; every frame must have it.
+    names : dict, optional
+        File names per role (``"captures"``, ``"darks"``, ``"flats"``) for the messages.
+
+    Raises
+    ------
+    InvalidInputError
+        Wrong number of captures for ``S``; frames of another size, dtype or bit depth; NaN or
+        inf pixels; a flat with zeros or saturated pixels; darks brighter than a capture.
+    """
+    names = names or {}
+
+    def nm(role: str, k: int) -> str:
+        lst = names.get(role)
+        return repr(str(lst[k])) if lst is not None and k < len(lst) else f"{role[:-1]} {k}"
+
+    captures, darks, flats = list(captures), list(darks), list(flats)
+    if S is not None:
+        if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16:
+            raise InvalidInputError(f"--sparse S must be an int in 2..16, got {S!r}")
+        if len(captures) != S * S:
+            raise InvalidInputError(
+                f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
+                f"(sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1}), got {len(captures)}"
+            )
+    elif len(captures) != 1:
+        raise InvalidInputError(
+            f"without --sparse, measure takes one full-field capture, got {len(captures)}; for "
+            f"interleaved sparse captures give --sparse S"
+        )
+    if not darks:
+        raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
+    if not flats:
+        raise InvalidInputError("no flat frames given; take at least two of a uniform source (--flat)")
+    shape = tuple(camera_shape) if camera_shape is not None else None
+    ref_dtype = None
+    for role, lst in (("captures", captures), ("darks", darks), ("flats", flats)):
+        for k, a in enumerate(lst):
+            if not isinstance(a, np.ndarray) or a.ndim != 2:
+                raise InvalidInputError(f"{nm(role, k)} must be a mono (H, W) image")
+            if shape is None:
+                shape = a.shape
+            if a.shape != shape:
+                raise InvalidInputError(
+                    f"{nm(role, k)} is {a.shape[1]}x{a.shape[0]} px (width x height), expected "
+                    f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
+                )
+            if a.dtype.type not in _DTYPES:
+                raise InvalidInputError(f"{nm(role, k)} has dtype {a.dtype}, expected uint8, uint16 or float32")
+            if ref_dtype is None:
+                ref_dtype = a.dtype
+            elif a.dtype != ref_dtype:
+                raise InvalidInputError(
+                    f"{nm(role, k)} is {a.dtype} but the other frames are {ref_dtype}; all frames "
+                    f"must come from one camera in one format"
+                )
+            if a.dtype.kind == "f":
+                bad = ~np.isfinite(a)
+                if bad.any():
+                    ys, xs = np.nonzero(bad)
+                    raise InvalidInputError(
+                        f"{nm(role, k)} has {len(xs)} NaN or inf pixel(s) (first at camera x={xs[0]}, "
+                        f"y={ys[0]}); replace them (e.g. by the raw value) before measuring"
+                    )
+    all_frames = captures + darks + flats
+    sat = saturation_level(all_frames)
+    if ref_dtype == np.uint16 and sat == 65535.0 and max(int(f.max()) for f in captures + flats) <= 4095:
+        sat = 4095.0
+    dark = average(darks)
+    hot = hot_pixel_mask(dark)
+    for k, f in enumerate(flats):
+        nsat = int(((f >= sat) & ~hot).sum())
+        if nsat:
+            raise InvalidInputError(
+                f"flat {nm('flats', k)} has {nsat} saturated pixel(s) (>= {sat:g} DN); lower the "
+                f"source's brightness or the exposure so that the brightest pixel stays below the clip"
+            )
+        if (f == 0).any():
+            ys, xs = np.nonzero(f == 0)
+            raise InvalidInputError(
+                f"flat {nm('flats', k)} has {len(xs)} pixel(s) at 0 DN (first at camera x={xs[0]}, "
+                f"y={ys[0]}); the flat source must fill the whole view"
+            )
+    sel = np.ones(shape, bool) if view is None else view
+    dark_mean = float(dark[sel].mean())
+    for k, c in enumerate(captures):
+        cm = float(c[sel].mean())
+        if dark_mean >= cm:
+            raise InvalidInputError(
+                f"the darks (mean {dark_mean:.1f} DN) are brighter than capture {nm('captures', k)} "
+                f"(mean {cm:.1f} DN); were the darks taken with the lens capped, at the captures' "
+                f"exposure and gain?"
+            )
+        nsat = int(((c >= sat) & ~hot).sum())
+        if nsat:
+            raise InvalidInputError(
+                f"capture {nm('captures', k)} has {nsat} saturated pixel(s) (>= {sat:g} DN); lower "
+                f"the exposure or the pattern's --level"
+            )
+    flat = normalised_flat(average(flats), dark, view=sel, name="the mean of the flats")
+    nm0 = estimate_noise(darks, flats, dark=dark)
+    noise = NoiseModel(gain=nm0.gain, read_dn=nm0.read_dn, flat=flat)
+    inv = (np.float32(1.0) / flat).astype(np.float32)
+    corrected = [((c.astype(np.float32) - dark) * inv).astype(np.float32) for c in captures]
+    info = {
+        "n_captures": len(captures), "n_darks": len(darks), "n_flats": len(flats),
+        "saturation_dn": sat, "dark_mean_dn": dark_mean, "hot_pixels": int(hot.sum()),
+        "flat_mean_dn": float((average(flats) - dark)[sel].mean()),
+        "flat_min_rel": float(flat[sel].min()), "flat_max_rel": float(flat[sel].max()),
+    }
+    return corrected, noise, info

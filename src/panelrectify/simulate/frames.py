@@ -1,0 +1,272 @@
+"""Luminance measurement frames: dark and flat frames, sparse and full-field captures, whole sets.
+
+Darks are the lens capped (black level, dark current and hot pixels, read noise); flats a uniform
+source filling the view (vignetting × sensor dust × PRNU, shot and read noise) — never the panel.
+Every frame of one camera shares :func:`~panelrectify.simulate.render.sensor_pattern`.
+:func:`simulate_measurement_set` makes a whole set (dot capture, ``S²`` sparse captures or one
+full-field capture, darks, flats, the :class:`~panelrectify.simulate.panel.PanelTruth`) and
+:func:`write_measurement_set` puts it on disk; the levels are chosen so that the lit pixels are
+well exposed but never saturate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from .geometry import Rig
+from .panel import PanelTruth, make_panel_truth
+from .render import Photometry, SimCapture, expose, render_irradiance, simulate_capture, vignetting_map
+
+__all__ = [
+    "MeasurementSet",
+    "measurement_photometry",
+    "render_dark",
+    "render_flat",
+    "sparse_exposure",
+    "full_exposure",
+    "simulate_measurement_set",
+    "write_measurement_set",
+    "MEASURE_SET_SCHEMA_VERSION",
+]
+
+MEASURE_SET_SCHEMA_VERSION = 1
+
+#: brightest camera pixel of a sparse / full-field capture, as a fraction of the full well: well
+#: exposed, with room for PRNU (3σ 1.5 %), shot noise and the dark signal below the 12-bit clip
+PEAK_FRACTION = 0.80
+#: a flat frame's level at the principal point, fraction of the full well
+FLAT_LEVEL = 0.70
+
+
+def measurement_photometry(rig: Rig, **overrides: Any) -> Photometry:
+    """The camera of a luminance measurement: :class:`Photometry` defaults plus a fixed pattern.
+
+    PRNU 0.5 % RMS, dark current 5 e⁻, 1 hot pixel per 20 000 camera pixels, 1 fixed dust spot per
+    0.5 Mpx (all seeded by ``camera_seed``). ``overrides`` replace any field.
+
+    >>> from panelrectify.simulate import preset_rig
+    >>> measurement_photometry(preset_rig("paper", scale=0.25)).hot_pixels
+    42
+    """
+    H, W = rig.camera_shape
+    d: dict[str, Any] = dict(prnu=0.005, dark_current=5.0, hot_pixels=max(1, H * W // 20000),
+                             sensor_dust=max(1, H * W // 500_000), camera_seed=7)
+    d.update(overrides)
+    return Photometry(**d)
+
+
+def _seed(seed: int) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError(f"seed must be an int >= 0, got {seed!r}")
+    return int(seed)
+
+
+def render_dark(rig: Rig, *, photometry: Photometry, seed: int = 0, noise: bool = True) -> SimCapture:
+    """A dark frame (lens capped): black level + dark current + hot pixels + read noise.
+
+    >>> from panelrectify.simulate import preset_rig
+    >>> rig = preset_rig("paper", scale=0.1)
+    >>> d = render_dark(rig, photometry=measurement_photometry(rig), seed=1)
+    >>> round(float(np.median(d.image))), d.image.dtype.name
+    (66, 'uint16')
+    """
+    return simulate_capture(np.zeros(rig.panel_shape, np.float32), rig, seed=_seed(seed),
+                            photometry=photometry, noise=noise)
+
+
+def render_flat(rig: Rig, *, photometry: Photometry, level: float = FLAT_LEVEL, seed: int = 0,
+                noise: bool = True) -> SimCapture:
+    """A flat frame: a uniform source filling the view, ``level`` × full well at the principal point.
+
+    Vignetting, the camera's fixed pattern (PRNU, dust, dark signal), shot and read noise; the
+    panel plays no part. ``expected`` is the noise-free frame in DN.
+    """
+    if not (isinstance(level, (int, float)) and 0 < level <= 1):
+        raise InvalidInputError(f"flat level must be a fraction of the full well in (0, 1], got {level!r}")
+    ph = photometry
+    e = np.full(rig.camera_shape, float(level) * ph.full_well)
+    if ph.vignetting:
+        e *= vignetting_map(rig, ph)
+    g = np.random.default_rng(np.random.SeedSequence([_seed(seed), 0xF1A7]))
+    image, expected = expose(e, ph, g, noise=noise)
+    from .defects import Defects, empty_report
+
+    return SimCapture(image=image, rig=rig, photometry=ph, defects=Defects(),
+                      defects_applied=empty_report(), expected=expected, seed=int(seed),
+                      noise=bool(noise))
+
+
+def _peak_per_exposure(rig: Rig, ph: Photometry, S: int) -> float:
+    """Peak electrons of one lit panel pixel of unit luminance, per unit ``exposure``, near the centre.
+
+    Renders a block of ``S``-spaced unit pixels (every sub-pixel phase of the map around the
+    panel centre) noise-free and takes the brightest camera pixel.
+    """
+    h, w = rig.panel_shape
+    vals = np.zeros((h, w))
+    cy, cx = h // 2, w // 2
+    n = 12
+    vals[cy - n * S:cy + n * S:S, cx - n * S:cx + n * S:S] = 1.0
+    irr, _ = render_irradiance(vals, rig, photometry=ph)
+    return float(irr.max()) * ph.full_well
+
+
+def sparse_exposure(rig: Rig, truth: PanelTruth, S: int, photometry: Photometry,
+                    peak: float = PEAK_FRACTION) -> float:
+    """The ``exposure`` at which the brightest lit camera pixel of the sparse frames is ``peak`` × full well."""
+    unit = _peak_per_exposure(rig, photometry, S)
+    top = float(truth.luminance.max()) * (1.0 + 3.0 * photometry.prnu)
+    return peak * photometry.full_well / (unit * top)
+
+
+def full_exposure(truth: PanelTruth, photometry: Photometry, peak: float = PEAK_FRACTION) -> float:
+    """The ``exposure`` of the full-field frame: a region at the mura's maximum reaches ``peak``."""
+    # single bright pixels are spread over ~3 camera px by the blur, so the mura bounds the peak
+    return peak / (float(truth.mura.max()) * 1.1 * (1.0 + 3.0 * photometry.prnu))
+
+
+@dataclass(eq=False)
+class MeasurementSet:
+    """A simulated luminance measurement: what a user would capture, and the truth.
+
+    ``captures`` holds the ``S²`` sparse captures in row-major (dy, dx) order (or one full-field
+    capture when ``S`` is None); ``photometry`` is the captures' (their exposure); ``dots`` the
+    dot-pattern capture the calibration is made from.
+    """
+
+    rig: Rig
+    truth: PanelTruth
+    S: int | None
+    dots: SimCapture
+    spec: Any
+    captures: list[SimCapture]
+    darks: list[SimCapture]
+    flats: list[SimCapture]
+    photometry: Photometry
+    flat_level: float = FLAT_LEVEL
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def simulate_measurement_set(
+    rig: Rig,
+    *,
+    S: int | None = 3,
+    n_dark: int = 2,
+    n_flat: int = 4,
+    seed: int = 0,
+    truth: PanelTruth | None = None,
+    photometry: Photometry | None = None,
+    pitch: int | None = None,
+) -> MeasurementSet:
+    """Simulate a whole measurement of ``truth`` on ``rig``: dots, sparse (or full) captures, darks, flats.
+
+    >>> from panelrectify.simulate import preset_rig
+    >>> ms = simulate_measurement_set(preset_rig("paper", scale=0.1), S=3, n_dark=1, n_flat=1)
+    >>> len(ms.captures), ms.captures[0].image.shape, int(max(c.image.max() for c in ms.captures)) < 4095
+    (9, (275, 490), True)
+
+    Parameters
+    ----------
+    S : int or None
+        Sparse step (``S²`` captures); None: one full-field capture.
+    photometry : Photometry, optional
+        The camera (default :func:`measurement_photometry`); its ``exposure`` is replaced by
+        :func:`sparse_exposure` / :func:`full_exposure`.
+    pitch : int, optional
+        Dot pitch of the calibration pattern (default 40 panel px, at least 16 at small scales).
+    """
+    from ..pattern import DotGridSpec
+
+    seed = _seed(seed)
+    if S is not None and (isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16):
+        raise InvalidInputError(f"S must be an int in 2..16 or None (full field), got {S!r}")
+    for name, v in (("n_dark", n_dark), ("n_flat", n_flat)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise InvalidInputError(f"{name} must be an int >= 1, got {v!r}")
+    base = measurement_photometry(rig) if photometry is None else photometry
+    tr = make_panel_truth(rig.panel_shape, seed=seed) if truth is None else truth
+    if tr.panel_shape != rig.panel_shape:
+        raise InvalidInputError(f"truth is for a {tr.panel_shape} panel, the rig's is {rig.panel_shape}")
+    seeds = iter(np.random.SeedSequence([seed, 0x3E7]).generate_state(64))
+
+    h, w = rig.panel_shape
+    p = pitch or max(16, min(40, int(round(40 * h / 2160 * 2)) // 2 * 2))
+    spec = DotGridSpec.for_panel(width=w, height=h, pitch=p, dot=3)
+    from ..pattern import render_pattern
+
+    dots = simulate_capture(render_pattern(spec), rig, seed=int(next(seeds)), photometry=base, spec=spec)
+    if S is None:
+        ph = dataclasses.replace(base, exposure=full_exposure(tr, base))
+        caps = [simulate_capture(tr.full_drive(), rig, seed=int(next(seeds)), photometry=ph)]
+    else:
+        ph = dataclasses.replace(base, exposure=sparse_exposure(rig, tr, S, base))
+        caps = [simulate_capture(tr.sparse_drive(S, dy, dx), rig, seed=int(next(seeds)), photometry=ph)
+                for dy in range(S) for dx in range(S)]
+    darks = [render_dark(rig, photometry=ph, seed=int(next(seeds))) for _ in range(n_dark)]
+    flats = [render_flat(rig, photometry=ph, seed=int(next(seeds))) for _ in range(n_flat)]
+    peak = max(int(c.image.max()) for c in caps)
+    info = {"exposure": ph.exposure, "peak_dn": peak, "flat_level": FLAT_LEVEL, "pitch": p}
+    return MeasurementSet(rig=rig, truth=tr, S=S, dots=dots, spec=spec, captures=caps, darks=darks,
+                          flats=flats, photometry=ph, info=info)
+
+
+def write_measurement_set(folder: str | Path, ms: MeasurementSet) -> dict[str, Any]:
+    """Write ``ms`` to ``folder`` (created): the files a user would have, and ``truth.npz``.
+
+    ``pattern.json`` + ``dots.tiff`` (calibrate from these), ``sparse.json`` + ``sparse-S-DY-DX.tiff``
+    (or ``full.tiff``), ``dark-K.tiff``, ``flat-K.tiff``, and ``truth.npz``: ``luminance``, ``mura``
+    float64 ``(H_panel, W_panel)``, ``defect_xy`` ``(K, 2)`` int, ``defect_kind`` ``(K,)`` str,
+    ``defect_relative`` ``(K,)``, ``map_x``/``map_y`` float64 (camera (x, y) of every panel pixel
+    centre), ``rig``, ``photometry``, ``info`` (JSON strings), ``schema_version``. Loads with
+    ``allow_pickle=False``. Returns ``{"captures": [...], "darks": [...], "flats": [...], ...}`` paths.
+    """
+    from ..io import atomic_path, write_image
+    from ..pattern import SparseSpec
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    ms.spec.save(out / "pattern.json")
+    write_image(out / "dots.tiff", ms.dots.image)
+    h, w = ms.rig.panel_shape
+    caps: list[str] = []
+    if ms.S is None:
+        caps.append(str(out / "full.tiff"))
+        write_image(caps[0], ms.captures[0].image)
+    else:
+        sp = SparseSpec(width=w, height=h, S=ms.S)
+        sp.save(out / "sparse.json")
+        for (dy, dx), c in zip(sp.frames(), ms.captures):
+            caps.append(str(out / f"sparse-{ms.S}-{dy}-{dx}.tiff"))
+            write_image(caps[-1], c.image)
+    darks = [str(out / f"dark-{k}.tiff") for k in range(len(ms.darks))]
+    flats = [str(out / f"flat-{k}.tiff") for k in range(len(ms.flats))]
+    for p, c in zip(darks + flats, ms.darks + ms.flats):
+        write_image(p, c.image)
+    map_x, map_y = ms.rig.truth_map()
+    tr = ms.truth
+    arrays = {
+        "schema_version": np.array(MEASURE_SET_SCHEMA_VERSION),
+        "luminance": tr.luminance,
+        "mura": tr.mura,
+        "defect_xy": tr.defect_xy,
+        "defect_kind": tr.defect_kind.astype("<U6"),
+        "defect_relative": tr.defect_relative,
+        "map_x": map_x,
+        "map_y": map_y,
+        "S": np.array(-1 if ms.S is None else ms.S),
+        "rig": np.array(ms.rig.to_json()),
+        "photometry": np.array(json.dumps(ms.photometry.to_dict())),
+        "truth_params": np.array(json.dumps(tr.params)),
+        "info": np.array(json.dumps(ms.info)),
+    }
+    with atomic_path(out / "truth.npz") as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    return {"pattern": str(out / "pattern.json"), "dots": str(out / "dots.tiff"), "captures": caps,
+            "darks": darks, "flats": flats, "truth": str(out / "truth.npz")}

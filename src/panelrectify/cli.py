@@ -23,6 +23,8 @@ examples:
   panelrectify rectify calib.npz img1.tiff img2.tiff -o rectified/
   panelrectify batch calib.npz captures/*.tiff -o rectified/ --workers 2
   panelrectify batch --jobs jobs.json --scheduler tcp://HOST:8786
+  panelrectify measure calib.npz lumpat/sparse-3-*.tiff --sparse 3 --dark dark-*.tiff \
+      --flat flat-*.tiff -o lum.tiff --sigma sigma.tiff --defects defects.json --report measure.json
   panelrectify evaluate --plot out/
   panelrectify demo
 """
@@ -142,6 +144,8 @@ COMMANDS: dict[str, tuple[str, Callable[..., object], Callable[..., object]]] = 
                _lazy(".report._cli", "add_arguments"), _lazy(".report._cli", "run")),
     "evaluate": ("reproduce the paper's tables on simulated captures",
                  _lazy(".evaluate", "add_arguments"), _lazy(".evaluate", "run")),
+    "measure": ("measure the luminance of every panel pixel (sparse or full-field captures, darks, flats)",
+                _lazy(".measure._cli", "add_arguments"), _lazy(".measure._cli", "run")),
     "demo": ("simulate the paper's rig, calibrate, rectify, evaluate, print the tables",
              _lazy(".evaluate", "add_demo_arguments"), _lazy(".evaluate", "run_demo")),
 }

@@ -43,11 +43,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     io.add_argument("--image", metavar="PANEL.png",
                     help="display this panel image instead of the pattern (e.g. a photo for PSNR "
                          "tests); it must have the rig's panel size")
-    io.add_argument("-o", "--output", required=True, metavar="capture.tiff",
-                    help="where to write the 16-bit capture (.tiff or .png)")
+    io.add_argument("-o", "--output", metavar="capture.tiff",
+                    help="where to write the 16-bit capture (.tiff or .png); required unless "
+                         "--measure-set")
     io.add_argument("--truth", metavar="truth.npz",
                     help="where to write the ground truth (map_x, map_y float64 and metadata)")
     io.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+    ms = parser.add_argument_group("luminance measurement set")
+    ms.add_argument("--measure-set", metavar="DIR",
+                    help="write a whole simulated luminance measurement to DIR: pattern.json + "
+                         "dots.tiff, sparse.json + sparse-S-DY-DX.tiff (or full.tiff), dark-K.tiff, "
+                         "flat-K.tiff and truth.npz (luminance truth and defects)")
+    ms.add_argument("--sparse", type=int, default=3, metavar="S", help="sparse step (default 3)")
+    ms.add_argument("--full", action="store_true", help="one full-field capture instead of sparse")
+    ms.add_argument("--darks", type=int, default=2, metavar="N", help="dark frames (default 2)")
+    ms.add_argument("--flats", type=int, default=4, metavar="N", help="flat frames (default 4)")
 
     lens = parser.add_argument_group("rig (geometry)")
     lens.add_argument("--lens", choices=_LENSES, default="paper", help="rig preset (default paper)")
@@ -95,6 +106,10 @@ def run(args: argparse.Namespace) -> int:
     from .geometry import preset_rig
     from .render import Photometry, render_dot_capture, simulate_capture
 
+    if getattr(args, "measure_set", None) is not None:
+        return _run_measure_set(args)
+    if args.output is None:
+        raise InvalidInputError("simulate needs -o capture.tiff (or --measure-set DIR)")
     if args.pattern is None and args.image is None:
         raise InvalidInputError("simulate needs --pattern DIR/pattern.json or --image PANEL.png")
     overrides = {
@@ -153,6 +168,36 @@ def run(args: argparse.Namespace) -> int:
         f"peak {int(cap.image.max())} DN)"
         + (f" and {args.truth}" if args.truth else "")
         + (f"; injected {', '.join(f'{v} {k}' for k, v in n.items())}" if n else "")
+    )
+    return 0
+
+
+def _run_measure_set(args: argparse.Namespace) -> int:
+    from .frames import measurement_photometry, simulate_measurement_set, write_measurement_set
+    from .geometry import preset_rig
+
+    if args.pattern is not None or args.image is not None or args.output is not None:
+        raise InvalidInputError("--measure-set writes its own files; leave out --pattern, --image and -o")
+    overrides = {
+        field: getattr(args, flag) for flag, field in _RIG_FLAGS.items()
+        if getattr(args, flag, None) is not None
+    }
+    rig = preset_rig(args.lens, scale=args.scale, **overrides)
+    ph_kw = {}
+    if args.full_well is not None:
+        ph_kw["full_well"] = args.full_well
+    if args.vignetting is not None:
+        ph_kw["vignetting"] = args.vignetting
+    ph = measurement_photometry(rig, **ph_kw)
+    ms = simulate_measurement_set(rig, S=None if args.full else args.sparse, n_dark=args.darks,
+                                  n_flat=args.flats, seed=args.seed, photometry=ph)
+    paths = write_measurement_set(args.measure_set, ms)
+    h, w = rig.camera_shape
+    what = "1 full-field capture" if args.full else f"{len(paths['captures'])} sparse captures (S={args.sparse})"
+    print(
+        f"wrote {args.measure_set}: dots.tiff + pattern.json, {what}, {args.darks} darks, "
+        f"{args.flats} flats ({w}x{h} uint16, rig {rig.name!r}, peak {ms.info['peak_dn']} DN) and "
+        f"truth.npz ({len(ms.truth.defect_xy)} defects)"
     )
     return 0
 

@@ -1,0 +1,59 @@
+"""``panelrectify measure``: the luminance of every panel pixel from sparse (or full-field) captures.
+
+``cli.py`` wires :func:`add_arguments` and :func:`run`; :func:`run` raises
+:class:`~panelrectify.errors.PanelRectifyError` subclasses for user errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("calibration", metavar="CALIB", help="calibration .npz of this camera and panel")
+    p.add_argument("captures", nargs="+", metavar="CAPTURE",
+                   help="with --sparse S: the S*S captures in the order of sparse.json; without: one "
+                        "full-field capture")
+    p.add_argument("--sparse", type=int, default=None, metavar="S",
+                   help="the captures are the interleaved sparse frames of `pattern --sparse S`")
+    p.add_argument("--dark", nargs="+", required=True, metavar="D",
+                   help="dark frames (lens capped, the captures' exposure), averaged")
+    p.add_argument("--flat", nargs="+", required=True, metavar="F",
+                   help="flat frames (a uniform source filling the view, not the panel), averaged; "
+                        "at least 2")
+    p.add_argument("-o", "--output", required=True, metavar="lum.tiff",
+                   help="float32 (H_panel, W_panel) flux per panel pixel, NaN where not measured")
+    p.add_argument("--sigma", metavar="sigma.tiff", help="float32 1-sigma of the flux")
+    p.add_argument("--mura", metavar="mura.tiff", help="float32 low-frequency map / panel mean")
+    p.add_argument("--defects", metavar="defects.json", help="dead, dim and bright pixels (JSON list)")
+    p.add_argument("--report", metavar="measure.json",
+                   help="JSON report: noise model, PSF, coverage, defect counts, mura statistics")
+    th = p.add_argument_group("defect thresholds (relative to the 15x15 local median)")
+    th.add_argument("--dead-below", type=float, default=0.2, metavar="R", help="default 0.2")
+    th.add_argument("--dim-below", type=float, default=0.85, metavar="R", help="default 0.85")
+    th.add_argument("--bright-above", type=float, default=1.15, metavar="R", help="default 1.15")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only the summary line")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .defects import DefectThresholds
+    from .run import measure_files
+
+    th = DefectThresholds(dead=args.dead_below, dim=args.dim_below, bright=args.bright_above)
+    log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    rep = measure_files(args.calibration, args.captures, darks=args.dark, flats=args.flat,
+                        output=args.output, S=args.sparse, sigma=args.sigma, mura=args.mura,
+                        defects=args.defects, report=args.report, thresholds=th, log=log)
+    cov = rep["coverage"]
+    c = rep["defects"]["counts"]
+    print(
+        f"wrote {args.output} ({rep['panel_shape'][1]}x{rep['panel_shape'][0]} float32, "
+        f"{cov['measured']} of {cov['in_view']} pixels in view measured, "
+        f"median rel. 1-sigma {100 * (rep['flux']['median_rel_sigma'] or float('nan')):.2f} %); "
+        f"defects: {c['dead']} dead, {c['dim']} dim, {c['bright']} bright; mura uniformity "
+        f"{rep['mura'].get('uniformity', float('nan')):.4f} ({rep['timings']['total_s']:.1f} s)"
+    )
+    return 0

@@ -1,0 +1,247 @@
+"""The whole luminance measurement: files in → lum.tiff, sigma.tiff, mura.tiff, defects.json, report.
+
+:func:`measure_files` checks every argument and every frame's header before decoding a pixel,
+checks the frames themselves (:func:`~panelrectify.measure.frames.prepare`) before computing, and
+computes everything before writing; each output is written atomically (temporary file, then
+rename). On bad input it raises :class:`~panelrectify.errors.InvalidInputError` and nothing is
+written. The report's keys are listed in ``docs/measure.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from .defects import DefectThresholds, find_defects
+from .mura import mura_map, mura_stats
+
+__all__ = ["measure_files", "measure_arrays", "REPORT_SCHEMA_VERSION", "UNIT"]
+
+REPORT_SCHEMA_VERSION = 1
+UNIT = "DN of the dark-subtracted, flat-divided capture, summed over the panel pixel's footprint"
+
+
+def _estimator() -> tuple[Callable[..., Any], Callable[..., Any], str]:
+    try:
+        from .estimate import measure_full, measure_sparse
+
+        return measure_sparse, measure_full, "weighted least squares over footprints (measure/estimate.py)"
+    except ImportError:
+        from . import _standin
+
+        return _standin.measure_sparse, _standin.measure_full, _standin.NAME
+
+
+def _view_mask(calib: Any, camera_shape: tuple[int, int]) -> np.ndarray:
+    """Camera pixels inside the image of the panel (the polygon of its mapped border)."""
+    import cv2
+
+    hp, wp = calib.compact_map().panel_shape
+    n = 64
+    xs = np.linspace(0, wp - 1, n)
+    ys = np.linspace(0, hp - 1, n)
+    border = np.concatenate([
+        np.stack([xs, np.zeros(n)], 1), np.stack([np.full(n, wp - 1.0), ys], 1),
+        np.stack([xs[::-1], np.full(n, hp - 1.0)], 1), np.stack([np.zeros(n), ys[::-1]], 1),
+    ])
+    cam = calib.compact_map().points(border)
+    cam = cam[np.isfinite(cam).all(axis=1)]
+    mask = np.zeros(camera_shape, np.uint8)
+    if len(cam) >= 3:
+        cv2.fillPoly(mask, [np.rint(cam).astype(np.int32)], 1)
+    m = mask.astype(bool)
+    return m if m.sum() > 0.05 * m.size else np.ones(camera_shape, bool)
+
+
+def measure_arrays(
+    calib: Any,
+    captures: Sequence[np.ndarray],
+    darks: Sequence[np.ndarray],
+    flats: Sequence[np.ndarray],
+    *,
+    S: int | None = None,
+    thresholds: DefectThresholds | None = None,
+    names: dict[str, Sequence[str]] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The measurement on arrays: ``{"flux", "sigma", "mura", "defects", "report"}``.
+
+    ``flux``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured;
+    ``defects`` the list of ``defects.json``; ``report`` the JSON-able report.
+    """
+    from .frames import prepare
+
+    th = DefectThresholds() if thresholds is None else thresholds
+    say = log or (lambda s: None)
+    t: dict[str, float] = {}
+    t0 = time.perf_counter()
+    cam_shape = tuple(calib.camera_shape)
+    view = _view_mask(calib, cam_shape)
+    corrected, noise, finfo = prepare(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
+                                      names=names)
+    t["prepare_s"] = time.perf_counter() - t0
+    say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "
+        f"{finfo['hot_pixels']} hot pixels")
+    sparse_fn, full_fn, est_name = _estimator()
+    t1 = time.perf_counter()
+    res = sparse_fn(calib, corrected, S, noise) if S is not None else full_fn(calib, corrected[0], noise)
+    t["estimate_s"] = time.perf_counter() - t1
+    flux = np.asarray(res.flux, np.float32)
+    sigma = np.asarray(res.sigma, np.float32)
+    sigma = np.where(np.isfinite(flux), sigma, np.nan).astype(np.float32)
+    t2 = time.perf_counter()
+    defects = find_defects(flux, thresholds=th, sigma=sigma)
+    mura = mura_map(flux, defects=defects, window=th.window)
+    mstats = mura_stats(flux, mura, defects=defects, window=th.window)
+    t["defects_mura_s"] = time.perf_counter() - t2
+    in_view = calib.compact_map().spans.mask()
+    measured = np.isfinite(flux)
+    counts = {k: sum(1 for d in defects if d["kind"] == k) for k in ("dead", "dim", "bright")}
+    psf = res.psf.to_dict() if hasattr(res.psf, "to_dict") else None
+    ok = measured & in_view
+    report = {
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "mode": "sparse" if S is not None else "full",
+        "S": S,
+        "unit": UNIT,
+        "estimator": est_name,
+        "panel_shape": list(flux.shape),
+        "camera_shape": list(cam_shape),
+        "noise": {"gain_dn_per_e": noise.gain, "read_dn": noise.read_dn},
+        "frames": finfo,
+        "psf": psf,
+        "estimator_info": res.info,
+        "coverage": {
+            "in_view": int(in_view.sum()),
+            "measured": int(ok.sum()),
+            "fraction": float(ok.sum() / max(int(in_view.sum()), 1)),
+            "panel_pixels": int(flux.size),
+        },
+        "flux": {
+            "median": float(np.median(flux[measured])) if measured.any() else None,
+            "median_rel_sigma": float(np.median(sigma[measured] / flux[measured])) if measured.any() else None,
+        },
+        "defects": {"thresholds": th.to_dict(), "counts": counts, "total": len(defects),
+                    "reference": f"median of the {th.window}x{th.window} measured neighbours"},
+        "mura": {**mstats, "map": "low-frequency flux / panel mean, Gaussian sigma 8 panel px"},
+        "timings": t,
+    }
+    say(f"measured {ok.sum()} of {int(in_view.sum())} panel pixels in view "
+        f"({100 * report['coverage']['fraction']:.2f} %), defects {counts}, "
+        f"uniformity {mstats.get('uniformity', float('nan')):.4f}")
+    return {"flux": flux, "sigma": sigma, "mura": mura, "defects": defects, "report": report}
+
+
+def _check_outputs(outputs: dict[str, str | os.PathLike[str] | None], inputs: Sequence[str]) -> None:
+    suffix = {"output": (".tif", ".tiff"), "sigma": (".tif", ".tiff"), "mura": (".tif", ".tiff"),
+              "defects": (".json",), "report": (".json",)}
+    flag = {"output": "-o", "sigma": "--sigma", "mura": "--mura", "defects": "--defects", "report": "--report"}
+    seen: dict[Path, str] = {}
+    resolved_inputs = {Path(p).resolve() for p in inputs}
+    for key, p in outputs.items():
+        if p is None:
+            continue
+        path = Path(p)
+        if path.suffix.lower() not in suffix[key]:
+            raise InvalidInputError(
+                f"{flag[key]} {str(path)!r}: expected a {' or '.join(suffix[key])} file name"
+            )
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir():
+            raise InvalidInputError(
+                f"{flag[key]} {str(path)!r}: folder {str(folder)!r} does not exist; create it first"
+            )
+        r = path.resolve()
+        if r in seen:
+            raise InvalidInputError(f"{flag[key]} and {seen[r]} name the same file {str(path)!r}")
+        if r in resolved_inputs:
+            raise InvalidInputError(f"{flag[key]} {str(path)!r} would overwrite an input")
+        seen[r] = flag[key]
+
+
+def measure_files(
+    calib_path: str | os.PathLike[str],
+    captures: Sequence[str | os.PathLike[str]],
+    *,
+    darks: Sequence[str | os.PathLike[str]],
+    flats: Sequence[str | os.PathLike[str]],
+    output: str | os.PathLike[str],
+    S: int | None = None,
+    sigma: str | os.PathLike[str] | None = None,
+    mura: str | os.PathLike[str] | None = None,
+    defects: str | os.PathLike[str] | None = None,
+    report: str | os.PathLike[str] | None = None,
+    thresholds: DefectThresholds | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """``panelrectify measure``: read, check, measure, write. Returns the report.
+
+    Raises
+    ------
+    InvalidInputError, CalibrationFileError
+        Before anything is written: bad paths or outputs, frames of another size or camera, the
+        wrong number of captures for ``S``, NaN pixels, a flat with zeros or saturation, darks
+        brighter than the captures.
+    """
+    from ..calibration import Calibration
+    from ..io import atomic_write_bytes, write_image
+    from .frames import load_frames
+
+    t0 = time.perf_counter()
+    captures, darks, flats = [str(p) for p in captures], [str(p) for p in darks], [str(p) for p in flats]
+    if S is not None and len(captures) != S * S:
+        raise InvalidInputError(
+            f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
+            f"(sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1}), got {len(captures)}"
+        )
+    if S is None and len(captures) != 1:
+        raise InvalidInputError(
+            f"without --sparse, measure takes one full-field capture, got {len(captures)}; for "
+            f"interleaved sparse captures give --sparse S"
+        )
+    if not darks:
+        raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
+    if len(flats) < 2:
+        raise InvalidInputError(
+            f"measure needs at least 2 flat frames (--flat; the gain comes from their difference), "
+            f"got {len(flats)}"
+        )
+    _check_outputs({"output": output, "sigma": sigma, "mura": mura, "defects": defects, "report": report},
+                   [*captures, *darks, *flats, str(calib_path)])
+    calib = Calibration.load(calib_path)
+    if calib.spec.unit != "px":
+        raise InvalidInputError(
+            f"{calib_path} is a calibration of a printed target; luminance is measured on a display"
+        )
+    cam = tuple(calib.camera_shape)
+    cap_a = load_frames(captures, camera_shape=cam, what="capture")
+    dark_a = load_frames(darks, camera_shape=cam, what="dark")
+    flat_a = load_frames(flats, camera_shape=cam, what="flat")
+    t_read = time.perf_counter() - t0
+    out = measure_arrays(calib, cap_a, dark_a, flat_a, S=S, thresholds=thresholds,
+                         names={"captures": captures, "darks": darks, "flats": flats}, log=log)
+    rep = out["report"]
+    rep["inputs"] = {"calibration": str(calib_path), "captures": captures, "darks": darks, "flats": flats}
+    rep["outputs"] = {k: (str(v) if v is not None else None) for k, v in
+                      dict(lum=output, sigma=sigma, mura=mura, defects=defects, report=report).items()}
+    t1 = time.perf_counter()
+    write_image(output, out["flux"])
+    if sigma is not None:
+        write_image(sigma, out["sigma"])
+    if mura is not None:
+        write_image(mura, out["mura"])
+    if defects is not None:
+        atomic_write_bytes(defects, (json.dumps(out["defects"], indent=1) + "\n").encode())
+    rep["timings"]["read_s"] = t_read
+    rep["timings"]["write_s"] = time.perf_counter() - t1
+    rep["timings"]["total_s"] = time.perf_counter() - t0
+    if report is not None:
+        atomic_write_bytes(report, (json.dumps(rep, indent=2, allow_nan=True) + "\n").encode())
+    return rep

@@ -418,6 +418,8 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", type=float, default=1.0)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plot", type=Path, default=None, metavar="DIR")
+    p.add_argument("--no-demura", action="store_true",
+                   help="skip the closing de-Mura run (luminance of every pixel, scale 0.2)")
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -426,4 +428,13 @@ def run_demo(args: argparse.Namespace) -> int:
     args.no_psnr = False
     print("panelrectify demo: the paper's rig (4896x2752 camera, 3840x2160 panel) simulated, "
           "calibrated by every method, rectified and evaluated.\n")
-    return _run(args)
+    code = _run(args)
+    if code == 0 and not getattr(args, "no_demura", False):
+        import sys
+
+        from .measure.demo import demura_demo, format_demura
+
+        print()
+        r = demura_demo(lens=args.lens, scale=min(0.2, args.scale), log=lambda s: print(s, file=sys.stderr, flush=True))
+        print(format_demura(r))
+    return code

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["relative_error", "low_frequency", "score_defects", "score"]
+__all__ = ["relative_error", "low_frequency", "score_defects", "score", "signal_floor"]
 
 
 def relative_error(flux: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -87,3 +87,25 @@ def score(flux: np.ndarray, truth: Any, defects: Sequence[dict[str, Any]] | None
         out["defects"] = score_defects(defects, truth.defects(),
                                        None if in_view is None else in_view)
     return out
+
+
+def signal_floor(flux: np.ndarray, calib: Any, noise: Any, *, n_px: float = 9.0) -> np.ndarray:
+    """The issue's floor, relative: photon + read noise of each panel pixel's total signal.
+
+    ``sqrt(gain · F · f + n_px · read²) / (F · f)`` with ``F`` the pixel's flux (corrected DN),
+    ``f`` the normalised flat at its camera position (so ``F · f`` is the raw signal in DN) and
+    ``n_px`` camera pixels of read noise. float64 ``(H_panel, W_panel)``, NaN where flux is NaN.
+    The estimator's Cramér–Rao floor (``measure/floor.py``) is the stricter reference.
+    """
+    F = np.asarray(flux, np.float64)
+    f = np.ones(F.shape)
+    if getattr(noise, "flat", None) is not None:
+        ys, xs = np.nonzero(np.isfinite(F))
+        cam = calib.compact_map().points(np.stack([xs, ys], 1).astype(np.float64))
+        H, W = noise.flat.shape
+        cx = np.clip(np.rint(cam[:, 0]), 0, W - 1).astype(np.int64)
+        cy = np.clip(np.rint(cam[:, 1]), 0, H - 1).astype(np.int64)
+        f[ys, xs] = noise.flat[cy, cx]
+    raw = F * f
+    with np.errstate(all="ignore"):
+        return np.sqrt(noise.gain * raw + n_px * noise.read_dn**2) / raw

@@ -1,0 +1,215 @@
+"""numba kernels of the estimator: footprints from the PSF tables, splat, weights, Jacobi update,
+the oversampled footprint (ePSF) accumulation, and the full-field normal-equation matvec.
+
+Footprints are ``(N, K, K)`` float32 values with integer camera origins ``(N, 2)`` (x0, y0): value
+``[i, l, k]`` is the fraction of source ``i``'s light in camera pixel ``(x0 + k, y0 + l)``.
+Sources are grouped in *rows* (CSR ``row_ptr``); the splat runs rows of one colour class in
+parallel, the classes chosen (:func:`colour_classes`) so that no two rows of a class touch the same
+camera row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__: list[str] = []
+
+
+@njit(cache=True, parallel=True)
+def eval_footprints(px, py, tiles, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
+    """Footprints of sources at camera ``(px, py)`` from the tile tables ``(nty, ntx, n, n)``.
+
+    Bilinear in the sub-pixel phase, renormalised so that each window sums to 1; ``inside`` is the
+    fraction of that light falling inside the ``H × W`` frame.
+    """
+    N = px.shape[0]
+    K = 2 * R + 1
+    nty = tiles.shape[0]
+    ntx = tiles.shape[1]
+    for i in prange(N):
+        x = px[i]
+        y = py[i]
+        cx = math.floor(x + 0.5)
+        cy = math.floor(y + 0.5)
+        ux = (0.5 - (x - cx)) * O
+        uy = (0.5 - (y - cy)) * O
+        ix = min(max(int(math.floor(ux)), 0), O - 1)
+        iy = min(max(int(math.floor(uy)), 0), O - 1)
+        fx = ux - ix
+        fy = uy - iy
+        tx = min(max(int(x // tile), 0), ntx - 1)
+        ty = min(max(int(y // tile), 0), nty - 1)
+        s = 0.0
+        for l in range(K):
+            a = l * O + iy
+            for k in range(K):
+                b = k * O + ix
+                v = (1.0 - fy) * ((1.0 - fx) * tiles[ty, tx, a, b] + fx * tiles[ty, tx, a, b + 1]) + fy * (
+                    (1.0 - fx) * tiles[ty, tx, a + 1, b] + fx * tiles[ty, tx, a + 1, b + 1]
+                )
+                vals[i, l, k] = v
+                s += v
+        x0 = int(cx) - R
+        y0 = int(cy) - R
+        org[i, 0] = x0
+        org[i, 1] = y0
+        ins = 0.0
+        inv = 1.0 / s if s > 0 else 0.0
+        for l in range(K):
+            yy = y0 + l
+            for k in range(K):
+                v = vals[i, l, k] * inv
+                vals[i, l, k] = v
+                xx = x0 + k
+                if 0 <= yy < H and 0 <= xx < W:
+                    ins += v
+        inside[i] = ins
+
+
+@njit(cache=True, parallel=True)
+def splat_rows(vals, org, flux, row_ptr, rows, out):  # pragma: no cover
+    """``out += Σ flux[i] · footprint[i]`` over the sources of the given rows (rows must not share
+    camera rows: one colour class)."""
+    H, W = out.shape
+    K = vals.shape[1]
+    for j in prange(rows.shape[0]):
+        r = rows[j]
+        for i in range(row_ptr[r], row_ptr[r + 1]):
+            f = flux[i]
+            if f == 0.0 or not math.isfinite(f):
+                continue
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        out[yy, xx] += f * vals[i, l, k]
+
+
+@njit(cache=True, parallel=True)
+def weights(model, flat, gain, read2, out):  # pragma: no cover
+    """``out = 1 / variance``: ``flat² / (gain · max(model, 0) · flat + read²)``."""
+    H, W = model.shape
+    for y in prange(H):
+        for x in range(W):
+            m = model[y, x]
+            if m < 0.0:
+                m = 0.0
+            f = flat[y, x]
+            v = gain * m * f + read2
+            out[y, x] = f * f / v if v > 0 else 0.0
+
+
+@njit(cache=True, parallel=True)
+def jacobi(vals, org, flux, frame, model, w, use, new_flux, diag):  # pragma: no cover
+    """One weighted Jacobi step: ``new = flux + Σ F w (c − M) / Σ F² w`` per source; ``diag`` =
+    ``Σ F² w`` (the Fisher information of the flux, neighbours known)."""
+    H, W = frame.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        if not use[i]:
+            new_flux[i] = np.nan
+            diag[i] = 0.0
+            continue
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        num = 0.0
+        den = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    F = vals[i, l, k]
+                    ww = F * w[yy, xx]
+                    num += ww * (frame[yy, xx] - model[yy, xx])
+                    den += ww * F
+        diag[i] = den
+        new_flux[i] = flux[i] + num / den if den > 0 else np.nan
+
+
+@njit(cache=True, parallel=True)
+def gather(vals, org, img, w, out):  # pragma: no cover
+    """``out[i] = Σ F_i w img`` (the transpose of the splat, weighted): the full-field matvec's half."""
+    H, W = img.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    s += vals[i, l, k] * w[yy, xx] * img[yy, xx]
+        out[i] = s
+
+
+@njit(cache=True, parallel=True)
+def epsf_accumulate(px, py, vals, org, flux, frame, model, w, use, nx, ny, gx, gy, R, O, starts,
+                    num, den):  # pragma: no cover
+    """Oversampled footprint samples ``(c − M)/f + F`` at offset (camera pixel centre − source),
+    weight ``f² w``, into the nearest ``1/O`` bin of the 4 field nodes around the source (bilinear
+    field weights). ``num``, ``den`` ``(chunks, gy, gx, n, n)`` float64, one slab per chunk."""
+    H, W = frame.shape
+    K = vals.shape[1]
+    n = num.shape[3]
+    for ch in prange(starts.shape[0] - 1):
+        for i in range(starts[ch], starts[ch + 1]):
+            f = flux[i]
+            if not use[i] or not (f > 0.0):
+                continue
+            x = px[i]
+            y = py[i]
+            tx = min(max(x / nx - 0.5, 0.0), gx - 1.0)
+            ty = min(max(y / ny - 0.5, 0.0), gy - 1.0)
+            jx = min(int(tx), max(gx - 2, 0))
+            jy = min(int(ty), max(gy - 2, 0))
+            ax = tx - jx
+            ay = ty - jy
+            jx1 = min(jx + 1, gx - 1)
+            jy1 = min(jy + 1, gy - 1)
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                a = int(math.floor((yy - y + R + 0.5) * O + 0.5))
+                if a < 0 or a >= n:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if xx < 0 or xx >= W:
+                        continue
+                    b = int(math.floor((xx - x + R + 0.5) * O + 0.5))
+                    if b < 0 or b >= n:
+                        continue
+                    r = (frame[yy, xx] - model[yy, xx]) / f + vals[i, l, k]
+                    wt = f * f * w[yy, xx]
+                    w00 = (1.0 - ax) * (1.0 - ay) * wt
+                    w01 = ax * (1.0 - ay) * wt
+                    w10 = (1.0 - ax) * ay * wt
+                    w11 = ax * ay * wt
+                    num[ch, jy, jx, a, b] += w00 * r
+                    den[ch, jy, jx, a, b] += w00
+                    num[ch, jy, jx1, a, b] += w01 * r
+                    den[ch, jy, jx1, a, b] += w01
+                    num[ch, jy1, jx, a, b] += w10 * r
+                    den[ch, jy1, jx, a, b] += w10
+                    num[ch, jy1, jx1, a, b] += w11 * r
+                    den[ch, jy1, jx1, a, b] += w11

@@ -1,0 +1,151 @@
+"""Footprints of panel pixels in the camera: where the calibration puts each panel pixel and how much
+of its light each camera pixel in a small window receives (from a :class:`~.psf.PixelPSF`).
+
+It also owns the splat (the model frame ``M = Σ f_p F_p``) and the colour classes of source rows that
+let the splat run in parallel without write conflicts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from . import _kernels as K
+from .psf import PixelPSF
+
+__all__ = ["Footprints", "PanelGeometry", "panel_geometry", "footprints"]
+
+
+@dataclass(frozen=True, eq=False)
+class PanelGeometry:
+    """Camera position of every panel pixel centre from the calibration's compact map.
+
+    Attributes
+    ----------
+    map_x, map_y : (H_panel, W_panel) ndarray of float64
+        Camera (x, y) of panel pixel centres, NaN outside the model's support.
+    valid : (H_panel, W_panel) ndarray of bool
+        The model has support there (``compact_map().support``).
+    in_view : (H_panel, W_panel) ndarray of bool
+        ``valid`` and the position inside the capture (``-0.5 <= x <= W - 0.5``, same for y).
+    camera_shape : (int, int)
+    """
+
+    map_x: np.ndarray
+    map_y: np.ndarray
+    valid: np.ndarray
+    in_view: np.ndarray
+    camera_shape: tuple[int, int]
+
+    @property
+    def panel_shape(self) -> tuple[int, int]:
+        return self.map_x.shape  # type: ignore[return-value]
+
+
+def panel_geometry(calib: Any) -> PanelGeometry:
+    """:class:`PanelGeometry` of a :class:`~panelrectify.calibration.Calibration` (or anything with
+    ``compact_map()`` and ``camera_shape``): the compact map evaluated at every panel pixel."""
+    cm = calib.compact_map()
+    mx, my, valid = cm.dense_map(dtype=np.float64)
+    H, W = cm.camera_shape
+    with np.errstate(invalid="ignore"):
+        inside = (mx >= -0.5) & (mx <= W - 0.5) & (my >= -0.5) & (my <= H - 0.5)
+    return PanelGeometry(mx, my, valid, valid & inside, (int(H), int(W)))
+
+
+@dataclass(frozen=True, eq=False)
+class Footprints:
+    """Footprints of ``N`` sources, grouped in rows.
+
+    Attributes
+    ----------
+    position : (N, 2) ndarray of float64
+        Camera (x, y) of each source's centre, (x, y), not numpy axis order.
+    values : (N, K, K) ndarray of float32
+        ``values[i, l, k]``: fraction of source ``i``'s light in camera pixel
+        ``(origin[i, 0] + k, origin[i, 1] + l)``; each window sums to 1.
+    origin : (N, 2) ndarray of int64
+        Camera (x, y) of each window's top-left pixel.
+    inside : (N,) ndarray of float64
+        Fraction of each window's light inside the frame.
+    row_ptr : (R + 1,) ndarray of int64
+        Sources of row ``r`` are ``row_ptr[r]:row_ptr[r + 1]`` (panel rows: their camera rows
+        increase with ``r``).
+    classes : list of (k,) ndarray of int64
+        Rows that may be splatted in parallel (no two share a camera row).
+    camera_shape : (int, int)
+    """
+
+    position: np.ndarray
+    values: np.ndarray
+    origin: np.ndarray
+    inside: np.ndarray
+    row_ptr: np.ndarray
+    classes: list[np.ndarray]
+    camera_shape: tuple[int, int]
+
+    @property
+    def n(self) -> int:
+        return int(self.values.shape[0])
+
+    def splat(self, flux: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The model frame ``Σ flux_i F_i`` (float32 ``camera_shape``; added to ``out`` if given).
+        Non-finite fluxes are skipped."""
+        if out is None:
+            out = np.zeros(self.camera_shape, np.float32)
+        f = np.ascontiguousarray(flux, dtype=np.float64)
+        if f.shape != (self.n,):
+            raise InvalidInputError(f"flux must be ({self.n},), got {f.shape}")
+        for rows in self.classes:
+            if len(rows):
+                K.splat_rows(self.values, self.origin, f, self.row_ptr, rows, out)
+        return out
+
+
+def _classes(origin: np.ndarray, row_ptr: np.ndarray, K_: int) -> list[np.ndarray]:
+    nrows = len(row_ptr) - 1
+    cnt = np.diff(row_ptr)
+    nz = np.nonzero(cnt)[0]
+    if len(nz) == 0:
+        return []
+    y0 = origin[:, 1]
+    lo = np.minimum.reduceat(y0, row_ptr[nz])
+    hi = np.maximum.reduceat(y0, row_ptr[nz]) + K_ - 1
+    # the rows' camera ranges must ascend; then rows c apart that do not touch are safe for all m*c
+    if np.all(np.diff(lo) >= 0) and np.all(np.diff(hi) >= 0):
+        c = 1
+        while c < len(nz) and not np.all(lo[c:] > hi[:-c]):
+            c += 1
+    else:
+        c = len(nz)
+    return [nz[i::c].astype(np.int64) for i in range(c)] if nrows else []
+
+
+def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None = None, *,
+               tile: int = 128) -> Footprints:
+    """Footprints of sources at camera ``position`` ``(N, 2)`` (x, y), not numpy axis order.
+
+    ``row_ptr`` groups the sources in rows of ascending camera y (default: all in one row,
+    splatted serially). The PSF's tables are blended per ``tile`` px tile and interpolated bilinearly in the
+    sub-pixel phase; each window is renormalised to sum 1.
+    """
+    p = np.ascontiguousarray(position, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or not np.isfinite(p).all():
+        raise InvalidInputError(f"position must be a finite (N, 2) array, got shape {p.shape}")
+    N = len(p)
+    R, O = psf.radius, psf.oversample
+    Kw = 2 * R + 1
+    H, W = psf.camera_shape
+    vals = np.empty((N, Kw, Kw), np.float32)
+    org = np.empty((N, 2), np.int64)
+    inside = np.empty(N, np.float64)
+    if N:
+        K.eval_footprints(p[:, 0].copy(), p[:, 1].copy(), psf.tile_tables(tile), float(tile), R, O,
+                          H, W, vals, org, inside)
+    if row_ptr is None:
+        row_ptr = np.array([0, N], dtype=np.int64)
+    row_ptr = np.ascontiguousarray(row_ptr, dtype=np.int64)
+    return Footprints(p, vals, org, inside, row_ptr, _classes(org, row_ptr, Kw), (H, W))

@@ -1,0 +1,265 @@
+"""The camera footprint of one panel pixel (:class:`PixelPSF`) and its estimation from sparse frames.
+
+A PixelPSF is an oversampled, field-dependent *effective* PSF: the fraction of a panel pixel's
+light that falls in a camera pixel, tabulated against the offset of that pixel's centre from the
+pixel's mapped centre, on a grid of field nodes. It holds the aperture, the lens blur and the
+camera pixel's box together, so nothing about them is assumed. Layout and estimation: docs/psf.md.
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import InvalidInputError
+
+if TYPE_CHECKING:
+    from .noise import NoiseModel
+
+__all__ = ["PixelPSF", "estimate_pixel_psf"]
+
+SCHEMA = "panelrectify.PixelPSF/1"
+
+
+def _phi(x: np.ndarray) -> np.ndarray:
+    from scipy.special import ndtr
+
+    return ndtr(x)
+
+
+@dataclass(frozen=True, eq=False)
+class PixelPSF:
+    """Oversampled, field-dependent footprint of one panel pixel in the camera.
+
+    >>> psf = PixelPSF.gaussian(0.8, camera_shape=(100, 200))
+    >>> psf.tables.shape, psf.n
+    ((1, 1, 73, 73), 73)
+    >>> round(float(psf.tables[0, 0, ::8, ::8].sum()), 6)     # one phase's window holds the light
+    1.0
+
+    Parameters
+    ----------
+    tables : (gy, gx, n, n) ndarray of float32
+        ``tables[j, i, a, b]``: at field node ``(i, j)``, the fraction of the light in a camera
+        pixel whose centre is offset ``(dx, dy) = (b, a) / oversample − (radius + ½)`` camera px
+        from the panel pixel's mapped centre; ``n = (2·radius + 1)·oversample + 1``.
+    oversample : int
+        Samples per camera px of the tables.
+    radius : int
+        Footprint window half-width, camera px (window ``2·radius + 1`` square around the nearest
+        camera pixel).
+    camera_shape : (int, int)
+        ``(H, W)`` of the frames; node ``(i, j)`` sits at camera ``((i + ½)·W/gx, (j + ½)·H/gy)``
+        and the tables are blended bilinearly between nodes (held constant beyond the outer ones).
+    info : dict
+        JSON-able record of how it was made (method, iterations, samples, per-node widths).
+    """
+
+    tables: np.ndarray
+    oversample: int
+    radius: int
+    camera_shape: tuple[int, int]
+    info: dict[str, Any] = field(default_factory=dict)
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        t = np.ascontiguousarray(self.tables, dtype=np.float32)
+        if t.ndim != 4 or t.shape[2] != t.shape[3]:
+            raise InvalidInputError(f"PixelPSF.tables must be (gy, gx, n, n), got shape {t.shape}")
+        O, R = int(self.oversample), int(self.radius)
+        if O < 1 or R < 1 or t.shape[2] != (2 * R + 1) * O + 1:
+            raise InvalidInputError(
+                f"PixelPSF tables of {t.shape[2]} samples per axis do not match radius {R} and "
+                f"oversample {O} (expected (2·radius + 1)·oversample + 1 = {(2 * R + 1) * O + 1})"
+            )
+        if not np.isfinite(t).all():
+            raise InvalidInputError("PixelPSF.tables hold NaN or infinite values")
+        object.__setattr__(self, "tables", t)
+        object.__setattr__(self, "oversample", O)
+        object.__setattr__(self, "radius", R)
+        object.__setattr__(self, "camera_shape", (int(self.camera_shape[0]), int(self.camera_shape[1])))
+        t.setflags(write=False)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def gaussian(cls, sigma: float, *, camera_shape: tuple[int, int], radius: int = 4,
+                 oversample: int = 8) -> "PixelPSF":
+        """A pixel-integrated isotropic Gaussian of ``sigma`` camera px (the estimator's start)."""
+        if not (isinstance(sigma, (int, float)) and 0.05 <= sigma <= 20):
+            raise InvalidInputError(f"sigma must be a number in [0.05, 20] camera px, got {sigma!r}")
+        n = (2 * radius + 1) * oversample + 1
+        d = np.arange(n) / oversample - (radius + 0.5)
+        g = _phi((d + 0.5) / sigma) - _phi((d - 0.5) / sigma)
+        t = np.outer(g, g)[None, None].astype(np.float32)
+        return cls(t, oversample, radius, camera_shape,
+                   {"method": "gaussian", "sigma": float(sigma)})
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def n(self) -> int:
+        return int(self.tables.shape[2])
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """``(gy, gx)``: field nodes per axis."""
+        return int(self.tables.shape[0]), int(self.tables.shape[1])
+
+    @property
+    def node_spacing(self) -> tuple[float, float]:
+        """``(nx, ny)``: camera px between field nodes in x and y."""
+        gy, gx = self.grid
+        H, W = self.camera_shape
+        return W / gx, H / gy
+
+    def node_xy(self) -> np.ndarray:
+        """``(gy, gx, 2)`` camera (x, y) of the field nodes."""
+        gy, gx = self.grid
+        nx, ny = self.node_spacing
+        xs = (np.arange(gx) + 0.5) * nx
+        ys = (np.arange(gy) + 0.5) * ny
+        return np.stack(np.meshgrid(xs, ys), axis=-1)
+
+    def _field_weights(self, coords: np.ndarray, g: int, spacing: float) -> np.ndarray:
+        t = np.clip(coords / spacing - 0.5, 0.0, g - 1.0)
+        j = np.minimum(np.floor(t).astype(int), max(g - 2, 0))
+        a = t - j
+        w = np.zeros((len(coords), g))
+        w[np.arange(len(coords)), j] += 1 - a
+        w[np.arange(len(coords)), np.minimum(j + 1, g - 1)] += a
+        return w
+
+    def tile_tables(self, tile: int = 128) -> np.ndarray:
+        """``(nty, ntx, n, n)`` float32: the tables blended at the centre of each ``tile`` px tile
+        (what the footprint kernel reads; cached)."""
+        key = f"tiles{tile}"
+        if key not in self._cache:
+            H, W = self.camera_shape
+            gy, gx = self.grid
+            nx, ny = self.node_spacing
+            cx = (np.arange(math.ceil(W / tile)) + 0.5) * tile
+            cy = (np.arange(math.ceil(H / tile)) + 0.5) * tile
+            wx = self._field_weights(cx, gx, nx)
+            wy = self._field_weights(cy, gy, ny)
+            t = np.einsum("ya,xb,abij->yxij", wy, wx, self.tables.astype(np.float64))
+            self._cache[key] = np.ascontiguousarray(t, dtype=np.float32)
+        return self._cache[key]
+
+    def at(self, camera_xy: Any) -> np.ndarray:
+        """``(N, n, n)`` float64: the tables blended at camera points ``(N, 2)`` (x, y), not numpy
+        axis order."""
+        p = np.asarray(camera_xy, dtype=np.float64).reshape(-1, 2)
+        gy, gx = self.grid
+        nx, ny = self.node_spacing
+        wx = self._field_weights(p[:, 0], gx, nx)
+        wy = self._field_weights(p[:, 1], gy, ny)
+        return np.einsum("na,nb,abij->nij", wy, wx, self.tables.astype(np.float64))
+
+    def moments(self, camera_xy: Any) -> np.ndarray:
+        """``(N, 5)``: centroid ``(x, y)`` and second central moments ``(xx, xy, yy)`` (camera px,
+        px²) of the tabulated footprint at camera points ``(N, 2)`` (x, y)."""
+        T = self.at(camera_xy)
+        d = np.arange(self.n) / self.oversample - (self.radius + 0.5)
+        s = T.sum(axis=(1, 2))
+        mx = np.einsum("nij,j->n", T, d) / s
+        my = np.einsum("nij,i->n", T, d) / s
+        dx = d[None, :] - mx[:, None]
+        dy = d[None, :] - my[:, None]
+        xx = np.einsum("nij,nj->n", T, dx**2) / s
+        yy = np.einsum("nij,ni->n", T, dy**2) / s
+        xy = np.einsum("nij,ni,nj->n", T, dy, dx) / s
+        return np.stack([mx, my, xx, xy, yy], axis=1)
+
+    def __repr__(self) -> str:
+        gy, gx = self.grid
+        return (f"PixelPSF({self.info.get('method', '?')}, {gx}x{gy} field nodes, window "
+                f"{2 * self.radius + 1} px, oversample {self.oversample})")
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able: the tables as base64 of little-endian float32 (no pickle)."""
+        raw = np.ascontiguousarray(self.tables, dtype="<f4").tobytes()
+        return {
+            "schema": SCHEMA,
+            "oversample": self.oversample,
+            "radius": self.radius,
+            "camera_shape": list(self.camera_shape),
+            "tables_shape": list(self.tables.shape),
+            "tables_b64_f4le": base64.b64encode(raw).decode("ascii"),
+            "info": self.info,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any) -> "PixelPSF":
+        """Inverse of :meth:`to_dict`; InvalidInputError naming what is wrong."""
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+            got = d.get("schema") if isinstance(d, dict) else type(d).__name__
+            raise InvalidInputError(f"not a PixelPSF dict (schema {SCHEMA!r} expected, got {got!r})")
+        try:
+            shape = tuple(int(v) for v in d["tables_shape"])
+            raw = base64.b64decode(d["tables_b64_f4le"], validate=True)
+            t = np.frombuffer(raw, dtype="<f4")
+            if t.size != int(np.prod(shape)):
+                raise InvalidInputError(
+                    f"PixelPSF tables hold {t.size} values, tables_shape {shape} needs {int(np.prod(shape))}"
+                )
+            return cls(t.reshape(shape).astype(np.float32), int(d["oversample"]), int(d["radius"]),
+                       tuple(d["camera_shape"]), dict(d.get("info", {})))
+        except (KeyError, TypeError, ValueError) as e:
+            if isinstance(e, InvalidInputError):
+                raise
+            raise InvalidInputError(f"malformed PixelPSF dict: {e}") from None
+
+
+def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
+                       grid: tuple[int, int] = (4, 6), oversample: int = 8, radius: int = 4,
+                       iterations: int = 3, n_frames: int = 2, sigma0: float = 0.9) -> PixelPSF:
+    """Estimate the footprint of one panel pixel from sparse frames (the ePSF of Anderson & King).
+
+    Parameters
+    ----------
+    calib : Calibration
+        The map (``calib.compact_map()``) of the rig that took the frames.
+    frames : sequence of S² (H_cam, W_cam) ndarray of float32
+        Dark-subtracted, flat-divided sparse frames in ``sparse.json`` order.
+    S : int
+        Sparse step (>= 2).
+    noise : NoiseModel
+    grid : (int, int)
+        Field nodes ``(gy, gx)``.
+    oversample, radius : int
+        Table sampling (per camera px) and window half-width (camera px).
+    iterations : int
+        Flux ↔ footprint refinements.
+    n_frames : int
+        How many of the frames (spread over the phases) to sample the footprint from.
+    sigma0 : float
+        Width of the starting Gaussian, camera px (only a start; the tables replace it).
+
+    Returns
+    -------
+    PixelPSF
+
+    Notes
+    -----
+    Each iteration solves the fluxes of every lit pixel jointly (weighted least squares, see
+    :func:`~.estimate.measure_sparse`) with the current footprint, then forms for each camera pixel
+    of each lit pixel's window the sample ``(c − M)/f + F``: the data minus the model of all the
+    *other* lit pixels, over the flux, at the pixel's offset from the mapped centre. Samples are
+    averaged with weights ``f²/var`` into bins of ``1/oversample`` px at the field nodes around the
+    source (bilinear field weights). Tables are renormalised when evaluated (each window sums to 1).
+
+    References
+    ----------
+    J. Anderson & I. R. King (2000), PASP 112, 1360: "Toward high-precision astrometry with WFPC2.
+    I. Deriving an accurate point-spread function" (the effective PSF); photutils ``EPSFBuilder``.
+    """
+    from .estimate import _geometry, _check_frames, _psf_from_sparse
+
+    frames = _check_frames(frames, S, calib)
+    geo = _geometry(calib)
+    return _psf_from_sparse(geo, frames, S, noise, grid=grid, oversample=oversample, radius=radius,
+                            iterations=iterations, n_frames=n_frames, sigma0=sigma0)

@@ -64,6 +64,7 @@ bench: install
 	$(BIN)/python bench/bench_accuracy.py
 	$(BIN)/python bench/bench_batch.py
 	$(BIN)/python bench/bench_report.py
+	nice $(BIN)/python bench/bench_measure.py
 
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install

@@ -2,9 +2,9 @@
 
 Sparse frames: each lit panel pixel's flux is the sum of the corrected frame over the camera
 pixels nearest to it among the lit lattice (its cell of ``S × S`` panel px, by the local affine
-map); full field: the corrected frame sampled bilinearly at each panel pixel times the local
-camera area ``|det J|``. Neither solves the neighbours' overlap, so the first errs by a few %
-(phase-dependent crosstalk) and the second carries moiré. ``run.py`` names the estimator it used
+map); full field: the corrected frame integrated over each panel pixel's camera cell. Neither solves the neighbours' overlap, so the first errs by a few %
+(phase-dependent crosstalk) and the second mixes in the neighbours' light (moiré-free at low
+frequency, but no deconvolution). ``run.py`` names the estimator it used
 in the report; the real one is the estimator helper's ``measure/estimate.py``.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 
 __all__ = ["FluxResult", "measure_sparse", "measure_full", "NAME"]
 
-NAME = "stand-in (nearest-cell sum / bilinear sample; no overlap solved)"
+NAME = "stand-in (sparse: nearest-cell sum; full field: flux-conserving box integral; no overlap solved)"
 
 
 @dataclass
@@ -77,24 +77,56 @@ def measure_sparse(calib: Any, frames: list[np.ndarray], S: int, noise: Any, *, 
     return FluxResult(flux=flux, sigma=np.sqrt(var).astype(np.float32), psf=psf or _NoPSF(), info=info)
 
 
+def _bilinear(S: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``S`` at (column u, row v), clamped to its edges; float64."""
+    h, w = S.shape
+    u = np.clip(u, 0, w - 1 - 1e-9)
+    v = np.clip(v, 0, h - 1 - 1e-9)
+    i0 = np.floor(u).astype(np.int64)
+    j0 = np.floor(v).astype(np.int64)
+    fu, fv = u - i0, v - j0
+    a = S[j0, i0] * (1 - fu) + S[j0, i0 + 1] * fu
+    b = S[j0 + 1, i0] * (1 - fu) + S[j0 + 1, i0 + 1] * fu
+    return a * (1 - fv) + b * fv
+
+
 def measure_full(calib: Any, frame: np.ndarray, noise: Any, *, psf: Any = None) -> FluxResult:
+    """Flux-conserving box integral: the corrected frame integrated over each panel pixel's cell.
+
+    The cell is the camera box ``|J_xx| × |J_yy|`` around the pixel's camera position (the map's
+    rotation, ~0.15°, neglected); the frame is integrated exactly as piecewise constant camera
+    pixels through its float64 integral image. Cells tile the view, so every low-frequency mean
+    keeps the light exactly (moiré-free); per pixel it mixes in the neighbours' light (no PSF is
+    deconvolved). The outermost panel row and column, whose cells reach beyond the lit panel, are NaN.
+    """
     cm = calib.compact_map()
     hp, wp = cm.panel_shape
-    inside = cm.spans.mask()
+    inside = cm.spans.mask().copy()
+    inside[[0, -1], :] = False
+    inside[:, [0, -1]] = False
+    mx, my, _ = cm.dense_map(dtype=np.float64)
+    gxx, gyy = np.gradient(mx, axis=1), np.gradient(my, axis=0)
+    H, W = frame.shape
+    S = np.zeros((H + 1, W + 1))
+    S[1:, 1:] = np.cumsum(np.cumsum(frame.astype(np.float64), axis=0), axis=1)
+    flat = noise.flat if noise.flat is not None else np.ones((H, W), np.float32)
+    var = (noise.gain * np.maximum(frame.astype(np.float64), 0) * flat + noise.read_dn**2) / np.square(flat)
+    V = np.zeros((H + 1, W + 1))
+    V[1:, 1:] = np.cumsum(np.cumsum(var, axis=0), axis=1)
+    ys, xs = np.nonzero(inside)
+    x, y = mx[ys, xs], my[ys, xs]
+    hx, hy = 0.5 * np.abs(gxx[ys, xs]), 0.5 * np.abs(gyy[ys, xs])
+    u0, u1 = x - hx + 0.5, x + hx + 0.5  # integral-image coordinates: pixel c spans [c, c + 1)
+    v0, v1 = y - hy + 0.5, y + hy + 0.5
+
+    def box(T: np.ndarray) -> np.ndarray:
+        return _bilinear(T, u1, v1) - _bilinear(T, u0, v1) - _bilinear(T, u1, v0) + _bilinear(T, u0, v0)
+
     flux = np.full((hp, wp), np.nan, np.float32)
     sig = np.full((hp, wp), np.nan, np.float32)
-    ys, xs = np.nonzero(inside)
-    p = np.stack([xs, ys], 1).astype(np.float64)
-    import cv2
-
-    mx, my, _ = cm.dense_map(dtype=np.float32)
-    samp = cv2.remap(frame.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=np.nan)
-    J = cm.jacobian(p[:: max(1, len(p) // 20000)])
-    area = float(np.median(np.abs(np.linalg.det(J))))
-    flux[inside] = samp[inside] * area
-    fl = cv2.remap(noise.flat, mx, my, cv2.INTER_LINEAR) if noise.flat is not None else 1.0
-    v = (noise.gain * np.maximum(samp, 0) * fl + noise.read_dn**2) / np.square(fl)
-    sig[inside] = (np.sqrt(v) * area)[inside]
-    info = {"estimator": NAME, "measured": int(np.isfinite(flux).sum()), "in_view": int(inside.sum())}
+    flux[ys, xs] = box(S)
+    # the box's variance: camera pixels are independent, so about Σ var over the box (its
+    # fractional edge pixels counted by area, which slightly overstates them)
+    sig[ys, xs] = np.sqrt(np.maximum(box(V), 0))
+    info = {"estimator": NAME, "measured": int(np.isfinite(flux).sum()), "in_view": int(cm.spans.mask().sum())}
     return FluxResult(flux=flux, sigma=sig, psf=psf or _NoPSF(), info=info)

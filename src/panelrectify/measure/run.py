@@ -91,7 +91,16 @@ def measure_arrays(
         f"{finfo['hot_pixels']} hot pixels")
     sparse_fn, full_fn, est_name = _estimator()
     t1 = time.perf_counter()
-    res = sparse_fn(calib, corrected, S, noise) if S is not None else full_fn(calib, corrected[0], noise)
+    if S is not None:
+        res = sparse_fn(calib, corrected, S, noise)
+    else:
+        try:
+            res = full_fn(calib, corrected[0], noise)
+        except NotImplementedError:  # the estimator's full-field mode is not there yet
+            from . import _standin
+
+            res = _standin.measure_full(calib, corrected[0], noise)
+            est_name = _standin.NAME
     t["estimate_s"] = time.perf_counter() - t1
     flux = np.asarray(res.flux, np.float32)
     sigma = np.asarray(res.sigma, np.float32)

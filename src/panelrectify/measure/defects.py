@@ -88,21 +88,29 @@ def local_reference(flux: np.ndarray, window: int = 15) -> np.ndarray:
 
 
 def local_median_at(flux: np.ndarray, xy: np.ndarray, window: int = 15) -> np.ndarray:
-    """Exact NaN-aware median of the ``window × window`` neighbourhood of each panel (x, y), ``(K,)``."""
+    """Exact NaN-aware median of the ``window × window`` neighbourhood of each panel (x, y), ``(K,)``.
+
+    NaN where the neighbourhood holds no measured pixel. Vectorised (sorted patches), in chunks.
+    """
     r = window // 2
+    out = np.full(len(xy), np.nan)
+    if len(xy) == 0:
+        return out
     pad = np.pad(flux.astype(np.float32), r, constant_values=np.nan)
     d = np.arange(-r, r + 1)
-    ys = xy[:, 1, None, None] + r + d[None, :, None]
-    xs = xy[:, 0, None, None] + r + d[None, None, :]
-    patches = pad[ys, xs].reshape(len(xy), -1)
-    if len(xy) == 0:
-        return np.zeros(0)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return np.nanmedian(patches, axis=1).astype(np.float64)
+    step = 65536
+    for a in range(0, len(xy), step):
+        p = xy[a:a + step]
+        ys = p[:, 1, None, None] + r + d[None, :, None]
+        xs = p[:, 0, None, None] + r + d[None, None, :]
+        s = np.sort(pad[ys, xs].reshape(len(p), -1), axis=1)  # NaN sort last
+        n = np.isfinite(s).sum(axis=1)
+        lo = np.take_along_axis(s, np.maximum((n - 1) // 2, 0)[:, None], axis=1)[:, 0]
+        hi = np.take_along_axis(s, np.maximum(n // 2, 0)[:, None], axis=1)[:, 0]
+        m = 0.5 * (lo.astype(np.float64) + hi)
+        m[n == 0] = np.nan
+        out[a:a + step] = m
+    return out
 
 
 def find_defects(
@@ -145,18 +153,17 @@ def find_defects(
     ys, xs = np.nonzero(cand)
     xy = np.stack([xs, ys], axis=1)
     med = local_median_at(f, xy, th.window)
-    out: list[dict[str, Any]] = []
     vals = f[ys, xs].astype(np.float64)
-    for k in range(len(xy)):
-        if not (np.isfinite(med[k]) and med[k] > 0):
-            continue
-        r = vals[k] / med[k]
-        kind = th.kind(r)
-        if kind is None:
-            continue
-        if sigma is not None:
-            s = float(sigma[ys[k], xs[k]])
-            if np.isfinite(s) and abs(vals[k] - med[k]) < min_snr * s:
-                continue
-        out.append({"x": int(xs[k]), "y": int(ys[k]), "kind": kind, "relative": float(r)})
-    return out
+    with np.errstate(all="ignore"):
+        r = vals / med
+    ok = np.isfinite(r) & (med > 0)
+    kind = np.full(len(r), "", dtype="<U6")
+    kind[ok & (r > th.bright)] = "bright"
+    kind[ok & (r < th.dim)] = "dim"
+    kind[ok & (r < th.dead)] = "dead"
+    keep = kind != ""
+    if sigma is not None:
+        s = np.asarray(sigma, np.float64)[ys, xs]
+        keep &= ~(np.isfinite(s) & (np.abs(vals - med) < min_snr * s))
+    return [{"x": int(xs[k]), "y": int(ys[k]), "kind": str(kind[k]), "relative": float(r[k])}
+            for k in np.nonzero(keep)[0]]

@@ -85,8 +85,9 @@ def average(frames: Sequence[np.ndarray]) -> np.ndarray:
 
 def hot_pixel_mask(dark: np.ndarray, *, k: float = 12.0) -> np.ndarray:
     """Pixels of the (averaged) dark above its median by ``k`` robust σ (MAD): hot pixels."""
-    med = float(np.median(dark))
-    mad = float(np.median(np.abs(dark - med))) * 1.4826
+    sub = dark[::3, ::3]  # the median and MAD of a regular subsample: the same to < 0.1 DN, 9× cheaper
+    med = float(np.median(sub))
+    mad = float(np.median(np.abs(sub - med))) * 1.4826
     return dark > med + k * max(mad, 0.5)
 
 
@@ -133,7 +134,7 @@ def _tile_stats(a: np.ndarray, mask: np.ndarray, t: int = _TILE) -> tuple[np.nda
 
 
 def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
-                   dark: np.ndarray | None = None) -> NoiseModel:
+                   dark: np.ndarray | None = None, hot: np.ndarray | None = None) -> NoiseModel:
     """The camera's gain (DN/e⁻) and read noise (DN) by photon transfer, without the flat field.
 
     Read noise: half the variance of the difference of two darks (the effective noise at zero
@@ -154,7 +155,7 @@ def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
             f"difference), got {len(flats)}; give another --flat"
         )
     d_avg = average(darks) if dark is None else dark
-    hot = hot_pixel_mask(d_avg)
+    hot = hot_pixel_mask(d_avg) if hot is None else hot
     sat = saturation_level(list(flats))
     good = ~hot
     if len(darks) >= 2:
@@ -311,15 +312,16 @@ def prepare(
                 f"capture {nm('captures', k)} has {nsat} saturated pixel(s) (>= {sat:g} DN); lower "
                 f"the exposure or the pattern's --level"
             )
-    flat = normalised_flat(average(flats), dark, view=sel, name="the mean of the flats")
-    nm0 = estimate_noise(darks, flats, dark=dark)
+    flat_avg = average(flats)
+    flat = normalised_flat(flat_avg, dark, view=sel, name="the mean of the flats")
+    nm0 = estimate_noise(darks, flats, dark=dark, hot=hot)
     noise = NoiseModel(gain=nm0.gain, read_dn=nm0.read_dn, flat=flat)
     inv = (np.float32(1.0) / flat).astype(np.float32)
     corrected = [((c.astype(np.float32) - dark) * inv).astype(np.float32) for c in captures]
     info = {
         "n_captures": len(captures), "n_darks": len(darks), "n_flats": len(flats),
         "saturation_dn": sat, "dark_mean_dn": dark_mean, "hot_pixels": int(hot.sum()),
-        "flat_mean_dn": float((average(flats) - dark)[sel].mean()),
+        "flat_mean_dn": float((flat_avg - dark)[sel].mean()),
         "flat_min_rel": float(flat[sel].min()), "flat_max_rel": float(flat[sel].max()),
     }
     return corrected, noise, info

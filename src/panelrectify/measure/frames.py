@@ -119,17 +119,13 @@ def normalised_flat(flat: np.ndarray, dark: np.ndarray, *, view: np.ndarray | No
 
 
 def _tile_stats(a: np.ndarray, mask: np.ndarray, t: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
-    """Per ``t × t`` tile: mean and variance of ``a`` over ``mask`` (tiles with < half valid dropped)."""
+    """Per ``t × t`` tile: mean and variance of ``a``; tiles holding any pixel outside ``mask`` are dropped."""
     H, W = a.shape
     h, w = H // t * t, W // t * t
-    A = a[:h, :w].astype(np.float64).reshape(h // t, t, w // t, t)
-    M = mask[:h, :w].reshape(h // t, t, w // t, t)
-    n = M.sum(axis=(1, 3))
-    s = np.where(M, A, 0).sum(axis=(1, 3))
-    s2 = np.where(M, A * A, 0).sum(axis=(1, 3))
-    ok = n > t * t // 2
-    mean = s[ok] / n[ok]
-    var = (s2[ok] - n[ok] * mean**2) / (n[ok] - 1)
+    A = a[:h, :w].reshape(h // t, t, w // t, t)
+    ok = mask[:h, :w].reshape(h // t, t, w // t, t).all(axis=(1, 3))
+    mean = A.mean(axis=(1, 3), dtype=np.float64)[ok]
+    var = A.var(axis=(1, 3), dtype=np.float64, ddof=1)[ok]
     return mean, var
 
 
@@ -170,9 +166,9 @@ def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
     gains, weights = [], []
     for a, b in zip(flats[0::2], flats[1::2]):
         ok = good & (a < sat) & (b < sat)
-        diff = a.astype(np.float32) - b.astype(np.float32)
-        mean_sig, _ = _tile_stats((a.astype(np.float32) + b) * 0.5 - d_avg, ok)
-        _, var = _tile_stats(diff, ok)
+        af, bf = a.astype(np.float32), b.astype(np.float32)
+        mean_sig, _ = _tile_stats((af + bf) * 0.5 - d_avg, ok)
+        _, var = _tile_stats(af - bf, ok)
         keep = mean_sig > 10 * np.sqrt(max(read2, 1e-6))
         g = (var[keep] / 2 - read2) / mean_sig[keep]
         gains.append(g)

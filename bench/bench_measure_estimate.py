@@ -99,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--lens", nargs="+", default=["paper", "barrel"])
     ap.add_argument("--S", nargs="+", type=int, default=[3, 4])
+    ap.add_argument("--iterations", type=int, default=None, help="Jacobi sweeps (default: the estimator's)")
     ap.add_argument("--repeat", type=int, default=1, help="timed runs (the first one also warms numba)")
     a = ap.parse_args(argv)
     print(f"numba threads: {numba.get_num_threads()}, scale {a.scale}")
@@ -112,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
             ts = []
             for _ in range(max(a.repeat, 1)):
                 t = time.perf_counter()
-                res = measure_sparse(d["calib"], d["frames"], S, d["nm"])
+                kw = {} if a.iterations is None else {"iterations": a.iterations}
+                res = measure_sparse(d["calib"], d["frames"], S, d["nm"], **kw)
                 ts.append(time.perf_counter() - t)
             e = evaluate(res, d["truth"], d["in_view"])
             fl = float(np.sqrt(np.mean(d["floor"] ** 2)))

@@ -3,9 +3,10 @@ the oversampled footprint (ePSF) accumulation, and the full-field normal-equatio
 
 Footprints are ``(N, K, K)`` float32 values with integer camera origins ``(N, 2)`` (x0, y0): value
 ``[i, l, k]`` is the fraction of source ``i``'s light in camera pixel ``(x0 + k, y0 + l)``.
-Sources are grouped in *rows* (CSR ``row_ptr``); the splat runs rows of one colour class in
-parallel, the classes chosen (:func:`colour_classes`) so that no two rows of a class touch the same
-camera row.
+Sources come in rows of ascending camera y; the splat cuts them into blocks of whole rows and
+runs the even blocks in parallel, then the odd ones (two parallel regions per splat: each launch
+costs a thread wake-up, dear on a loaded machine), blocks chosen so that no two of one pass touch
+the same camera row.
 """
 
 from __future__ import annotations
@@ -17,8 +18,11 @@ from numba import njit, prange
 
 __all__: list[str] = []
 
+#: fast-math without the no-NaN/no-inf assumptions (the kernels test for NaN)
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-@njit(cache=True, parallel=True)
+
+@njit(cache=True, parallel=True, fastmath=_FM)
 def eval_footprints(px, py, tiles, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
     """Footprints of sources at camera ``(px, py)`` from the tile tables ``(nty, ntx, n, n)``.
 
@@ -69,15 +73,15 @@ def eval_footprints(px, py, tiles, tile, R, O, H, W, vals, org, inside):  # prag
         inside[i] = ins
 
 
-@njit(cache=True, parallel=True)
-def splat_rows(vals, org, flux, row_ptr, rows, out):  # pragma: no cover
-    """``out += Σ flux[i] · footprint[i]`` over the sources of the given rows (rows must not share
-    camera rows: one colour class)."""
+@njit(cache=True, parallel=True, fastmath=_FM)
+def splat_blocks(vals, org, flux, starts, blocks, out):  # pragma: no cover
+    """``out += Σ flux[i] · footprint[i]`` over the sources ``starts[b]:starts[b + 1]`` of each
+    block ``b`` in ``blocks``, blocks in parallel (the given blocks must not share camera rows)."""
     H, W = out.shape
     K = vals.shape[1]
-    for j in prange(rows.shape[0]):
-        r = rows[j]
-        for i in range(row_ptr[r], row_ptr[r + 1]):
+    for j in prange(blocks.shape[0]):
+        b = blocks[j]
+        for i in range(starts[b], starts[b + 1]):
             f = flux[i]
             if f == 0.0 or not math.isfinite(f):
                 continue
@@ -107,10 +111,11 @@ def weights(model, flat, gain, read2, out):  # pragma: no cover
             out[y, x] = f * f / v if v > 0 else 0.0
 
 
-@njit(cache=True, parallel=True)
-def jacobi(vals, org, flux, frame, model, w, use, new_flux, diag):  # pragma: no cover
-    """One weighted Jacobi step: ``new = flux + Σ F w (c − M) / Σ F² w`` per source; ``diag`` =
-    ``Σ F² w`` (the Fisher information of the flux, neighbours known)."""
+@njit(cache=True, parallel=True, fastmath=_FM)
+def jacobi(vals, org, flux, frame, model, flat, gain, read2, use, new_flux, diag):  # pragma: no cover
+    """One weighted Jacobi step: ``new = flux + Σ F w (c − M) / Σ F² w`` per source, the weights
+    ``w = flat² / (gain · max(M, 0) · flat + read²)`` from the model ``M`` (pass ``M = c`` for the
+    data's); ``diag = Σ F² w`` (the Fisher information of the flux, neighbours known)."""
     H, W = frame.shape
     N = vals.shape[0]
     K = vals.shape[1]
@@ -131,11 +136,34 @@ def jacobi(vals, org, flux, frame, model, w, use, new_flux, diag):  # pragma: no
                 xx = x0 + k
                 if 0 <= xx < W:
                     F = vals[i, l, k]
-                    ww = F * w[yy, xx]
-                    num += ww * (frame[yy, xx] - model[yy, xx])
+                    m = model[yy, xx]
+                    fl = flat[yy, xx]
+                    ww = F * fl * fl / (gain * max(m, 0.0) * fl + read2)
+                    num += ww * (frame[yy, xx] - m)
                     den += ww * F
         diag[i] = den
         new_flux[i] = flux[i] + num / den if den > 0 else np.nan
+
+
+@njit(cache=True, parallel=True)
+def chi2(frame, model, flat, gain, read2):  # pragma: no cover
+    """``(Σ w (c − M)², count)`` over the pixels where the model is positive (covered)."""
+    H, W = frame.shape
+    s = np.zeros(H)
+    c = np.zeros(H)
+    for y in prange(H):
+        a = 0.0
+        b = 0.0
+        for x in range(W):
+            m = model[y, x]
+            if m > 0:
+                fl = flat[y, x]
+                d = frame[y, x] - m
+                a += d * d * fl * fl / (gain * m * fl + read2)
+                b += 1.0
+        s[y] = a
+        c[y] = b
+    return s.sum(), c.sum()
 
 
 @njit(cache=True, parallel=True)

@@ -169,41 +169,41 @@ class _Solution:
     flux: np.ndarray
     diag: np.ndarray
     model: np.ndarray
-    w: np.ndarray
+    w: np.ndarray | None
     use: np.ndarray
     chi2_dof: float
     change: float
 
 
 def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarray, *,
-           iterations: int) -> _Solution:
+           iterations: int, want_weights: bool = False) -> _Solution:
     """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``: Jacobi sweeps, weights
     from the variance of the current model (the first sweep's from the data)."""
     H, W = frame.shape
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
-    w = np.empty((H, W), np.float32)
-    K.weights(frame, flat, gain, read2, w)
     model = np.zeros((H, W), np.float32)
     use = fp.inside >= MIN_SOLVE
     flux = np.zeros(fp.n)
     new = np.empty(fp.n)
     diag = np.empty(fp.n)
-    K.jacobi(fp.values, fp.origin, flux, frame, model, w, use, new, diag)
+    # first sweep unweighted (weights from the noisy data would bias it low, phase by phase)
+    K.jacobi(fp.values, fp.origin, flux, frame, model, flat, 0.0, 1.0, use, new, diag)
     change = math.inf
     for _ in range(iterations):
         flux, new = new, flux
         model.fill(0.0)
         fp.splat(flux, out=model)
-        K.weights(model, flat, gain, read2, w)
-        K.jacobi(fp.values, fp.origin, flux, frame, model, w, use, new, diag)
+        K.jacobi(fp.values, fp.origin, flux, frame, model, flat, gain, read2, use, new, diag)
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
         change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if ok.any() else 0.0
     model.fill(0.0)
     fp.splat(new, out=model)
-    cov = model > 0
-    r = frame[cov] - model[cov]
-    dof = max(int(cov.sum()) - int(use.sum()), 1)
-    chi2 = float(np.dot(r.astype(np.float64) ** 2, w[cov].astype(np.float64)) / dof)
+    s, cnt = K.chi2(frame, model, flat, gain, read2)
+    chi2 = float(s) / max(cnt - int(use.sum()), 1)
+    w = None
+    if want_weights:
+        w = np.empty((H, W), np.float32)
+        K.weights(model, flat, gain, read2, w)
     return _Solution(new, diag, model, w, use, chi2, change)
 
 
@@ -236,7 +236,7 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
         chi = []
         for k, lit in zip(idx, lits):
             fp = footprints(lit.pos, psf, lit.row_ptr)
-            sol = _solve(fp, frames[int(k)], noise, flat, iterations=sweeps)
+            sol = _solve(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True)
             chi.append(sol.chi2_dof)
             use = sol.use & (fp.inside >= 0.999)
             starts = np.linspace(0, fp.n, nch + 1).round().astype(np.int64)
@@ -315,7 +315,7 @@ def _core_and_tail(T_emp: np.ndarray, O: int, R: int, r_free: float) -> tuple[np
 
 
 def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
-                   psf: PixelPSF | None = None, iterations: int = 4) -> FluxResult:
+                   psf: PixelPSF | None = None, iterations: int = 3) -> FluxResult:
     """Flux of every panel pixel from S² sparse frames.
 
     >>> # see tests/test_measure_estimate.py for a full example on a simulated rig
@@ -395,6 +395,197 @@ def _counts(geo: PanelGeometry, flux: np.ndarray) -> dict[str, Any]:
     }
 
 
-def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None) -> FluxResult:
-    """Flux of every panel pixel from one full-field frame (see module docs)."""
-    raise NotImplementedError
+def _laplacian(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Graph Laplacian of the 4-neighbour panel grid restricted to ``mask``: ``Σ_nb (x − x_nb)``."""
+    out = np.zeros_like(x)
+    for sl_a, sl_b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                       ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        both = mask[sl_a] & mask[sl_b]
+        d = np.where(both, x[sl_a] - x[sl_b], 0.0)
+        out[sl_a] += d
+        out[sl_b] -= d
+    return out
+
+
+def _degree(mask: np.ndarray) -> np.ndarray:
+    deg = np.zeros(mask.shape)
+    h = (mask[:, 1:] & mask[:, :-1]).astype(float)
+    v = (mask[1:, :] & mask[:-1, :]).astype(float)
+    deg[:, 1:] += h
+    deg[:, :-1] += h
+    deg[1:, :] += v
+    deg[:-1, :] += v
+    return deg
+
+
+def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np.ndarray,
+               w: np.ndarray, rhs_img: np.ndarray, lam: float, n_iter: int, tol: float,
+               x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """Preconditioned CG for ``(Fᵀ W F + λ L) x = Fᵀ W rhs_img`` on one stripe of panel rows;
+    ``grid_idx`` (rows, W_panel) holds each source's index (−1 where none), ``mask`` its
+    validity. Returns ``(x, diag(Fᵀ W F), iterations, relative residual)``."""
+    n = fp.n
+    H, W = frame.shape
+    flat_idx = grid_idx[mask]
+
+    def to_grid(v: np.ndarray) -> np.ndarray:
+        g = np.zeros(mask.shape)
+        g[mask] = v[flat_idx]
+        return g
+
+    def from_grid(g: np.ndarray) -> np.ndarray:
+        v = np.zeros(n)
+        v[flat_idx] = g[mask]
+        return v
+
+    ones_img = np.ones((H, W), np.float32)
+    diag = np.empty(n)
+    sq = np.empty((fp.n, fp.values.shape[1], fp.values.shape[2]), np.float32)
+    np.multiply(fp.values, fp.values, out=sq)
+    K.gather(sq, fp.origin, ones_img, w, diag)
+    del sq
+    deg = from_grid(_degree(mask))
+    P = 1.0 / np.maximum(diag + lam * deg, 1e-30)
+    img = np.zeros((H, W), np.float32)
+
+    def A(v: np.ndarray) -> np.ndarray:
+        img.fill(0.0)
+        fp.splat(v, out=img)
+        out = np.empty(n)
+        K.gather(fp.values, fp.origin, img, w, out)
+        if lam:
+            out += lam * from_grid(_laplacian(to_grid(v), mask))
+        return out
+
+    b = np.empty(n)
+    K.gather(fp.values, fp.origin, rhs_img, w, b)
+    x = b * P if x0 is None else x0.copy()
+    r = b - A(x)
+    z = P * r
+    p = z.copy()
+    rz = float(r @ z)
+    bn = float(np.sqrt(b @ b)) or 1.0
+    it = 0
+    res = float(np.sqrt(r @ r)) / bn
+    while it < n_iter and res > tol:
+        Ap = A(p)
+        alpha = rz / float(p @ Ap)
+        x += alpha * p
+        r -= alpha * Ap
+        z = P * r
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+        it += 1
+        res = float(np.sqrt(r @ r)) / bn
+    return x, diag, it, res
+
+
+def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,
+                 regularization: float = 0.02, iterations: int = 40, tol: float = 1e-4,
+                 stripe: int = 96, overlap: int = 8, seed: int = 0) -> FluxResult:
+    """Flux of every panel pixel from one full-field frame: a regularised deconvolution.
+
+    Parameters
+    ----------
+    calib : Calibration
+    frame : (H_cam, W_cam) ndarray of float
+        One dark-subtracted, flat-divided full-field capture. Never modified.
+    noise : NoiseModel
+    psf : PixelPSF, optional
+        The footprint model, best the one :func:`measure_sparse` estimated on the same rig (a
+        full field holds no isolated pixel to estimate it from). None: a pixel-integrated Gaussian
+        of 0.8 camera px, a generic guess (stated in ``info``).
+    regularization : float
+        ``λ`` of the smoothness term ``λ Σ (f_p − f_q)²`` over 4-neighbour panel pixels, relative
+        to the median Fisher information of one pixel's flux. It damps the frequencies the
+        footprints do not pass (near the panel's Nyquist frequency) and leaves the mean alone.
+    iterations, tol : int, float
+        Conjugate-gradient limit and relative-residual target, per stripe.
+    stripe, overlap : int
+        Panel rows solved together, and the extra rows solved on each side and discarded.
+    seed : int
+        Seed of the one noise-only solve that calibrates ``sigma`` (see Notes).
+
+    Notes
+    -----
+    Minimises ``Σ_q w_q (c_q − Σ_p f_p F_p(q))² + λ' Σ_(p,q) (f_p − f_q)²`` by conjugate
+    gradients (numba splat and gather), ``w`` from the variance of the 3×3-smoothed frame. The
+    deconvolution's error is larger than ``1/sqrt(diag)``: ``sigma`` is that scaled by the RMS
+    ratio measured on one stripe solved for pure simulated noise of the same variance
+    (``info['sigma_inflation']``).
+    """
+    from scipy.ndimage import uniform_filter
+
+    t0 = time.perf_counter()
+    shape = _camera_shape(calib)
+    frame = _check_frame(frame, None, shape)
+    flat = _check_noise(noise, shape)
+    guessed = psf is None
+    psf = PixelPSF.gaussian(0.8, camera_shape=shape) if psf is None else _check_psf(psf, shape)
+    for name, v, lo in (("regularization", regularization, 0.0), ("tol", tol, 0.0)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
+            raise InvalidInputError(f"{name} must be a number >= {lo:g}, got {v!r}")
+    geo = _geometry(calib)
+    H, W = shape
+    hp, wp = geo.panel_shape
+    R = psf.radius
+    gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
+    w = np.empty(shape, np.float32)
+    K.weights(uniform_filter(frame, 3).astype(np.float32), flat, gain, read2, w)
+    mx, my = geo.map_x, geo.map_y
+    with np.errstate(invalid="ignore"):
+        reach = geo.valid & (mx > -R - 0.5) & (mx < W + R - 0.5) & (my > -R - 0.5) & (my < H + R - 0.5)
+    flux = np.full((hp, wp), np.nan, np.float32)
+    sigma = np.full((hp, wp), np.nan, np.float32)
+    diag_all = np.full((hp, wp), np.nan)
+    its, resids = [], []
+    lam_abs = None
+    inflation = None
+    starts = list(range(0, hp, stripe))
+    mid = starts[len(starts) // 2]
+    for r0 in starts:
+        r1 = min(r0 + stripe, hp)
+        a0, a1 = max(r0 - overlap, 0), min(r1 + overlap, hp)
+        mask = reach[a0:a1]
+        jj, ii = np.nonzero(mask)
+        grid_idx = np.full(mask.shape, -1, np.int64)
+        grid_idx[jj, ii] = np.arange(len(jj))
+        counts = np.bincount(jj, minlength=mask.shape[0])
+        row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        pos = np.stack([mx[a0:a1][jj, ii], my[a0:a1][jj, ii]], axis=1)
+        fp = footprints(pos, psf, row_ptr)
+        if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
+            sq = (fp.values.astype(np.float64) ** 2)
+            d0 = np.empty(fp.n)
+            K.gather(sq.astype(np.float32), fp.origin, np.ones(shape, np.float32), w, d0)
+            lam_abs = float(regularization) * float(np.median(d0[d0 > 0]))
+            del sq
+        x, diag, it, res = _cg_stripe(fp, grid_idx, mask, frame, w, frame, lam_abs, iterations, tol)
+        its.append(it)
+        resids.append(float(f"{res:.3g}"))
+        keep = (jj + a0 >= r0) & (jj + a0 < r1) & (fp.inside >= MIN_INSIDE) & geo.in_view[jj + a0, ii] & (diag > 0)
+        flux[jj[keep] + a0, ii[keep]] = x[keep]
+        diag_all[jj[keep] + a0, ii[keep]] = diag[keep]
+        if r0 == mid:  # calibrate σ: the same solve for pure noise of the model's variance
+            rng = np.random.default_rng(seed)
+            var = noise.variance(np.maximum(frame, 0)) if noise.flat is not None else gain * np.maximum(frame, 0) + read2
+            nz = (rng.standard_normal(shape) * np.sqrt(var)).astype(np.float32)
+            xn, _, _, _ = _cg_stripe(fp, grid_idx, mask, nz, w, nz, lam_abs, iterations, tol)
+            k2 = keep & (jj + a0 >= r0 + overlap) & (jj + a0 < r1 - overlap)
+            if k2.sum() > 100:
+                inflation = float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2])))
+    infl = inflation if inflation is not None else 1.0
+    ok = np.isfinite(flux)
+    sigma[ok] = (infl / np.sqrt(diag_all[ok])).astype(np.float32)
+    info = _counts(geo, flux)
+    info.update({
+        "mode": "full",
+        "regularization": float(regularization),
+        "cg_iterations": its,
+        "cg_residual": resids,
+        "sigma_inflation": round(infl, 4),
+        "psf_guessed": guessed,
+        "timings_s": {"total": round(time.perf_counter() - t0, 3)},
+    })
+    return FluxResult(flux, sigma, psf, info)

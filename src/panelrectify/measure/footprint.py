@@ -1,8 +1,8 @@
 """Footprints of panel pixels in the camera: where the calibration puts each panel pixel and how much
 of its light each camera pixel in a small window receives (from a :class:`~.psf.PixelPSF`).
 
-It also owns the splat (the model frame ``M = Σ f_p F_p``) and the colour classes of source rows that
-let the splat run in parallel without write conflicts.
+It also owns the splat (the model frame ``M = Σ f_p F_p``) and the blocks of source rows that let it
+run in parallel without write conflicts.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 
 from ..errors import InvalidInputError
@@ -74,8 +75,9 @@ class Footprints:
     row_ptr : (R + 1,) ndarray of int64
         Sources of row ``r`` are ``row_ptr[r]:row_ptr[r + 1]`` (panel rows: their camera rows
         increase with ``r``).
-    classes : list of (k,) ndarray of int64
-        Rows that may be splatted in parallel (no two share a camera row).
+    classes : (starts, [even, odd])
+        Blocks of whole rows (sources ``starts[b]:starts[b + 1]``) and the two passes of blocks the
+        splat runs in parallel (no two blocks of a pass share a camera row).
     camera_shape : (int, int)
     """
 
@@ -84,7 +86,7 @@ class Footprints:
     origin: np.ndarray
     inside: np.ndarray
     row_ptr: np.ndarray
-    classes: list[np.ndarray]
+    classes: tuple[np.ndarray, list[np.ndarray]]
     camera_shape: tuple[int, int]
 
     @property
@@ -99,29 +101,35 @@ class Footprints:
         f = np.ascontiguousarray(flux, dtype=np.float64)
         if f.shape != (self.n,):
             raise InvalidInputError(f"flux must be ({self.n},), got {f.shape}")
-        for rows in self.classes:
-            if len(rows):
-                K.splat_rows(self.values, self.origin, f, self.row_ptr, rows, out)
+        starts, passes = self.classes
+        for blocks in passes:
+            if len(blocks):
+                K.splat_blocks(self.values, self.origin, f, starts, blocks, out)
         return out
 
 
-def _classes(origin: np.ndarray, row_ptr: np.ndarray, K_: int) -> list[np.ndarray]:
-    nrows = len(row_ptr) - 1
-    cnt = np.diff(row_ptr)
-    nz = np.nonzero(cnt)[0]
-    if len(nz) == 0:
-        return []
+def _blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int, n_blocks: int
+            ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Cut the rows into up to ``n_blocks`` blocks of whole rows, about equal in sources, such that
+    blocks two apart never share a camera row; returns ``(source starts per block, [even, odd])``
+    (a single block, serial, where the rows do not allow it)."""
+    N = int(row_ptr[-1])
+    one = (np.array([0, N], np.int64), [np.array([0], np.int64), np.array([], np.int64)])
+    if N == 0:
+        return one
     y0 = origin[:, 1]
-    lo = np.minimum.reduceat(y0, row_ptr[nz])
-    hi = np.maximum.reduceat(y0, row_ptr[nz]) + K_ - 1
-    # the rows' camera ranges must ascend; then rows c apart that do not touch are safe for all m*c
-    if np.all(np.diff(lo) >= 0) and np.all(np.diff(hi) >= 0):
-        c = 1
-        while c < len(nz) and not np.all(lo[c:] > hi[:-c]):
-            c += 1
-    else:
-        c = len(nz)
-    return [nz[i::c].astype(np.int64) for i in range(c)] if nrows else []
+    nb = int(n_blocks)
+    while nb >= 2:
+        cuts = np.searchsorted(row_ptr, np.linspace(0, N, nb + 1)[1:-1])
+        st = np.unique(np.concatenate([[0], row_ptr[cuts], [N]])).astype(np.int64)
+        nblk = len(st) - 1
+        lo = np.array([y0[st[b]:st[b + 1]].min() for b in range(nblk)])
+        hi = np.array([y0[st[b]:st[b + 1]].max() + K_ - 1 for b in range(nblk)])
+        if nblk >= 2 and np.all(lo[2:] > hi[:-2]) and np.all(np.diff(lo) >= 0):
+            ids = np.arange(nblk, dtype=np.int64)
+            return st, [ids[0::2], ids[1::2]]
+        nb //= 2
+    return one
 
 
 def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None = None, *,
@@ -148,4 +156,5 @@ def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None =
     if row_ptr is None:
         row_ptr = np.array([0, N], dtype=np.int64)
     row_ptr = np.ascontiguousarray(row_ptr, dtype=np.int64)
-    return Footprints(p, vals, org, inside, row_ptr, _classes(org, row_ptr, Kw), (H, W))
+    nb = 4 * max(int(numba.get_num_threads()), 1)
+    return Footprints(p, vals, org, inside, row_ptr, _blocks(org, row_ptr, Kw, nb), (H, W))

@@ -87,7 +87,8 @@ def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> 
     truth = make_panel_truth(rig.panel_shape, seed=seed)
     rows = []
     calib = None
-    for mode in modes:
+    psf = None  # the full-field mode uses the PSF a sparse run of the same rig estimated
+    for mode in sorted(modes, key=lambda m: m == "full"):
         S = None if mode == "full" else int(mode)
         t0 = time.perf_counter()
         ms = simulate_measurement_set(rig, S=S, seed=seed, truth=truth)
@@ -98,7 +99,9 @@ def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> 
             log(f"  {lens}: calibrated in {time.perf_counter() - t1:.1f} s")
         t2 = time.perf_counter()
         out = measure_arrays(calib, [c.image for c in ms.captures], [d.image for d in ms.darks],
-                             [f.image for f in ms.flats], S=S)
+                             [f.image for f in ms.flats], S=S, psf=psf if S is None else None)
+        if S is not None and psf is None and hasattr(out["psf"], "to_dict"):
+            psf = out["psf"]
         t_meas = time.perf_counter() - t2
         floor, floor_name = _floor(calib, ms, out, S)
         in_view = calib.compact_map().spans.mask()

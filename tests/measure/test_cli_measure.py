@@ -160,3 +160,41 @@ def test_simulate_measure_set_command(tmp_path, capsys):
     assert names == ["dark-0.tiff", "dots.tiff", "flat-0.tiff", "flat-1.tiff", "full.tiff",
                      "pattern.json", "truth.npz"]
     assert "1 full-field capture" in capsys.readouterr().out
+
+
+def test_full_field_with_the_psf_of_a_sparse_report(rigset, tmp_path, capsys):
+    ms, paths = rigset
+    assert main(_argv(paths, tmp_path)) == 0
+    full = simulate_measurement_set(ms.rig, S=None, n_dark=2, n_flat=2, seed=2, truth=ms.truth)
+    fp = write_measurement_set(tmp_path / "full", full)
+    out = tmp_path / "fo"
+    out.mkdir()
+    argv = ["measure", paths["calib"], *fp["captures"], "--dark", *fp["darks"], "--flat", *fp["flats"],
+            "-o", str(out / "lum.tiff"), "--report", str(out / "r.json"), "--psf",
+            str(tmp_path / "measure.json"), "-q"]
+    assert main(argv) == 0
+    rep = json.loads((out / "r.json").read_text())
+    assert rep["mode"] == "full" and rep["S"] is None
+    lum = tifffile.imread(out / "lum.tiff")
+    assert lum.dtype == np.float32 and lum.shape == ms.rig.panel_shape
+    from panelrectify.measure.truth import low_frequency, relative_error
+
+    rel = relative_error(lum, ms.truth.luminance)
+    bad = np.zeros(rel.shape, bool)
+    bad[ms.truth.defect_xy[:, 1], ms.truth.defect_xy[:, 0]] = True
+    lf = low_frequency(np.where(bad, np.nan, rel))
+    # the full-field mode's low-frequency error: issue #10's target is 0.2 % RMS
+    assert np.sqrt(np.nanmean(lf**2)) < 2e-3
+    # a PSF file that is not one: one line, exit 2, nothing written
+    bad_psf = tmp_path / "nopsf.json"
+    bad_psf.write_text("{}")
+    out2 = tmp_path / "fo2"
+    out2.mkdir()
+    argv[argv.index("--psf") + 1] = str(bad_psf)
+    argv[argv.index("-o") + 1] = str(out2 / "lum.tiff")
+    argv[argv.index("--report") + 1] = str(out2 / "r.json")
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a PixelPSF" in err[0]
+    assert list(out2.iterdir()) == []

@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--defects", metavar="defects.json", help="dead, dim and bright pixels (JSON list)")
     p.add_argument("--report", metavar="measure.json",
                    help="JSON report: noise model, PSF, coverage, defect counts, mura statistics")
+    p.add_argument("--psf", metavar="measure.json",
+                   help="use this pixel PSF (the --report of an earlier sparse measurement of the rig) "
+                        "instead of estimating one; best for the full-field mode")
     th = p.add_argument_group("defect thresholds (relative to the 15x15 local median)")
     th.add_argument("--dead-below", type=float, default=0.2, metavar="R", help="default 0.2")
     th.add_argument("--dim-below", type=float, default=0.85, metavar="R", help="default 0.85")
@@ -46,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     rep = measure_files(args.calibration, args.captures, darks=args.dark, flats=args.flat,
                         output=args.output, S=args.sparse, sigma=args.sigma, mura=args.mura,
-                        defects=args.defects, report=args.report, thresholds=th, log=log)
+                        defects=args.defects, report=args.report, thresholds=th, psf=args.psf,
+                        log=log)
     cov = rep["coverage"]
     c = rep["defects"]["counts"]
     print(

@@ -69,9 +69,10 @@ def measure_arrays(
     S: int | None = None,
     thresholds: DefectThresholds | None = None,
     names: dict[str, Sequence[str]] | None = None,
+    psf: Any = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """The measurement on arrays: ``{"flux", "sigma", "mura", "defects", "report"}``.
+    """The measurement on arrays: ``{"flux", "sigma", "mura", "defects", "report", "psf"}``.
 
     ``flux``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured;
     ``defects`` the list of ``defects.json``; ``report`` the JSON-able report.
@@ -92,10 +93,10 @@ def measure_arrays(
     sparse_fn, full_fn, est_name = _estimator()
     t1 = time.perf_counter()
     if S is not None:
-        res = sparse_fn(calib, corrected, S, noise)
+        res = sparse_fn(calib, corrected, S, noise, psf=psf)
     else:
         try:
-            res = full_fn(calib, corrected[0], noise)
+            res = full_fn(calib, corrected[0], noise, psf=psf)
         except NotImplementedError:  # the estimator's full-field mode is not there yet
             from . import _standin
 
@@ -145,7 +146,8 @@ def measure_arrays(
     say(f"measured {ok.sum()} of {int(in_view.sum())} panel pixels in view "
         f"({100 * report['coverage']['fraction']:.2f} %), defects {counts}, "
         f"uniformity {mstats.get('uniformity', float('nan')):.4f}")
-    return {"flux": flux, "sigma": sigma, "mura": mura, "defects": defects, "report": report}
+    return {"flux": flux, "sigma": sigma, "mura": mura, "defects": defects, "report": report,
+            "psf": res.psf}
 
 
 def _check_outputs(outputs: dict[str, str | os.PathLike[str] | None], inputs: Sequence[str]) -> None:
@@ -175,6 +177,26 @@ def _check_outputs(outputs: dict[str, str | os.PathLike[str] | None], inputs: Se
         seen[r] = flag[key]
 
 
+def _load_psf(path: str | os.PathLike[str]) -> Any:
+    from .psf import PixelPSF
+
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+    except OSError as exc:
+        raise InvalidInputError(f"--psf {str(p)!r}: cannot read it ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"--psf {str(p)!r} is not JSON ({exc.msg} at line {exc.lineno})") from None
+    if isinstance(d, dict) and isinstance(d.get("psf"), dict):
+        d = d["psf"]
+    try:
+        return PixelPSF.from_dict(d)
+    except InvalidInputError as exc:
+        raise InvalidInputError(
+            f"--psf {str(p)!r}: {exc}; give the --report of a sparse measurement of this rig"
+        ) from None
+
+
 def measure_files(
     calib_path: str | os.PathLike[str],
     captures: Sequence[str | os.PathLike[str]],
@@ -188,9 +210,14 @@ def measure_files(
     defects: str | os.PathLike[str] | None = None,
     report: str | os.PathLike[str] | None = None,
     thresholds: DefectThresholds | None = None,
+    psf: str | os.PathLike[str] | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """``panelrectify measure``: read, check, measure, write. Returns the report.
+
+    ``psf``: a JSON file holding a pixel PSF — the report of an earlier (sparse) measurement of
+    this rig, or a ``PixelPSF.to_dict()`` — used instead of estimating one (the full-field mode
+    has no isolated pixel to estimate it from).
 
     Raises
     ------
@@ -223,7 +250,8 @@ def measure_files(
             f"got {len(flats)}"
         )
     _check_outputs({"output": output, "sigma": sigma, "mura": mura, "defects": defects, "report": report},
-                   [*captures, *darks, *flats, str(calib_path)])
+                   [*captures, *darks, *flats, str(calib_path), *([str(psf)] if psf else [])])
+    psf_obj = _load_psf(psf) if psf is not None else None
     calib = Calibration.load(calib_path)
     if calib.spec.unit != "px":
         raise InvalidInputError(
@@ -235,7 +263,8 @@ def measure_files(
     flat_a = load_frames(flats, camera_shape=cam, what="flat")
     t_read = time.perf_counter() - t0
     out = measure_arrays(calib, cap_a, dark_a, flat_a, S=S, thresholds=thresholds,
-                         names={"captures": captures, "darks": darks, "flats": flats}, log=log)
+                         names={"captures": captures, "darks": darks, "flats": flats}, psf=psf_obj,
+                         log=log)
     rep = out["report"]
     rep["inputs"] = {"calibration": str(calib_path), "captures": captures, "darks": darks, "flats": flats}
     rep["outputs"] = {k: (str(v) if v is not None else None) for k, v in

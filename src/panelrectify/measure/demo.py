@@ -54,6 +54,14 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     before = float(np.std(lum[sel] / np.mean(lum[sel])))
     after_v = lum[sel] * gain[sel]
     after = float(np.std(after_v / np.mean(after_v)))
+    from .truth import low_frequency
+
+    def lf_std(v: np.ndarray) -> float:
+        m = np.where(sel, v, np.nan)
+        m = m / np.nanmean(m) - 1.0
+        return float(np.sqrt(np.nanmean(low_frequency(m) ** 2)))
+
+    res.update(lf_nonuniformity_before=lf_std(lum), lf_nonuniformity_after=lf_std(lum * gain))
     res.update(lens=lens, scale=scale, S=S, panel_shape=list(lum.shape), estimator=out["report"]["estimator"],
                nonuniformity_before=before, nonuniformity_after=after, time_simulate_s=t_sim,
                time_measure_s=t_meas, time_total_s=time.perf_counter() - t0)
@@ -73,7 +81,9 @@ def format_demura(r: dict[str, Any]) -> str:
         f"  defects: {d['found']} of {d['true']} found, {d['right_kind']} with the right kind, "
         f"{d['false']} false",
         f"  panel non-uniformity (std / mean): {100 * r['nonuniformity_before']:.2f} % before, "
-        f"{100 * r['nonuniformity_after']:.2f} % after the per-pixel de-Mura gains",
+        f"{100 * r['nonuniformity_after']:.2f} % after the per-pixel de-Mura gains; at low frequency "
+        f"(31x31 mean) {100 * r['lf_nonuniformity_before']:.3f} % before, "
+        f"{100 * r['lf_nonuniformity_after']:.3f} % after",
         f"  ({r['time_total_s']:.1f} s, of which measure {r['time_measure_s']:.1f} s)",
     ]
     return "\n".join(lines)

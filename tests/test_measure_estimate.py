@@ -131,7 +131,9 @@ def test_psf_estimate_matches_the_simulated_footprint():
 def test_psf_from_estimate_pixel_psf_and_its_file_form():
     rig, calib, frames, nm, *_ = _set("paper", 3)
     psf = estimate_pixel_psf(calib, frames, 3, nm, grid=(2, 3), iterations=2, n_frames=1)
-    assert psf.grid == (2, 3) and psf.info["method"] == "epsf-sparse"
+    # 1 frame of this small rig samples ~15 000 pixels: too few for more than one field node
+    assert psf.grid == (1, 1) and psf.info["grid"] == [1, 1] and psf.info["method"] == "epsf-sparse"
+    assert psf.info["frames_used"] == [0]
     d = json.loads(json.dumps(psf.to_dict()))
     back = PixelPSF.from_dict(d)
     assert np.array_equal(back.tables, psf.tables) and back.camera_shape == psf.camera_shape

@@ -23,16 +23,17 @@ _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)
-def eval_footprints(px, py, tiles, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
-    """Footprints of sources at camera ``(px, py)`` from the tile tables ``(nty, ntx, n, n)``.
+def eval_footprints(px, py, poly, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
+    """Footprints of sources at camera ``(px, py)`` from polyphase tile tables
+    ``poly[ty, tx, iy, ix, l, k] = T[l·O + iy, k·O + ix]`` (``(nty, ntx, O+1, O+1, K, K)``).
 
-    Bilinear in the sub-pixel phase, renormalised so that each window sums to 1; ``inside`` is the
-    fraction of that light falling inside the ``H × W`` frame.
+    Bilinear in the sub-pixel phase (a blend of four contiguous K×K blocks), renormalised so that
+    each window sums to 1; ``inside`` is the fraction of that light inside the ``H × W`` frame.
     """
     N = px.shape[0]
     K = 2 * R + 1
-    nty = tiles.shape[0]
-    ntx = tiles.shape[1]
+    nty = poly.shape[0]
+    ntx = poly.shape[1]
     for i in prange(N):
         x = px[i]
         y = py[i]
@@ -46,14 +47,18 @@ def eval_footprints(px, py, tiles, tile, R, O, H, W, vals, org, inside):  # prag
         fy = uy - iy
         tx = min(max(int(x // tile), 0), ntx - 1)
         ty = min(max(int(y // tile), 0), nty - 1)
+        w00 = (1.0 - fy) * (1.0 - fx)
+        w01 = (1.0 - fy) * fx
+        w10 = fy * (1.0 - fx)
+        w11 = fy * fx
+        P00 = poly[ty, tx, iy, ix]
+        P01 = poly[ty, tx, iy, ix + 1]
+        P10 = poly[ty, tx, iy + 1, ix]
+        P11 = poly[ty, tx, iy + 1, ix + 1]
         s = 0.0
         for l in range(K):
-            a = l * O + iy
             for k in range(K):
-                b = k * O + ix
-                v = (1.0 - fy) * ((1.0 - fx) * tiles[ty, tx, a, b] + fx * tiles[ty, tx, a, b + 1]) + fy * (
-                    (1.0 - fx) * tiles[ty, tx, a + 1, b] + fx * tiles[ty, tx, a + 1, b + 1]
-                )
+                v = w00 * P00[l, k] + w01 * P01[l, k] + w10 * P10[l, k] + w11 * P11[l, k]
                 vals[i, l, k] = v
                 s += v
         x0 = int(cx) - R

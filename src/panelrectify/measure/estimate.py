@@ -27,6 +27,8 @@ __all__ = ["FluxResult", "measure_sparse", "measure_full"]
 MIN_INSIDE = 0.9
 #: ... and one keeping less than this is left out of the solve
 MIN_SOLVE = 0.05
+#: the PSF's field grid is shrunk until each node has at least this many sampled sources
+SOURCES_PER_NODE = 25000
 
 
 @dataclass
@@ -142,6 +144,24 @@ class _Lit:
     pos: np.ndarray
     row_ptr: np.ndarray
     in_view: np.ndarray
+    interior: np.ndarray | None = None
+
+
+def _bands(lit: _Lit, band: int, every: int) -> _Lit:
+    """Every ``every``-th band of ``band`` lit rows (the PSF needs samples from the whole field,
+    not from every row); ``interior`` marks the sources two or more rows inside their band, whose
+    neighbours are all in the solve."""
+    nrows = len(lit.row_ptr) - 1
+    j = np.arange(nrows)
+    keep_row = (j // band) % every == 0
+    if every <= 1 or keep_row.sum() < 3 * band:
+        return _Lit(lit.ys, lit.xs, lit.pos, lit.row_ptr, lit.in_view, np.ones(len(lit.ys), bool))
+    inner_row = keep_row & (j % band >= 2) & (j % band < band - 2) & (j >= 2) & (j < nrows - 2)
+    counts = np.diff(lit.row_ptr)
+    row_of = np.repeat(j, counts)
+    sel = keep_row[row_of]
+    rp = np.concatenate([[0], np.cumsum(counts[keep_row])]).astype(np.int64)
+    return _Lit(lit.ys[sel], lit.xs[sel], lit.pos[sel], rp, lit.in_view[sel], inner_row[row_of][sel])
 
 
 def _lit(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> _Lit:
@@ -212,7 +232,8 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
 
 def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise: NoiseModel, *,
                      grid: tuple[int, int], oversample: int, radius: int, iterations: int,
-                     n_frames: int, sigma0: float, sweeps: int = 3) -> PixelPSF:
+                     n_frames: int, sigma0: float, sweeps: int = 3, band: int = 16,
+                     every: int = 2) -> PixelPSF:
     shape = geo.camera_shape
     flat = _check_noise(noise, shape)
     gy, gx = (int(v) for v in grid)
@@ -222,7 +243,13 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
         raise InvalidInputError(f"n_frames must be an int >= 1, got {n_frames!r}")
     psf = PixelPSF.gaussian(sigma0, camera_shape=shape, radius=radius, oversample=oversample)
     idx = np.unique(np.linspace(0, S * S - 1, min(n_frames, S * S)).round().astype(int))
-    lits = [_lit(geo, S, int(k) // S, int(k) % S, radius) for k in idx]
+    lits = [_bands(_lit(geo, S, int(k) // S, int(k) % S, radius), band, every) for k in idx]
+    n_acc = sum(int(lit.interior.sum()) for lit in lits)
+    while gy * gx > max(1, n_acc // SOURCES_PER_NODE):  # fewer nodes where samples are few
+        if gx > gy:
+            gx -= 1
+        else:
+            gy -= 1
     H, W = shape
     n = psf.n
     nx, ny = W / gx, H / gy
@@ -238,7 +265,7 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
             fp = footprints(lit.pos, psf, lit.row_ptr)
             sol = _solve(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True)
             chi.append(sol.chi2_dof)
-            use = sol.use & (fp.inside >= 0.999)
+            use = sol.use & (fp.inside >= 0.999) & lit.interior
             starts = np.linspace(0, fp.n, nch + 1).round().astype(np.int64)
             K.epsf_accumulate(fp.position[:, 0].copy(), fp.position[:, 1].copy(), fp.values,
                               fp.origin, np.nan_to_num(sol.flux), frames[int(k)], sol.model, sol.w,

@@ -148,6 +148,19 @@ class PixelPSF:
             self._cache[key] = np.ascontiguousarray(t, dtype=np.float32)
         return self._cache[key]
 
+    def polyphase_tiles(self, tile: int = 128) -> np.ndarray:
+        """``(nty, ntx, O+1, O+1, K, K)`` float32: :meth:`tile_tables` rearranged so that the window
+        of phase ``(iy, ix)`` is one contiguous ``K × K`` block (``[.., iy, ix, l, k] =
+        T[l·O + iy, k·O + ix]``); what the footprint kernel reads (cached)."""
+        key = f"poly{tile}"
+        if key not in self._cache:
+            T = self.tile_tables(tile)
+            O, K = self.oversample, 2 * self.radius + 1
+            a = np.arange(O + 1)[:, None] + O * np.arange(K)[None, :]  # (O+1, K): index l·O + iy
+            P = T[:, :, a[:, None, :, None], a[None, :, None, :]]  # (nty, ntx, O+1, O+1, K, K)
+            self._cache[key] = np.ascontiguousarray(P, dtype=np.float32)
+        return self._cache[key]
+
     def at(self, camera_xy: Any) -> np.ndarray:
         """``(N, n, n)`` float64: the tables blended at camera points ``(N, 2)`` (x, y), not numpy
         axis order."""
@@ -229,7 +242,8 @@ def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
         Sparse step (>= 2).
     noise : NoiseModel
     grid : (int, int)
-        Field nodes ``(gy, gx)``.
+        Field nodes ``(gy, gx)`` at most; fewer where the frames hold fewer than 25 000 sampled
+        pixels per node (small rigs).
     oversample, radius : int
         Table sampling (per camera px) and window half-width (camera px).
     iterations : int

@@ -17,7 +17,7 @@ from scipy.ndimage import uniform_filter
 
 from panelrectify.calibration import Calibration
 from panelrectify.errors import InvalidInputError
-from panelrectify.measure.estimate import FluxResult, measure_sparse
+from panelrectify.measure.estimate import FluxResult, measure_full, measure_sparse
 from panelrectify.measure.floor import exact_footprints, noise_floor
 from panelrectify.measure.noise import NoiseModel
 from panelrectify.measure.psf import PixelPSF, estimate_pixel_psf
@@ -192,3 +192,29 @@ def test_inputs_are_not_modified():
     before = [f.copy() for f in frames]
     measure_sparse(calib, frames, 3, nm, psf=_result("paper", 3).psf, iterations=1)
     assert all(np.array_equal(a, b) for a, b in zip(before, frames))
+
+
+def test_full_field_deconvolution():
+    rig, calib, frames, nm, truth, floor, _ = _set("paper", 3)
+    psf = _result("paper", 3).psf  # a full field has no isolated pixel: the sparse frames' PSF
+    ph = Photometry()
+    cap = simulate_capture(truth, rig, seed=300, photometry=ph)
+    frame = ((cap.image.astype(np.float32) - ph.black_level) / nm.flat).astype(np.float32)
+    res = measure_full(calib, frame, nm, psf=psf)
+    rel, m, med = _rel(res, truth)
+    assert res.info["coverage"] >= 0.99 and res.info["mode"] == "full"
+    # per-pixel: the deconvolution amplifies noise near the panel's Nyquist frequency and the
+    # smoothness term trades it for resolution; measured 2.7 % RMS against a 3 % RMS per-pixel
+    # scatter of the truth (a 1.24 % sparse floor); what a bilinear resample cannot reach at all
+    assert _rms(rel[m]) < 0.032
+    # low frequency (31x31 mean): the issue's target is 0.2 % RMS; measured 0.053 %
+    cnt = uniform_filter(m.astype(float), 31, mode="constant")
+    lf = uniform_filter(rel, 31, mode="constant") / np.maximum(cnt, 1e-12)
+    assert _rms(lf[cnt > 1 - 1e-9]) < 0.001
+    # σ from the Fisher diagonal scaled by one noise-only solve: within 25 % of the real error
+    pull = rel[m] / (res.sigma[m] / (med * truth[m]))
+    assert 0.8 <= _rms(pull) <= 1.25
+    with pytest.raises(InvalidInputError, match="frame is 979x549 px"):
+        measure_full(calib, frame[:-1], nm, psf=psf)
+    with pytest.raises(InvalidInputError, match="regularization must be a number >= 0"):
+        measure_full(calib, frame, nm, psf=psf, regularization=-1.0)

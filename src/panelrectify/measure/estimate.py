@@ -509,7 +509,7 @@ def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np
 
 
 def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,
-                 regularization: float = 0.02, iterations: int = 40, tol: float = 1e-4,
+                 regularization: float = 0.05, iterations: int = 40, tol: float = 3e-4,
                  stripe: int = 96, overlap: int = 8, seed: int = 0) -> FluxResult:
     """Flux of every panel pixel from one full-field frame: a regularised deconvolution.
 

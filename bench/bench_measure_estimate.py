@@ -8,6 +8,8 @@ error RMS, the floor (:func:`panelrectify.measure.floor.noise_floor`: Cramér–
 simulator's exact footprints, RMS over the panel pixels with x % 12 == y % 12 == 0), their ratio,
 the low-frequency error (31×31 mean of the relative error, RMS where the window is fully measured),
 RMS(error/σ), the coverage of the panel pixels in view (truth) and the estimator's seconds.
+``--full`` adds a row "F" per lens: one full-field capture of the same truth through
+``measure_full`` with the PSF estimated at the first S (its ratio is to the sparse floor).
 Timings are inflated on a loaded machine: the load average is printed with them.
 """
 
@@ -23,7 +25,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 
 from panelrectify.calibration import Calibration
-from panelrectify.measure.estimate import measure_sparse
+from panelrectify.measure.estimate import measure_full, measure_sparse
 from panelrectify.measure.floor import exact_footprints, noise_floor
 from panelrectify.measure.noise import NoiseModel
 from panelrectify.pattern import DotGridSpec
@@ -99,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--lens", nargs="+", default=["paper", "barrel"])
     ap.add_argument("--S", nargs="+", type=int, default=[3, 4])
+    ap.add_argument("--full", action="store_true", help="also the full-field mode (with the S = first PSF)")
     ap.add_argument("--iterations", type=int, default=None, help="Jacobi sweeps (default: the estimator's)")
     ap.add_argument("--repeat", type=int, default=1, help="timed runs (the first one also warms numba)")
     a = ap.parse_args(argv)
@@ -127,6 +130,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"# {lens} S={S}: set made in {t_gen:.1f} s; timings {res.info['timings_s']}; "
                   f"chi2/dof {res.info['chi2_dof']}; psf {res.psf.info.get('node_rms_width_px', [])[:2]}",
                   flush=True)
+            if a.full and S == a.S[0]:
+                rig = preset_rig(lens, scale=a.scale)
+                ph = Photometry()
+                cap = simulate_capture(d["truth"], rig, seed=999, photometry=ph)
+                fr = ((cap.image.astype(np.float32) - ph.black_level) / d["nm"].flat).astype(np.float32)
+                t = time.perf_counter()
+                rf = measure_full(d["calib"], fr, d["nm"], psf=res.psf)
+                tf = time.perf_counter() - t
+                ef = evaluate(rf, d["truth"], d["in_view"])
+                rows.append(
+                    f"{lens:8} {'F':>2} {100 * ef['rms']:7.4f} {100 * fl:8.4f} {ef['rms'] / fl:6.3f} "
+                    f"{100 * ef['lf']:7.4f} {ef['pull']:6.3f} {100 * ef['coverage']:8.3f} {100 * ef['p99']:6.3f} "
+                    f"{tf:6.2f}  {os.getloadavg()[0]:.2f}"
+                )
+                print(f"# {lens} full field: CG iterations {rf.info['cg_iterations'][:6]}..., sigma "
+                      f"inflation {rf.info['sigma_inflation']}", flush=True)
             print(hdr)
             print("\n".join(rows), flush=True)
     return 0

@@ -256,6 +256,9 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
     hist: list[dict[str, Any]] = []
     nsamp = 0
     r_free = _free_radius(geo, S, radius)
+    dd = np.arange((2 * radius + 1) * oversample + 1) / oversample - (radius + 0.5)
+    rr = np.hypot(dd[:, None], dd[None, :])
+    damp = 0.5 * np.clip((rr - (r_free / 0.55 - r_free - 0.5)) / 0.5, 0.0, 1.0)
     for it in range(int(iterations)):
         nch = 4
         num = np.zeros((nch, gy, gx, n, n))
@@ -276,9 +279,10 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
         glob = np.where(D_.sum((0, 1)) > 0, N_.sum((0, 1)) / np.maximum(D_.sum((0, 1)), 1e-300), 0.0)
         T_emp = np.where(D_ > 0, N_ / np.maximum(D_, 1e-300), glob[None, None])
         T, sig = _core_and_tail(T_emp, oversample, radius, r_free)
-        if it > 0:  # damped: the band coupled to the neighbours' windows oscillates otherwise
-            T = 0.5 * (T + psf.tables.astype(np.float64).reshape(T.shape) if psf.grid == (gy, gx)
-                       else T)
+        if it > 0 and psf.grid == (gy, gx):
+            # damped in the band a neighbour's free core also covers (|d| > L − r_free): it
+            # oscillates otherwise; the inner core is coupled to fixed tails only
+            T = (1.0 - damp) * T + damp * psf.tables.astype(np.float64)
         T /= T.sum(axis=(2, 3), keepdims=True) / oversample**2
         hist.append({"iteration": it, "chi2_dof": [round(c, 4) for c in chi],
                      "tail_sigma_px": [round(float(v), 4) for v in np.ravel(sig)]})

@@ -32,7 +32,7 @@ def _estimator() -> tuple[Callable[..., Any], Callable[..., Any], str]:
     try:
         from .estimate import measure_full, measure_sparse
 
-        return measure_sparse, measure_full, "weighted least squares over footprints (measure/estimate.py)"
+        return measure_sparse, measure_full, "measure/estimate.py"
     except ImportError:
         from . import _standin
 
@@ -94,9 +94,14 @@ def measure_arrays(
     t1 = time.perf_counter()
     if S is not None:
         res = sparse_fn(calib, corrected, S, noise, psf=psf)
+        if est_name == "measure/estimate.py":
+            est_name = "weighted least squares over footprints (measure/estimate.py measure_sparse)"
     else:
         try:
             res = full_fn(calib, corrected[0], noise, psf=psf)
+            if est_name == "measure/estimate.py":
+                est_name = ("regularised deconvolution over footprints (measure/estimate.py "
+                            f"measure_full; PSF {'given' if psf is not None else 'generic guess'})")
         except NotImplementedError:  # the estimator's full-field mode is not there yet
             from . import _standin
 

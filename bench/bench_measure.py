@@ -54,7 +54,7 @@ def _floor(calib: Any, ms: Any, out: dict[str, Any], S: int | None) -> tuple[np.
     from panelrectify.simulate.render import sensor_pattern
 
     caps = [c.image for c in ms.captures]
-    _, noise, _ = prepare(caps, [d.image for d in ms.darks], [f.image for f in ms.flats], S=S,
+    _, noise = prepare(caps, [d.image for d in ms.darks], [f.image for f in ms.flats], S=S,
                           camera_shape=calib.camera_shape)
     ph = ms.photometry
     resp, dark_e, _ = sensor_pattern(calib.camera_shape, ph)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from panelrectify.errors import InvalidInputError
-from panelrectify.measure.frames import estimate_noise, prepare
+from panelrectify.measure.frames import estimate_noise, prepare, prepare_frames
 from panelrectify.simulate import preset_rig
 from panelrectify.simulate.frames import render_flat, simulate_measurement_set
 from panelrectify.simulate.render import sensor_pattern, vignetting_map
@@ -38,7 +38,7 @@ def test_prepare_removes_dark_vignetting_prnu_and_dust(ms):
     caps, darks, flats = _raw(ms)
     ph = ms.photometry
     before = [c.copy() for c in caps]
-    cor, nm, info = prepare(caps, darks, flats, S=3)
+    cor, nm, info = prepare_frames(caps, darks, flats, S=3)
     assert all(np.array_equal(a, b) for a, b in zip(before, caps))  # inputs unchanged
     assert len(cor) == 9 and cor[0].dtype == np.float32 and cor[0].shape == RIG.camera_shape
     resp, dark_e, _ = sensor_pattern(RIG.camera_shape, ph)
@@ -69,7 +69,7 @@ def test_prepare_removes_dark_vignetting_prnu_and_dust(ms):
 
 def test_noise_model_variance_predicts_corrected_flat_differences(ms):
     caps, darks, flats = _raw(ms)
-    cor, nm, _ = prepare(caps, darks, flats, S=3)
+    cor, nm = prepare(caps, darks, flats, S=3)
     ph = ms.photometry
     fa = render_flat(RIG, photometry=ph, level=0.3, seed=101).image
     fb = render_flat(RIG, photometry=ph, level=0.3, seed=102).image

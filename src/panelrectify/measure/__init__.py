@@ -22,6 +22,7 @@ _EXPORTS = {
     "load_frames": ".frames",
     "estimate_noise": ".frames",
     "prepare": ".frames",
+    "prepare_frames": ".frames",
     "find_defects": ".defects",
     "DefectThresholds": ".defects",
     "mura_map": ".mura",

@@ -40,7 +40,7 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     t1 = time.perf_counter()
     out = measure_arrays(calib, caps, darks, flats, S=S)
     t_meas = time.perf_counter() - t1
-    _, noise, _ = prepare(caps, darks, flats, S=S, camera_shape=calib.camera_shape)
+    _, noise = prepare(caps, darks, flats, S=S, camera_shape=calib.camera_shape)
     in_view = calib.compact_map().spans.mask()
     floor = signal_floor(out["flux"], calib, noise)
     res = score(out["flux"], ms.truth, out["defects"], in_view=in_view, floor=floor)

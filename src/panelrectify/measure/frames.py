@@ -35,6 +35,7 @@ except ImportError:  # pragma: no cover - replaced when the estimator's branch i
 
 
 __all__ = ["NoiseModel", "load_frames", "average", "normalised_flat", "estimate_noise", "prepare",
+           "prepare_frames",
            "saturation_level", "hot_pixel_mask"]
 
 _DTYPES = (np.uint8, np.uint16, np.float32)
@@ -185,7 +186,14 @@ def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
     return NoiseModel(gain=gain, read_dn=float(np.sqrt(max(read2, 0.0))))
 
 
-def prepare(
+def prepare(captures: Sequence[np.ndarray], darks: Sequence[np.ndarray], flats: Sequence[np.ndarray],
+            **kw: Any) -> tuple[list[np.ndarray], NoiseModel]:
+    """``(corrected frames, NoiseModel)``: :func:`prepare_frames` without its ``info`` (the shared API)."""
+    corrected, noise, _ = prepare_frames(captures, darks, flats, **kw)
+    return corrected, noise
+
+
+def prepare_frames(
     captures: Sequence[np.ndarray],
     darks: Sequence[np.ndarray],
     flats: Sequence[np.ndarray],

@@ -77,7 +77,7 @@ def measure_arrays(
     ``flux``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured;
     ``defects`` the list of ``defects.json``; ``report`` the JSON-able report.
     """
-    from .frames import prepare
+    from .frames import prepare_frames
 
     th = DefectThresholds() if thresholds is None else thresholds
     say = log or (lambda s: None)
@@ -85,7 +85,7 @@ def measure_arrays(
     t0 = time.perf_counter()
     cam_shape = tuple(calib.camera_shape)
     view = _view_mask(calib, cam_shape)
-    corrected, noise, finfo = prepare(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
+    corrected, noise, finfo = prepare_frames(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
                                       names=names)
     t["prepare_s"] = time.perf_counter() - t0
     say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "

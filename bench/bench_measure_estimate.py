@@ -45,12 +45,17 @@ def panel_truth(shape: tuple[int, int], seed: int = 5) -> np.ndarray:
     return np.clip(t, 0.5, 1.5) * 0.95
 
 
-def make_set(lens: str, S: int, scale: float, seed: int = 0) -> dict:
+def make_set(lens: str, S: int, scale: float, seed: int = 0, coma: float = 0.0) -> dict:
     rig = preset_rig(lens, scale=scale)
+    kw = {}
+    if coma:
+        from panelrectify.simulate.optics import ComaPSF  # the simulator's coma-like lens PSF
+
+        kw = {"psf": ComaPSF(split=coma)}
     H, W = rig.panel_shape
     pitch = 40 if scale >= 0.5 else 20
     spec = DotGridSpec.for_panel(width=W, height=H, pitch=pitch, dot=3)
-    dot = render_dot_capture(spec, rig, seed=seed + 1)
+    dot = render_dot_capture(spec, rig, seed=seed + 1, **kw)
     calib = Calibration.from_capture(dot.image, spec)
     ph = Photometry()
     V = vignetting_map(rig, ph)
@@ -61,21 +66,22 @@ def make_set(lens: str, S: int, scale: float, seed: int = 0) -> dict:
     for k in range(S * S):
         DY, DX = divmod(k, S)
         drive = np.where((xx % S == DX) & (yy % S == DY), truth, 0.0)
-        cap = simulate_capture(drive, rig, seed=seed + 100 + k, photometry=ph)
+        cap = simulate_capture(drive, rig, seed=seed + 100 + k, photometry=ph, **kw)
         frames.append(((cap.image.astype(np.float32) - ph.black_level) / flat).astype(np.float32))
         if k == 0:
             expected0 = ((cap.expected - ph.black_level) / flat).astype(np.float32)
             m = cap.subsamples
     nm = NoiseModel(ph.gain, ph.read_noise, flat)
     fy, fx = np.nonzero((yy % FLOOR_STEP == 0) & (xx % FLOOR_STEP == 0))
-    F, org = exact_footprints(rig, ph, fx, fy, truth[fy, fx], subsamples=m, flat=flat)
+    F, org = exact_footprints(rig, ph, fx, fy, truth[fy, fx], subsamples=m, flat=flat,
+                              lens_psf=kw.get("psf"))
     floor = noise_floor(F, org, nm.variance(expected0))
     mx, my = rig.truth_map()
     Hc, Wc = rig.camera_shape
     in_view = (mx >= -0.5) & (mx <= Wc - 0.5) & (my >= -0.5) & (my <= Hc - 0.5)
     inside = (org[:, 0] >= 0) & (org[:, 1] >= 0) & (org[:, 0] + 9 <= Wc) & (org[:, 1] + 9 <= Hc)
     return dict(calib=calib, frames=frames, nm=nm, truth=truth, floor=floor[inside],
-                in_view=in_view, S=S)
+                in_view=in_view, S=S, sim_kw=kw)
 
 
 def evaluate(res, truth: np.ndarray, in_view: np.ndarray) -> dict:
@@ -101,17 +107,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--lens", nargs="+", default=["paper", "barrel"])
     ap.add_argument("--S", nargs="+", type=int, default=[3, 4])
+    ap.add_argument("--coma", type=float, default=0.0,
+                    help="render with the simulator's coma-like lens PSF of this split (px; needs simulate.optics)")
     ap.add_argument("--full", action="store_true", help="also the full-field mode (with the S = first PSF)")
     ap.add_argument("--iterations", type=int, default=None, help="Jacobi sweeps (default: the estimator's)")
     ap.add_argument("--repeat", type=int, default=1, help="timed runs (the first one also warms numba)")
     a = ap.parse_args(argv)
-    print(f"numba threads: {numba.get_num_threads()}, scale {a.scale}")
+    print(f"numba threads: {numba.get_num_threads()}, scale {a.scale}, coma split {a.coma}")
     hdr = f"{'lens':8} {'S':>2} {'rms %':>7} {'floor %':>8} {'ratio':>6} {'LF %':>7} {'pull':>6} {'cover %':>8} {'p99 %':>6} {'s':>6}  load"
     rows = []
     for lens in a.lens:
         for S in a.S:
             t = time.perf_counter()
-            d = make_set(lens, S, a.scale)
+            d = make_set(lens, S, a.scale, coma=a.coma)
             t_gen = time.perf_counter() - t
             ts = []
             for _ in range(max(a.repeat, 1)):
@@ -133,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             if a.full and S == a.S[0]:
                 rig = preset_rig(lens, scale=a.scale)
                 ph = Photometry()
-                cap = simulate_capture(d["truth"], rig, seed=999, photometry=ph)
+                cap = simulate_capture(d["truth"], rig, seed=999, photometry=ph, **d["sim_kw"])
                 fr = ((cap.image.astype(np.float32) - ph.black_level) / d["nm"].flat).astype(np.float32)
                 t = time.perf_counter()
                 rf = measure_full(d["calib"], fr, d["nm"], psf=res.psf)

@@ -263,11 +263,9 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
         nch = 4
         num = np.zeros((nch, gy, gx, n, n))
         den = np.zeros((nch, gy, gx, n, n))
-        chi = []
         for k, lit in zip(idx, lits):
             fp = footprints(lit.pos, psf, lit.row_ptr)
             sol = _solve(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True)
-            chi.append(sol.chi2_dof)
             use = sol.use & (fp.inside >= 0.999) & lit.interior
             starts = np.linspace(0, fp.n, nch + 1).round().astype(np.int64)
             K.epsf_accumulate(fp.position[:, 0].copy(), fp.position[:, 1].copy(), fp.values,
@@ -284,7 +282,7 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
             # oscillates otherwise; the inner core is coupled to fixed tails only
             T = (1.0 - damp) * T + damp * psf.tables.astype(np.float64)
         T /= T.sum(axis=(2, 3), keepdims=True) / oversample**2
-        hist.append({"iteration": it, "chi2_dof": [round(c, 4) for c in chi],
+        hist.append({"iteration": it,
                      "tail_sigma_px": [round(float(v), 4) for v in np.ravel(sig)]})
         psf = PixelPSF(T.astype(np.float32), oversample, radius, shape, {})
     mom = psf.moments(psf.node_xy().reshape(-1, 2))

@@ -71,12 +71,13 @@ def noise_floor(footprint_dn: np.ndarray, origin: np.ndarray, variance: np.ndarr
 
 
 def exact_footprints(rig: Any, photometry: Any, xs: np.ndarray, ys: np.ndarray, values: np.ndarray,
-                     *, subsamples: int, flat: np.ndarray | None = None, radius: int = 4
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     *, subsamples: int, flat: np.ndarray | None = None, radius: int = 4,
+                     lens_psf: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """The simulator's exact footprints (DN of the corrected frame) of panel pixels ``(xs, ys)``
     at drive ``values``, rendered alone (they must lie >= 2·radius + 2 camera px apart).
 
-    ``subsamples`` must be the one the captures were rendered with (``SimCapture.subsamples``).
+    ``subsamples`` must be the one the captures were rendered with (``SimCapture.subsamples``);
+    ``lens_psf`` the simulator's lens PSF they were rendered with, if any (passed on as ``psf=``).
     Returns ``(footprint_dn (N, K, K) float64, origin (N, 2) int64)``.
     """
     from ..simulate import render_irradiance, vignetting_map
@@ -85,7 +86,8 @@ def exact_footprints(rig: Any, photometry: Any, xs: np.ndarray, ys: np.ndarray, 
     ys = np.asarray(ys, dtype=np.int64)
     img = np.zeros(rig.panel_shape)
     img[ys, xs] = values
-    irr, _ = render_irradiance(img, rig, photometry=photometry, subsamples=int(subsamples))
+    kw = {} if lens_psf is None else {"psf": lens_psf}
+    irr, _ = render_irradiance(img, rig, photometry=photometry, subsamples=int(subsamples), **kw)
     e = irr * (photometry.exposure * photometry.full_well * photometry.gain)
     if photometry.vignetting:
         e *= vignetting_map(rig, photometry)

@@ -216,8 +216,9 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
         K.jacobi(fp.values, fp.origin, flux, frame, model, flat, gain, read2, use, new, diag)
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
         change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if ok.any() else 0.0
-    model.fill(0.0)
-    fp.splat(new, out=model)
+    if want_weights or iterations == 0:  # the model of the final fluxes (else: of the last sweep's
+        model.fill(0.0)                  # input, a relative change of ~1e-4 away; χ² only)
+        fp.splat(new, out=model)
     s, cnt = K.chi2(frame, model, flat, gain, read2)
     chi2 = float(s) / max(cnt - int(use.sum()), 1)
     w = None

@@ -218,3 +218,13 @@ def test_full_field_deconvolution():
         measure_full(calib, frame[:-1], nm, psf=psf)
     with pytest.raises(InvalidInputError, match="regularization must be a number >= 0"):
         measure_full(calib, frame, nm, psf=psf, regularization=-1.0)
+
+
+@pytest.mark.parametrize("name", ["noise", "psf", "floor"])
+def test_docstring_examples(name):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"panelrectify.measure.{name}")
+    res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert res.failed == 0 and res.attempted > 0, res

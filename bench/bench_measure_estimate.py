@@ -7,7 +7,8 @@ blob, a band), corrects them with the exact flat, and prints the estimator's per
 error RMS, the floor (:func:`panelrectify.measure.floor.noise_floor`: Cramér–Rao bound with the
 simulator's exact footprints, RMS over the panel pixels with x % 12 == y % 12 == 0), their ratio,
 the low-frequency error (31×31 mean of the relative error, RMS where the window is fully measured),
-RMS(error/σ), the coverage of the panel pixels in view (truth) and the estimator's seconds.
+RMS(error/σ), the coverage of the panel pixels in view (truth) and the estimator's wall and CPU
+seconds (all threads; about twice the wall time an idle 2-core machine would take).
 ``--full`` adds a row "F" per lens: one full-field capture of the same truth through
 ``measure_full`` with the PSF estimated at the first S (its ratio is to the sparse floor).
 Timings are inflated on a loaded machine: the load average is printed with them.
@@ -114,26 +115,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="timed runs (the first one also warms numba)")
     a = ap.parse_args(argv)
     print(f"numba threads: {numba.get_num_threads()}, scale {a.scale}, coma split {a.coma}")
-    hdr = f"{'lens':8} {'S':>2} {'rms %':>7} {'floor %':>8} {'ratio':>6} {'LF %':>7} {'pull':>6} {'cover %':>8} {'p99 %':>6} {'s':>6}  load"
+    hdr = f"{'lens':8} {'S':>2} {'rms %':>7} {'floor %':>8} {'ratio':>6} {'LF %':>7} {'pull':>6} {'cover %':>8} {'p99 %':>6} {'s':>6} {'cpu s':>6}  load"
     rows = []
     for lens in a.lens:
         for S in a.S:
             t = time.perf_counter()
             d = make_set(lens, S, a.scale, coma=a.coma)
             t_gen = time.perf_counter() - t
-            ts = []
+            ts, cpus = [], []
             for _ in range(max(a.repeat, 1)):
                 t = time.perf_counter()
+                c0 = time.process_time()
                 kw = {} if a.iterations is None else {"iterations": a.iterations}
                 res = measure_sparse(d["calib"], d["frames"], S, d["nm"], **kw)
                 ts.append(time.perf_counter() - t)
+                cpus.append(time.process_time() - c0)
             e = evaluate(res, d["truth"], d["in_view"])
             fl = float(np.sqrt(np.mean(d["floor"] ** 2)))
             load = os.getloadavg()[0]
             rows.append(
                 f"{lens:8} {S:2d} {100 * e['rms']:7.4f} {100 * fl:8.4f} {e['rms'] / fl:6.3f} "
                 f"{100 * e['lf']:7.4f} {e['pull']:6.3f} {100 * e['coverage']:8.3f} {100 * e['p99']:6.3f} "
-                f"{min(ts):6.2f}  {load:.2f}"
+                f"{min(ts):6.2f} {min(cpus):6.2f}  {load:.2f}"
             )
             print(f"# {lens} S={S}: set made in {t_gen:.1f} s; timings {res.info['timings_s']}; "
                   f"chi2/dof {res.info['chi2_dof']}; psf {res.psf.info.get('node_rms_width_px', [])[:2]}",
@@ -144,13 +147,15 @@ def main(argv: list[str] | None = None) -> int:
                 cap = simulate_capture(d["truth"], rig, seed=999, photometry=ph, **d["sim_kw"])
                 fr = ((cap.image.astype(np.float32) - ph.black_level) / d["nm"].flat).astype(np.float32)
                 t = time.perf_counter()
+                c1 = time.process_time()
                 rf = measure_full(d["calib"], fr, d["nm"], psf=res.psf)
                 tf = time.perf_counter() - t
+                cf = time.process_time() - c1
                 ef = evaluate(rf, d["truth"], d["in_view"])
                 rows.append(
                     f"{lens:8} {'F':>2} {100 * ef['rms']:7.4f} {100 * fl:8.4f} {ef['rms'] / fl:6.3f} "
                     f"{100 * ef['lf']:7.4f} {ef['pull']:6.3f} {100 * ef['coverage']:8.3f} {100 * ef['p99']:6.3f} "
-                    f"{tf:6.2f}  {os.getloadavg()[0]:.2f}"
+                    f"{tf:6.2f} {cf:6.2f}  {os.getloadavg()[0]:.2f}"
                 )
                 print(f"# {lens} full field: CG iterations {rf.info['cg_iterations'][:6]}..., sigma "
                       f"inflation {rf.info['sigma_inflation']}", flush=True)

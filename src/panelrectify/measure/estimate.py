@@ -28,7 +28,7 @@ MIN_INSIDE = 0.9
 #: ... and one keeping less than this is left out of the solve
 MIN_SOLVE = 0.05
 #: the PSF's field grid is shrunk until each node has at least this many sampled sources
-SOURCES_PER_NODE = 25000
+SOURCES_PER_NODE = 10000
 
 
 @dataclass
@@ -246,11 +246,10 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
     idx = np.unique(np.linspace(0, S * S - 1, min(n_frames, S * S)).round().astype(int))
     lits = [_bands(_lit(geo, S, int(k) // S, int(k) % S, radius), band, every) for k in idx]
     n_acc = sum(int(lit.interior.sum()) for lit in lits)
-    while gy * gx > max(1, n_acc // SOURCES_PER_NODE):  # fewer nodes where samples are few
-        if gx > gy:
-            gx -= 1
-        else:
-            gy -= 1
+    n_max = max(1, n_acc // SOURCES_PER_NODE)
+    if gy * gx > n_max:  # fewer nodes where samples are few, keeping the grid's aspect
+        gy2 = max(1, min(gy, int(math.sqrt(n_max * gy / gx))))
+        gy, gx = gy2, max(1, min(gx, n_max // gy2))
     H, W = shape
     n = psf.n
     nx, ny = W / gx, H / gy
@@ -387,7 +386,7 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     timings["geometry"] = time.perf_counter() - t0
     if psf is None:
         t = time.perf_counter()
-        psf = _psf_from_sparse(geo, frames, S, noise, grid=(4, 6), oversample=8, radius=4,
+        psf = _psf_from_sparse(geo, frames, S, noise, grid=(6, 9), oversample=8, radius=4,
                                iterations=3, n_frames=2, sigma0=0.9)
         timings["psf"] = time.perf_counter() - t
     hp, wp = geo.panel_shape

@@ -228,7 +228,7 @@ class PixelPSF:
 
 
 def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
-                       grid: tuple[int, int] = (4, 6), oversample: int = 8, radius: int = 4,
+                       grid: tuple[int, int] = (6, 9), oversample: int = 8, radius: int = 4,
                        iterations: int = 3, n_frames: int = 2, sigma0: float = 0.9) -> PixelPSF:
     """Estimate the footprint of one panel pixel from sparse frames (the ePSF of Anderson & King).
 
@@ -242,7 +242,7 @@ def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
         Sparse step (>= 2).
     noise : NoiseModel
     grid : (int, int)
-        Field nodes ``(gy, gx)`` at most; fewer where the frames hold fewer than 25 000 sampled
+        Field nodes ``(gy, gx)`` at most; fewer where the frames hold fewer than 10 000 sampled
         pixels per node (small rigs).
     oversample, radius : int
         Table sampling (per camera px) and window half-width (camera px).

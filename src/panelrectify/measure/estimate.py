@@ -347,7 +347,8 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
                    psf: PixelPSF | None = None, iterations: int = 3) -> FluxResult:
     """Flux of every panel pixel from S² sparse frames.
 
-    >>> # see tests/test_measure_estimate.py for a full example on a simulated rig
+    A whole run on a simulated rig is in tests/test_measure_estimate.py (``_set``); the
+    command-line front end is ``panelrectify measure`` (docs/measure.md).
 
     Parameters
     ----------

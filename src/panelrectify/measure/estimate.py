@@ -28,7 +28,7 @@ MIN_INSIDE = 0.9
 #: ... and one keeping less than this is left out of the solve
 MIN_SOLVE = 0.05
 #: the PSF's field grid is shrunk until each node has at least this many sampled sources
-SOURCES_PER_NODE = 25000
+SOURCES_PER_NODE = 10000
 
 
 @dataclass
@@ -216,8 +216,9 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
         K.jacobi(fp.values, fp.origin, flux, frame, model, flat, gain, read2, use, new, diag)
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
         change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if ok.any() else 0.0
-    model.fill(0.0)
-    fp.splat(new, out=model)
+    if want_weights or iterations == 0:  # the model of the final fluxes (else: of the last sweep's
+        model.fill(0.0)                  # input, a relative change of ~1e-4 away; χ² only)
+        fp.splat(new, out=model)
     s, cnt = K.chi2(frame, model, flat, gain, read2)
     chi2 = float(s) / max(cnt - int(use.sum()), 1)
     w = None
@@ -245,11 +246,10 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
     idx = np.unique(np.linspace(0, S * S - 1, min(n_frames, S * S)).round().astype(int))
     lits = [_bands(_lit(geo, S, int(k) // S, int(k) % S, radius), band, every) for k in idx]
     n_acc = sum(int(lit.interior.sum()) for lit in lits)
-    while gy * gx > max(1, n_acc // SOURCES_PER_NODE):  # fewer nodes where samples are few
-        if gx > gy:
-            gx -= 1
-        else:
-            gy -= 1
+    n_max = max(1, n_acc // SOURCES_PER_NODE)
+    if gy * gx > n_max:  # fewer nodes where samples are few, keeping the grid's aspect
+        gy2 = max(1, min(gy, int(math.sqrt(n_max * gy / gx))))
+        gy, gx = gy2, max(1, min(gx, n_max // gy2))
     H, W = shape
     n = psf.n
     nx, ny = W / gx, H / gy
@@ -263,11 +263,9 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
         nch = 4
         num = np.zeros((nch, gy, gx, n, n))
         den = np.zeros((nch, gy, gx, n, n))
-        chi = []
         for k, lit in zip(idx, lits):
             fp = footprints(lit.pos, psf, lit.row_ptr)
             sol = _solve(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True)
-            chi.append(sol.chi2_dof)
             use = sol.use & (fp.inside >= 0.999) & lit.interior
             starts = np.linspace(0, fp.n, nch + 1).round().astype(np.int64)
             K.epsf_accumulate(fp.position[:, 0].copy(), fp.position[:, 1].copy(), fp.values,
@@ -284,7 +282,7 @@ def _psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise
             # oscillates otherwise; the inner core is coupled to fixed tails only
             T = (1.0 - damp) * T + damp * psf.tables.astype(np.float64)
         T /= T.sum(axis=(2, 3), keepdims=True) / oversample**2
-        hist.append({"iteration": it, "chi2_dof": [round(c, 4) for c in chi],
+        hist.append({"iteration": it,
                      "tail_sigma_px": [round(float(v), 4) for v in np.ravel(sig)]})
         psf = PixelPSF(T.astype(np.float32), oversample, radius, shape, {})
     mom = psf.moments(psf.node_xy().reshape(-1, 2))
@@ -349,7 +347,8 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
                    psf: PixelPSF | None = None, iterations: int = 3) -> FluxResult:
     """Flux of every panel pixel from S² sparse frames.
 
-    >>> # see tests/test_measure_estimate.py for a full example on a simulated rig
+    A whole run on a simulated rig is in tests/test_measure_estimate.py (``_set``); the
+    command-line front end is ``panelrectify measure`` (docs/measure.md).
 
     Parameters
     ----------
@@ -388,7 +387,7 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     timings["geometry"] = time.perf_counter() - t0
     if psf is None:
         t = time.perf_counter()
-        psf = _psf_from_sparse(geo, frames, S, noise, grid=(4, 6), oversample=8, radius=4,
+        psf = _psf_from_sparse(geo, frames, S, noise, grid=(6, 9), oversample=8, radius=4,
                                iterations=3, n_frames=2, sigma0=0.9)
         timings["psf"] = time.perf_counter() - t
     hp, wp = geo.panel_shape

@@ -1,0 +1,248 @@
+"""numba kernels of the estimator: footprints from the PSF tables, splat, weights, Jacobi update,
+the oversampled footprint (ePSF) accumulation, and the full-field normal-equation matvec.
+
+Footprints are ``(N, K, K)`` float32 values with integer camera origins ``(N, 2)`` (x0, y0): value
+``[i, l, k]`` is the fraction of source ``i``'s light in camera pixel ``(x0 + k, y0 + l)``.
+Sources come in rows of ascending camera y; the splat cuts them into blocks of whole rows and
+runs the even blocks in parallel, then the odd ones (two parallel regions per splat: each launch
+costs a thread wake-up, dear on a loaded machine), blocks chosen so that no two of one pass touch
+the same camera row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__: list[str] = []
+
+#: fast-math without the no-NaN/no-inf assumptions (the kernels test for NaN)
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def eval_footprints(px, py, poly, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
+    """Footprints of sources at camera ``(px, py)`` from polyphase tile tables
+    ``poly[ty, tx, iy, ix, l, k] = T[l·O + iy, k·O + ix]`` (``(nty, ntx, O+1, O+1, K, K)``).
+
+    Bilinear in the sub-pixel phase (a blend of four contiguous K×K blocks), renormalised so that
+    each window sums to 1; ``inside`` is the fraction of that light inside the ``H × W`` frame.
+    """
+    N = px.shape[0]
+    K = 2 * R + 1
+    nty = poly.shape[0]
+    ntx = poly.shape[1]
+    for i in prange(N):
+        x = px[i]
+        y = py[i]
+        cx = math.floor(x + 0.5)
+        cy = math.floor(y + 0.5)
+        ux = (0.5 - (x - cx)) * O
+        uy = (0.5 - (y - cy)) * O
+        ix = min(max(int(math.floor(ux)), 0), O - 1)
+        iy = min(max(int(math.floor(uy)), 0), O - 1)
+        fx = ux - ix
+        fy = uy - iy
+        tx = min(max(int(x // tile), 0), ntx - 1)
+        ty = min(max(int(y // tile), 0), nty - 1)
+        w00 = (1.0 - fy) * (1.0 - fx)
+        w01 = (1.0 - fy) * fx
+        w10 = fy * (1.0 - fx)
+        w11 = fy * fx
+        P00 = poly[ty, tx, iy, ix]
+        P01 = poly[ty, tx, iy, ix + 1]
+        P10 = poly[ty, tx, iy + 1, ix]
+        P11 = poly[ty, tx, iy + 1, ix + 1]
+        s = 0.0
+        for l in range(K):
+            for k in range(K):
+                v = w00 * P00[l, k] + w01 * P01[l, k] + w10 * P10[l, k] + w11 * P11[l, k]
+                vals[i, l, k] = v
+                s += v
+        x0 = int(cx) - R
+        y0 = int(cy) - R
+        org[i, 0] = x0
+        org[i, 1] = y0
+        ins = 0.0
+        inv = 1.0 / s if s > 0 else 0.0
+        for l in range(K):
+            yy = y0 + l
+            for k in range(K):
+                v = vals[i, l, k] * inv
+                vals[i, l, k] = v
+                xx = x0 + k
+                if 0 <= yy < H and 0 <= xx < W:
+                    ins += v
+        inside[i] = ins
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def splat_blocks(vals, org, flux, starts, blocks, out):  # pragma: no cover
+    """``out += Σ flux[i] · footprint[i]`` over the sources ``starts[b]:starts[b + 1]`` of each
+    block ``b`` in ``blocks``, blocks in parallel (the given blocks must not share camera rows)."""
+    H, W = out.shape
+    K = vals.shape[1]
+    for j in prange(blocks.shape[0]):
+        b = blocks[j]
+        for i in range(starts[b], starts[b + 1]):
+            f = flux[i]
+            if f == 0.0 or not math.isfinite(f):
+                continue
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        out[yy, xx] += f * vals[i, l, k]
+
+
+@njit(cache=True, parallel=True)
+def weights(model, flat, gain, read2, out):  # pragma: no cover
+    """``out = 1 / variance``: ``flat² / (gain · max(model, 0) · flat + read²)``."""
+    H, W = model.shape
+    for y in prange(H):
+        for x in range(W):
+            m = model[y, x]
+            if m < 0.0:
+                m = 0.0
+            f = flat[y, x]
+            v = gain * m * f + read2
+            out[y, x] = f * f / v if v > 0 else 0.0
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def jacobi(vals, org, flux, frame, model, flat, gain, read2, use, new_flux, diag):  # pragma: no cover
+    """One weighted Jacobi step: ``new = flux + Σ F w (c − M) / Σ F² w`` per source, the weights
+    ``w = flat² / (gain · max(M, 0) · flat + read²)`` from the model ``M`` (pass ``M = c`` for the
+    data's); ``diag = Σ F² w`` (the Fisher information of the flux, neighbours known)."""
+    H, W = frame.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        if not use[i]:
+            new_flux[i] = np.nan
+            diag[i] = 0.0
+            continue
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        num = 0.0
+        den = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    F = vals[i, l, k]
+                    m = model[yy, xx]
+                    fl = flat[yy, xx]
+                    ww = F * fl * fl / (gain * max(m, 0.0) * fl + read2)
+                    num += ww * (frame[yy, xx] - m)
+                    den += ww * F
+        diag[i] = den
+        new_flux[i] = flux[i] + num / den if den > 0 else np.nan
+
+
+@njit(cache=True, parallel=True)
+def chi2(frame, model, flat, gain, read2):  # pragma: no cover
+    """``(Σ w (c − M)², count)`` over the pixels where the model is positive (covered)."""
+    H, W = frame.shape
+    s = np.zeros(H)
+    c = np.zeros(H)
+    for y in prange(H):
+        a = 0.0
+        b = 0.0
+        for x in range(W):
+            m = model[y, x]
+            if m > 0:
+                fl = flat[y, x]
+                d = frame[y, x] - m
+                a += d * d * fl * fl / (gain * m * fl + read2)
+                b += 1.0
+        s[y] = a
+        c[y] = b
+    return s.sum(), c.sum()
+
+
+@njit(cache=True, parallel=True)
+def gather(vals, org, img, w, out):  # pragma: no cover
+    """``out[i] = Σ F_i w img`` (the transpose of the splat, weighted): the full-field matvec's half."""
+    H, W = img.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    s += vals[i, l, k] * w[yy, xx] * img[yy, xx]
+        out[i] = s
+
+
+@njit(cache=True, parallel=True)
+def epsf_accumulate(px, py, vals, org, flux, frame, model, w, use, nx, ny, gx, gy, R, O, starts,
+                    num, den):  # pragma: no cover
+    """Oversampled footprint samples ``(c − M)/f + F`` at offset (camera pixel centre − source),
+    weight ``f² w``, into the nearest ``1/O`` bin of the 4 field nodes around the source (bilinear
+    field weights). ``num``, ``den`` ``(chunks, gy, gx, n, n)`` float64, one slab per chunk."""
+    H, W = frame.shape
+    K = vals.shape[1]
+    n = num.shape[3]
+    for ch in prange(starts.shape[0] - 1):
+        for i in range(starts[ch], starts[ch + 1]):
+            f = flux[i]
+            if not use[i] or not (f > 0.0):
+                continue
+            x = px[i]
+            y = py[i]
+            tx = min(max(x / nx - 0.5, 0.0), gx - 1.0)
+            ty = min(max(y / ny - 0.5, 0.0), gy - 1.0)
+            jx = min(int(tx), max(gx - 2, 0))
+            jy = min(int(ty), max(gy - 2, 0))
+            ax = tx - jx
+            ay = ty - jy
+            jx1 = min(jx + 1, gx - 1)
+            jy1 = min(jy + 1, gy - 1)
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                a = int(math.floor((yy - y + R + 0.5) * O + 0.5))
+                if a < 0 or a >= n:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if xx < 0 or xx >= W:
+                        continue
+                    b = int(math.floor((xx - x + R + 0.5) * O + 0.5))
+                    if b < 0 or b >= n:
+                        continue
+                    r = (frame[yy, xx] - model[yy, xx]) / f + vals[i, l, k]
+                    wt = f * f * w[yy, xx]
+                    w00 = (1.0 - ax) * (1.0 - ay) * wt
+                    w01 = ax * (1.0 - ay) * wt
+                    w10 = (1.0 - ax) * ay * wt
+                    w11 = ax * ay * wt
+                    num[ch, jy, jx, a, b] += w00 * r
+                    den[ch, jy, jx, a, b] += w00
+                    num[ch, jy, jx1, a, b] += w01 * r
+                    den[ch, jy, jx1, a, b] += w01
+                    num[ch, jy1, jx, a, b] += w10 * r
+                    den[ch, jy1, jx, a, b] += w10
+                    num[ch, jy1, jx1, a, b] += w11 * r
+                    den[ch, jy1, jx1, a, b] += w11

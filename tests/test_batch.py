@@ -461,3 +461,105 @@ def test_readme_several_hosts_commands_on_loopback(data, tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+
+
+# ---------------------------------------------------------------------------------- --measure
+@pytest.fixture(scope="module")
+def measure_set(tmp_path_factory):
+    """A small simulated luminance set (S = 3): calibration, 9 sparse captures, darks, flats."""
+    from panelrectify.simulate import preset_rig
+    from panelrectify.simulate.frames import simulate_measurement_set, write_measurement_set
+
+    d = tmp_path_factory.mktemp("mset")
+    ms = simulate_measurement_set(preset_rig("paper", scale=0.2), S=3, n_dark=2, n_flat=2, seed=3)
+    paths = write_measurement_set(d / "set", ms)
+    Calibration.from_capture(ms.dots.image, ms.spec).save(d / "calib.npz")
+    paths["calib"] = str(d / "calib.npz")
+    return paths
+
+
+def _measure_outputs(folder: Path) -> dict[str, object]:
+    """The files a measurement wrote, comparable across runs (the report without its timings/paths)."""
+    got: dict[str, object] = {n: (folder / n).read_bytes() for n in
+                              ("lum.tiff", "sigma.tiff", "mura.tiff", "defects.json")}
+    rep = json.loads((folder / "measure.json").read_text())
+    for k in ("timings", "outputs", "inputs"):
+        rep.pop(k, None)
+    rep.get("estimator_info", {}).pop("timings_s", None)
+    got["measure.json"] = rep
+    return got
+
+
+def test_batch_measure_is_measure(measure_set, client, tmp_path, capsys):
+    """batch --measure writes what panelrectify measure writes; a rerun skips it; a bad set is one
+    failed record while the other job succeeds."""
+    import numba
+
+    p = measure_set
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    # the estimator's parallel sums depend on numba's thread count at the float32 ulp (measured:
+    # <= 2.4e-7 relative between 1 and 2 threads), so the reference runs with the workers' count
+    (nthreads,) = {i["numba_threads"] for i in client.run(worker_info).values()}
+    before_threads = numba.get_num_threads()
+    numba.set_num_threads(min(nthreads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        assert main(["measure", p["calib"], *p["captures"], "--sparse", "3", "--dark", *p["darks"],
+                     "--flat", *p["flats"], "-o", str(ref / "lum.tiff"), "--sigma", str(ref / "sigma.tiff"),
+                     "--mura", str(ref / "mura.tiff"), "--defects", str(ref / "defects.json"),
+                     "--report", str(ref / "measure.json"), "-q"]) == 0
+    finally:
+        numba.set_num_threads(before_threads)
+    addr = client.scheduler.address
+    out = tmp_path / "out"
+    argv = ["batch", p["calib"], *p["captures"], "-o", str(out), "--measure", "--sparse", "3",
+            "--dark", *p["darks"], "--flat", *p["flats"], "--scheduler", addr]
+    assert main(argv) == 0
+    assert "batch: 1 done, 0 failed, 0 already done" in capsys.readouterr().out
+    assert _measure_outputs(out) == _measure_outputs(ref)
+    (rec,) = _lines(out / "manifest.jsonl")
+    assert rec["kind"] == "measure" and rec["status"] == "ok" and rec["sparse"] == 3
+    assert rec["input"] == p["captures"] and rec["dark"] == p["darks"] and rec["flat"] == p["flats"]
+    assert rec["output"] == str(out / "lum.tiff") and rec["bytes"] == (out / "lum.tiff").stat().st_size
+    before = _identity(out.iterdir())
+    assert main(argv) == 0
+    assert "batch: 0 done, 0 failed, 1 already done" in capsys.readouterr().out
+    assert _identity(p_ for p_ in out.iterdir() if p_.name != "manifest.jsonl") == \
+        {k: v for k, v in before.items() if k != "manifest.jsonl"}
+    # a jobs file: one good set and one with 8 captures for S = 3 (refused by measure, recorded)
+    jobs = tmp_path / "jobs.json"
+    jobs.write_text(json.dumps([
+        {"calibration": p["calib"], "images": p["captures"], "out": str(tmp_path / "j1"),
+         "dark": p["darks"], "flat": p["flats"], "sparse": 3},
+        {"calibration": p["calib"], "images": p["captures"][:8], "out": str(tmp_path / "j2"),
+         "dark": p["darks"], "flat": p["flats"], "sparse": 3},
+    ]))
+    assert main(["batch", "--jobs", str(jobs), "--measure", "--scheduler", addr]) == 1
+    err = capsys.readouterr().err
+    assert "needs exactly 9 captures" in err
+    assert _measure_outputs(tmp_path / "j1") == _measure_outputs(ref)
+    assert not (tmp_path / "j2" / "lum.tiff").exists()
+    (bad,) = _lines(tmp_path / "j2" / "manifest.jsonl")
+    assert bad["status"] == "failed" and "needs exactly 9 captures" in bad["error"]
+
+
+def test_batch_measure_usage_errors(measure_set, tmp_path, capsys):
+    p = measure_set
+    base = ["batch", p["calib"], *p["captures"], "-o", str(tmp_path / "o")]
+    for argv, msg in (
+        (base + ["--dark", *p["darks"]], "add --measure"),
+        (base + ["--measure", "--flat", *p["flats"]], "needs --dark"),
+        (base + ["--measure", "--sparse", "1", "--dark", *p["darks"], "--flat", *p["flats"]],
+         "sparse must be an integer >= 2"),
+    ):
+        assert main(argv) == 2, argv
+        assert msg in capsys.readouterr().err
+    jobs = tmp_path / "jobs.json"
+    jobs.write_text(json.dumps([{"calibration": p["calib"], "images": p["captures"], "out": "o",
+                                 "dark": p["darks"], "flat": p["flats"]}]))
+    assert main(["batch", "--jobs", str(jobs)]) == 2
+    assert "pass --measure" in capsys.readouterr().err
+    jobs.write_text(json.dumps([{"calibration": p["calib"], "images": p["captures"], "out": "o"}]))
+    assert main(["batch", "--jobs", str(jobs), "--measure"]) == 2
+    assert "missing 'dark', 'flat'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

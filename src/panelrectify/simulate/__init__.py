@@ -10,13 +10,16 @@
 ((688, 1224), (540, 960))
 
 See :mod:`.geometry` for the lens and pose model, :mod:`.render` for the photometry and
-:mod:`.defects` for what can be injected.
+:mod:`.defects` for what can be injected, :mod:`.lighting` for uneven light (glare, backlight
+steps, shadows) and :mod:`.optics` for the field-dependent coma-like PSF.
 """
 
 from __future__ import annotations
 
 from .defects import DEFECT_KEYS, Defects
 from .geometry import PRESETS, Rig, preset_rig
+from .lighting import BacklightStep, GlareBand, Lighting, Shadow
+from .optics import ComaPSF
 from .render import (
     Photometry,
     SimCapture,
@@ -27,7 +30,12 @@ from .render import (
 )
 
 __all__ = [
+    "BacklightStep",
+    "ComaPSF",
     "DEFECT_KEYS",
+    "GlareBand",
+    "Lighting",
+    "Shadow",
     "Defects",
     "PRESETS",
     "Photometry",

@@ -49,6 +49,8 @@ from .defects import (
 from .geometry import Rig
 
 if TYPE_CHECKING:
+    from .lighting import Lighting
+    from .optics import ComaPSF
     from ..pattern import DotGridSpec
 
 __all__ = [
@@ -197,6 +199,8 @@ class SimCapture:
     noise: bool
     spec: "DotGridSpec | None" = None
     subsamples: int = 1
+    lighting: "Lighting | None" = None
+    psf: "ComaPSF | None" = None
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def truth_map(self) -> tuple[np.ndarray, np.ndarray]:
@@ -274,6 +278,7 @@ def render_irradiance(
     photometry: Photometry | None = None,
     extra_sources: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     subsamples: int | None = None,
+    psf: "ComaPSF | None" = None,
 ) -> tuple[np.ndarray, int]:
     """Noise-free irradiance on the camera grid, in units of a flat full-drive region at the centre.
 
@@ -283,6 +288,9 @@ def render_irradiance(
         Drive level per panel pixel (1.0 = full drive).
     extra_sources : tuple of four (K,) arrays, optional
         Further square emitters ``(u, v, level, side)`` (panel x, y, drive level, side in px).
+    psf : ComaPSF, optional
+        A field-dependent asymmetric PSF (:mod:`.optics`) instead of the Gaussian blur; its core
+        has the width ``photometry.blur_sigma``.
 
     Returns
     -------
@@ -310,6 +318,16 @@ def render_irradiance(
         side = np.concatenate([side, eside])
     mag = math.sqrt(area)
     sigma = math.sqrt(ph.blur_sigma**2 + (side0 * mag / m) ** 2 / 12.0)
+    if psf is not None:
+        from .optics import splat_coma
+
+        tail_sigma = 1.6 * ph.blur_sigma if psf.tail_sigma is None else psf.tail_sigma
+        irr = splat_coma(
+            *(np.ascontiguousarray(a) for a in (su, sv, flux, side)), int(m), rig.params, sigma,
+            math.sqrt(tail_sigma**2 + (side0 * mag / m) ** 2 / 12.0), rig.camera_shape,
+            min(numba.get_num_threads(), 16), psf, rig.principal_point,
+            tail=5.0 if sparse else 3.5)
+        return irr, int(m)
     irr = K.splat(
         np.ascontiguousarray(su),
         np.ascontiguousarray(sv),
@@ -337,6 +355,8 @@ def simulate_capture(
     defects: Defects | None = None,
     noise: bool = True,
     spec: "DotGridSpec | None" = None,
+    lighting: "Lighting | None" = None,
+    psf: "ComaPSF | None" = None,
 ) -> SimCapture:
     """Render what the rig's camera records when the panel shows ``panel_image``.
 
@@ -365,6 +385,11 @@ def simulate_capture(
         False: no shot or read noise (the image is still rounded and clipped to the ADC range).
     spec : DotGridSpec, optional
         The pattern shown, needed for dot defects; kept on the result for :meth:`SimCapture.dot_truth`.
+    lighting : Lighting, optional
+        Glare band, backlight step, shadow (:mod:`.lighting`); lines left undrawn are drawn from
+        ``seed``. The resolved lighting is kept on the result.
+    psf : ComaPSF, optional
+        A field-dependent asymmetric PSF (:mod:`.optics`) whose centre of light is the chief ray.
 
     Returns
     -------
@@ -389,14 +414,23 @@ def simulate_capture(
     if spec is not None:
         _check_spec(spec, rig)
     values = _panel_values(panel_image, rig)
+    lit = _check_optics(lighting, psf)
 
-    names = ("missing_dots", "saturated_dots", "particles", "dust", "hot_pixels", "noise")
+    # a 7th stream for the lighting: SeedSequence children do not depend on how many are spawned
+    names = ("missing_dots", "saturated_dots", "particles", "dust", "hot_pixels", "noise", "lighting")
     rngs = dict(zip(names, (np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(len(names)))))
     report = empty_report()
     values = apply_panel_defects(values, spec, df, rngs, report)
     extra = particle_sources(rig, spec, df, rngs["particles"], report)
 
-    irr, m = render_irradiance(values, rig, photometry=ph, extra_sources=extra)
+    if lit is not None:
+        lit = lit.resolve(rngs["lighting"], rig)
+        pf = lit.panel_factor(rig.panel_shape)
+        if pf is not None:
+            values *= pf
+    irr, m = render_irradiance(values, rig, photometry=ph, extra_sources=extra, psf=psf)
+    if lit is not None and lit.glare is not None:
+        irr += lit.glare_irradiance(rig.camera_shape)
     e = irr
     e *= ph.exposure * ph.full_well
     if ph.vignetting:
@@ -436,7 +470,20 @@ def simulate_capture(
         noise=bool(noise),
         spec=spec,
         subsamples=m,
+        lighting=lit,
+        psf=psf,
     )
+
+
+def _check_optics(lighting: object, psf: object) -> "Lighting | None":
+    from .lighting import Lighting
+    from .optics import ComaPSF
+
+    if lighting is not None and not isinstance(lighting, Lighting):
+        raise InvalidInputError(f"lighting must be a Lighting or None, got {type(lighting).__name__}")
+    if psf is not None and not isinstance(psf, ComaPSF):
+        raise InvalidInputError(f"psf must be a ComaPSF or None, got {type(psf).__name__}")
+    return lighting
 
 
 def _check_spec(spec: object, rig: Rig) -> None:

@@ -109,6 +109,9 @@ class Calibration:
         Detection and fit statistics (JSON-able): dots found, rejected dots
         (:meth:`~panelrectify.records.RejectedDot.to_dict`: index, camera position, reason,
         residual), residuals, timings.
+    epsf : EPSFModel or None
+        The dots' effective PSF (:mod:`panelrectify.detection.epsf`) when calibrated with
+        ``centroid="epsf"``: the dot-image footprint per field region, saved with the file.
     """
 
     spec: DotGridSpec
@@ -118,6 +121,7 @@ class Calibration:
     H_cam_panel: Homography
     camera_xy: np.ndarray
     report: dict[str, Any] = field(default_factory=dict)
+    epsf: Any = None
     _compact: Any = field(default=None, repr=False, compare=False)
     _remapper: Any = field(default=None, repr=False, compare=False)
 
@@ -129,7 +133,7 @@ class Calibration:
         spec: DotGridSpec,
         *,
         method: Method = "smooth",
-        centroid: Literal["threshold", "weighted"] | None = None,
+        centroid: Literal["threshold", "weighted", "epsf"] | None = None,
         k: float | None = None,
         half_window: int | None = None,
     ) -> "Calibration":
@@ -150,8 +154,10 @@ class Calibration:
         centroid : {"threshold", "weighted"}, optional
             Dot centre estimator of the guided detection: the paper's thresholded centroid
             (default of ``guided``, ``global``), or the unbiased background-subtracted, iteratively
-            re-centred Gaussian-weighted centroid (default of ``smooth``). ``local`` keeps the
-            connected components' own centroids, a printed target its darkness-weighted ones.
+            re-centred Gaussian-weighted centroid (default of ``smooth``), or ``"epsf"``: those
+            centres refitted with the dots' own effective PSF, unbiased for an asymmetric blur
+            (the model is kept as :attr:`epsf` and saved). ``local`` keeps the connected
+            components' own centroids, a printed target its darkness-weighted ones.
         k : float, optional
             Threshold factor of the paper's centroid (th = μ + k·σ).
         half_window : int, optional
@@ -172,8 +178,9 @@ class Calibration:
             raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if not isinstance(spec, DotGridSpec):
             raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
-        if centroid not in (None, "threshold", "weighted"):
-            raise InvalidInputError(f"centroid must be 'threshold' or 'weighted', got {centroid!r}")
+        if centroid not in (None, "threshold", "weighted", "epsf"):
+            raise InvalidInputError(
+                f"centroid must be 'threshold', 'weighted' or 'epsf', got {centroid!r}")
         if centroid is None:
             centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
         t0 = time.perf_counter()
@@ -216,6 +223,7 @@ class Calibration:
             H_cam_panel=det.H_cam_panel,
             camera_xy=camera_xy,
             report=report,
+            epsf=getattr(det, "epsf", None),
         )
 
     # ------------------------------------------------------------------ maps and points
@@ -324,7 +332,8 @@ class Calibration:
     # ------------------------------------------------------------------ files
     def to_metadata(self) -> dict[str, Any]:
         params = self.model.params()
-        return {
+        extra = {} if self.epsf is None else {"epsf": self.epsf.params()}
+        return extra | {
             "schema_version": CALIBRATION_SCHEMA_VERSION,
             "kind": "panelrectify-calibration",
             "method": self.method,
@@ -344,6 +353,9 @@ class Calibration:
         }
         for k, v in self.model.to_arrays().items():
             arrays[f"model/{k}"] = np.asarray(v)
+        if self.epsf is not None:
+            for k, v in self.epsf.to_arrays().items():
+                arrays[f"epsf/{k}"] = np.asarray(v)
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **arrays)
@@ -432,6 +444,16 @@ class Calibration:
             raise
         except (KeyError, ValueError, TypeError, IndexError, InvalidInputError) as exc:
             raise fail(f"its model arrays are missing or malformed ({type(exc).__name__}: {exc})") from None
+        epsf = None
+        if "epsf" in meta:  # files before issue 15, and those without an ePSF, have none
+            from .detection.epsf import EPSFModel
+
+            try:
+                epsf = EPSFModel.from_arrays(
+                    {k[len("epsf/"):]: v for k, v in arrays.items() if k.startswith("epsf/")},
+                    meta["epsf"])
+            except (KeyError, ValueError, TypeError, IndexError) as exc:
+                raise fail(f"its ePSF arrays are missing or malformed ({type(exc).__name__}: {exc})") from None
         return cls(
             spec=spec,
             method=method,
@@ -440,6 +462,7 @@ class Calibration:
             H_cam_panel=Homography(Hm),
             camera_xy=cxy,
             report=report,
+            epsf=epsf,
         )
 
     def summary(self) -> str:

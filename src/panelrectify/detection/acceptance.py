@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 from ..errors import PatternNotFoundError
 from ..mapping import Homography
 from ..pattern import DotGridSpec
+from .background import eval_background, fit_ring
 from .blobs import Blobs
 
 __all__ = ["Measure", "check_seed_exposure", "guided_acceptance", "inspect_windows",
@@ -66,8 +67,10 @@ def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cove
     H, W = img.shape
     wm = 2 * half_max + 1
     out = np.full((n, 11), np.nan)
-    ringm = np.empty(4 * (wm - 1))
-    devm = np.empty(4 * (wm - 1))
+    RX = np.empty(4 * (wm - 1))
+    RY = np.empty(4 * (wm - 1))
+    RV = np.empty(4 * (wm - 1))
+    coef = np.zeros(6)
     g = np.empty((wm, wm))
     d2 = np.empty((wm, wm))
     for k in range(n):
@@ -81,13 +84,22 @@ def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cove
         if half < half_min:
             continue
         w = 2 * half + 1
-        ring = _image_ring(img, cx, cy, half, ringm[: 4 * (w - 1)])
         out[k, 9] = 1.0
-        bg = np.median(ring)
-        dev = devm[: 4 * (w - 1)]
-        for t in range(4 * (w - 1)):
-            dev[t] = abs(ring[t] - bg)
-        noise = max(1.4826 * np.median(dev), 0.5)
+        # the background: robust quadratic surface through the window's border (.background)
+        m = 0
+        for t in range(w):
+            for yy in (0, w - 1):
+                RX[m] = (t - half) / half
+                RY[m] = (yy - half) / half
+                RV[m] = img[cy - half + yy, cx - half + t]
+                m += 1
+        for t in range(1, w - 1):
+            for xx in (0, w - 1):
+                RX[m] = (xx - half) / half
+                RY[m] = (t - half) / half
+                RV[m] = img[cy - half + t, cx - half + xx]
+                m += 1
+        noise = max(fit_ring(RX, RY, RV, m, coef), 0.5)
         ox = px[k] - cx
         oy = py[k] - cy
         r = min(radius[k], float(half))
@@ -98,6 +110,7 @@ def _inspect_kernel(img, px, py, radius, half_max, half_min):  # pragma: no cove
         for yy in range(w):
             for xx in range(w):
                 v = float(img[cy - half + yy, cx - half + xx])
+                bg = eval_background(coef, (xx - half) / half, (yy - half) / half)
                 g[yy, xx] = v - bg
                 dd = (xx - half - ox) ** 2 + (yy - half - oy) ** 2
                 d2[yy, xx] = dd

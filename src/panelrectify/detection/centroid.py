@@ -23,13 +23,14 @@ measured accuracy: ``docs/detection.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numba
 import numpy as np
 
 from ..errors import InvalidInputError
 from ..io import as_points, check_image
+from .background import eval_background, ring_fit_stack
 
 __all__ = [
     "REASONS",
@@ -79,6 +80,12 @@ class DotMeasurement:
         True where ``xy`` is valid.
     code : (N,) ndarray of int8
         Index into :data:`REASONS` (0 is "ok").
+    noise : (N,) ndarray of float64 or None
+        Robust scale of the window border's residuals about its background, DN (estimators that
+        report it: :class:`WeightedCentroid`); None otherwise.
+    aperture_flux, aperture_px : (N,) ndarray of float64 or None
+        :class:`WeightedCentroid`: the background-subtracted flux within 2.5 sigma of the centre
+        (DN) and the number of pixels summed (what the dust test compares); None otherwise.
     """
 
     xy: np.ndarray
@@ -88,6 +95,9 @@ class DotMeasurement:
     background: np.ndarray
     ok: np.ndarray
     code: np.ndarray
+    noise: np.ndarray | None = None
+    aperture_flux: np.ndarray | None = None
+    aperture_px: np.ndarray | None = None
 
     @property
     def reason(self) -> np.ndarray:
@@ -128,8 +138,12 @@ def _ring_median(s: np.ndarray) -> np.ndarray:
 
 
 def _kernel_columns(o: np.ndarray) -> dict[str, np.ndarray]:
-    """The ``(N, 7)`` output of a centroid kernel as the dict :meth:`ThresholdCentroid.measure` returns."""
-    return {
+    """The ``(N, 7)`` output of a centroid kernel as the dict :meth:`ThresholdCentroid.measure`
+    returns (an 8th column: the window's background noise, DN, as ``noise``)."""
+    extra = {"noise": o[:, 7]} if o.shape[1] > 7 else {}
+    if o.shape[1] > 9:
+        extra |= {"aperture_flux": o[:, 8], "aperture_px": o[:, 9]}
+    return extra | {
         "x": o[:, 0],
         "y": o[:, 1],
         "flux": o[:, 2],
@@ -212,13 +226,21 @@ def _threshold_kernel(s, k):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
-    """Per window: ring-median background, half-maximum start, Newton-iterated Gaussian-weighted
-    centroid. Columns: x, y (patch-local), flux, area, peak, background, code."""
+def _weighted_kernel(s, sigma, n_iter, lim, quadratic):  # pragma: no cover - compiled
+    """Per window: background (the ring's median, or with ``quadratic`` the robust quadratic
+    surface of :mod:`.background`), half-maximum start, Newton-iterated Gaussian-weighted
+    centroid. Columns: x, y (patch-local), flux, area, peak, background (at the window centre),
+    code."""
     n, w, _ = s.shape
-    out = np.full((n, 7), np.nan)
+    out = np.full((n, 10), np.nan)
     ring = np.empty(4 * (w - 1))
+    RX = np.empty(4 * (w - 1))
+    RY = np.empty(4 * (w - 1))
+    RV = np.empty(4 * (w - 1))
+    coef = np.zeros(6)
+    G = np.empty((w, w))
     a = np.arange(w) - (w - 1) / 2.0
+    hw = (w - 1) / 2.0
     wx = np.empty(w)
     wy = np.empty(w)
     rx0 = np.empty(w)
@@ -227,25 +249,38 @@ def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
     s2 = sigma * sigma
     inv2 = 0.5 / s2
     for k in range(n):
-        window_ring(s, k, ring)
-        bg = np.median(ring)
+        if quadratic:
+            out[k, 7] = ring_fit_stack(s, k, RX, RY, RV, coef)
+            bg = coef[0]
+        else:
+            window_ring(s, k, ring)
+            bg = np.median(ring)
+            out[k, 7] = 1.4826 * np.median(np.abs(ring - bg))
         pk = -np.inf
         raw = -np.inf
         flux = 0.0
         for yy in range(w):
             for xx in range(w):
                 v = s[k, yy, xx]
-                flux += v - bg
+                if quadratic:
+                    g = v - eval_background(coef, a[xx] / hw, a[yy] / hw)
+                else:
+                    g = v - bg
+                G[yy, xx] = g
+                flux += g
                 if v > raw:
                     raw = v
-        pk = raw - bg
+                if g > pk:
+                    pk = g
+        if not quadratic:
+            pk = raw - bg
         S0 = 0.0
         cx = 0.0
         cy = 0.0
         area = 0
         for yy in range(w):
             for xx in range(w):
-                g = s[k, yy, xx] - bg
+                g = G[yy, xx]
                 if g >= 0.5 * pk:
                     S0 += g
                     cx += g * a[xx]
@@ -255,7 +290,7 @@ def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
         out[k, 3] = area
         out[k, 4] = raw
         out[k, 5] = bg
-        if not (pk > 0 and S0 > 0):
+        if not (pk > 1e-9 * (abs(bg) + 1.0) and S0 > 0):  # (rounding of a flat window: no dot)
             out[k, 6] = 3.0
             continue
         cx /= S0
@@ -272,7 +307,7 @@ def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
                 r1 = 0.0
                 r2 = 0.0
                 for xx in range(w):
-                    g = (s[k, yy, xx] - bg) * wx[xx]
+                    g = G[yy, xx] * wx[xx]
                     d = a[xx] - cx
                     r0 += g
                     r1 += g * d
@@ -309,6 +344,18 @@ def _weighted_kernel(s, sigma, n_iter, lim):  # pragma: no cover - compiled
         if code == 0.0:
             out[k, 0] = cx + (w - 1) / 2.0
             out[k, 1] = cy + (w - 1) / 2.0
+            # the flux inside 2.5 sigma of the centre, and its pixel count (the dust test's flux:
+            # less of the background's noise and curvature than the whole window's)
+            ra2 = (2.5 * sigma) ** 2
+            ap = 0.0
+            nap = 0
+            for yy in range(w):
+                for xx in range(w):
+                    if (a[xx] - cx) ** 2 + (a[yy] - cy) ** 2 <= ra2:
+                        ap += G[yy, xx]
+                        nap += 1
+            out[k, 8] = ap
+            out[k, 9] = nap
     return out
 
 
@@ -391,9 +438,17 @@ class WeightedCentroid:
     max_shift : float or None
         A centroid more than this far (px) from the window centre fails ("centroid left the
         window"); default ``w/2 - 1``.
+    background : {"quadratic", "median"}
+        What is subtracted: the robust quadratic surface fitted to the window's border
+        (:mod:`.background`; follows a glare band's slope, so no pull towards it), or the
+        border's median (a constant: before issue 15).
     """
 
-    def __init__(self, sigma: float = 2.0, *, n_iter: int = 4, max_shift: float | None = None) -> None:
+    def __init__(self, sigma: float = 2.0, *, n_iter: int = 4, max_shift: float | None = None,
+                 background: Literal["quadratic", "median"] = "quadratic") -> None:
+        if background not in ("quadratic", "median"):
+            raise InvalidInputError(f"background must be 'quadratic' or 'median', got {background!r}")
+        self.background = background
         if not (np.isfinite(sigma) and sigma > 0):
             raise InvalidInputError(f"sigma must be a positive number of pixels, got {sigma!r}")
         if int(n_iter) < 1:
@@ -412,10 +467,12 @@ class WeightedCentroid:
         s = np.ascontiguousarray(_check_stack(stack))
         w = s.shape[1]
         lim = (w / 2.0 - 1.0) if self.max_shift is None else self.max_shift
-        return _kernel_columns(_weighted_kernel(s, self.sigma, self.n_iter, float(lim)))
+        return _kernel_columns(_weighted_kernel(s, self.sigma, self.n_iter, float(lim),
+                                                self.background == "quadratic"))
 
     def __repr__(self) -> str:
-        return f"WeightedCentroid(sigma={self.sigma:g}, n_iter={self.n_iter})"
+        return (f"WeightedCentroid(sigma={self.sigma:g}, n_iter={self.n_iter}, "
+                f"background={self.background!r})")
 
 
 def centroid_weighted(
@@ -559,6 +616,9 @@ def measure_windows(
         background=where_measured(r["background"]),
         ok=ok,
         code=code,
+        noise=where_measured(r["noise"]) if "noise" in r else None,
+        aperture_flux=where_measured(r["aperture_flux"]) if "aperture_flux" in r else None,
+        aperture_px=where_measured(r["aperture_px"]) if "aperture_px" in r else None,
     )
 
 

@@ -110,7 +110,7 @@ def spike_pull(
 
 def dim_dots(
     flux: np.ndarray, found: np.ndarray, fidmask: np.ndarray, xy: np.ndarray,
-    rejected: list[RejectedDot], *, n_sigma: float = 4.0,
+    rejected: list[RejectedDot], *, n_sigma: float = 4.0, flux_sigma: np.ndarray | None = None,
 ) -> np.ndarray:
     """Flat indices of ordinary dots much dimmer than their neighbours (sensor dust); appended to
     ``rejected``; ``xy`` ``(rows, cols, 2)`` the measured centres.
@@ -125,7 +125,9 @@ def dim_dots(
     0.1 px dims the dot by ~7 % (simulator, scale 0.5 and 1). A dot is rejected when its ratio is
     below ``1 - n_sigma`` robust standard deviations (MAD) of all ratios, and at least 5 % below 1
     (a clean dot at the frame edge under fisheye compression reads 3 % low).
-    Dust only darkens, so the test is one-sided.
+    Dust only darkens, so the test is one-sided. With ``flux_sigma`` (``(rows, cols)``, the
+    flux noise each dot's window background implies, e.g. under a glare band's shot noise) a
+    dot's deficit must also exceed ``n_sigma`` times its own flux noise over its neighbours' mean.
     """
     ordinary = found & ~fidmask
     jj, ii = np.nonzero(ordinary)
@@ -144,7 +146,11 @@ def dim_dots(
         return np.zeros(0, np.int64)
     r = ratio[ok]
     sig = 1.4826 * float(np.median(np.abs(r - np.median(r))))
-    lim = 1.0 - max(n_sigma * sig, 0.05)
+    lim = np.full(len(ratio), 1.0 - max(n_sigma * sig, 0.05))
+    if flux_sigma is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            own = n_sigma * flux_sigma[jj, ii] / (acc / cnt)
+        lim = np.where(np.isfinite(own), np.minimum(lim, 1.0 - own), lim)
     bad = np.flatnonzero(ok & (ratio < lim))
     cols = flux.shape[1]
     for q in bad:

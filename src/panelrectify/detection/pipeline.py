@@ -47,6 +47,8 @@ from .centroid import (
     WeightedCentroid,
     measure_windows,
 )
+from .background import flux_variance_factor
+from .epsf import EPSFCentroid
 from .dirt import dim_dots, saturated_dots, saturation_level, spike_pull
 from .fiducial import apply_affine, fit_affine, identify_fiducials
 from .lattice import GrowthState, check_spec_extent, grow_rings
@@ -106,12 +108,14 @@ def detect_grid(
     method : {"guided", "local"}
         ``"guided"``: fiducial → homography → guided growth → centroids. ``"local"``: the paper's
         unguided baseline (global threshold, connected components, lattice walking).
-    centroid : None, "threshold", "weighted" or a centroider object
+    centroid : None, "threshold", "weighted", "epsf" or a centroider object
         Final centre estimator for ``method="guided"`` (ignored by ``"local"``, which keeps the
         components' thresholded centroids). None or "threshold": the paper's
         :class:`~panelrectify.detection.ThresholdCentroid` ``(k)``; "weighted":
         :class:`~panelrectify.detection.WeightedCentroid` with its width set from the dots'
-        measured size; or any object with ``measure(stack)`` (or a callable
+        measured size; "epsf" (or an :class:`~panelrectify.detection.epsf.EPSFCentroid`): the
+        weighted centres refined by a fit with the dots' own effective PSF (kept as
+        ``GridDetection.epsf``; the enlarged dots keep their weighted centres); or any object with ``measure(stack)`` (or a callable
         ``patch -> (x, y)``). A ``WeightedCentroid`` passed in measures the enlarged dots with
         its width scaled by ``fiducial_size / dot_size``.
     k : float
@@ -171,6 +175,7 @@ def detect_grid(
         stats=stats,
         measurement=measurement,
         blobs=blobs,
+        epsf=getattr(st, "epsf", None),
     )
 
 
@@ -188,9 +193,10 @@ def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
         )
     if method not in ("guided", "local"):
         raise InvalidInputError(f"method must be 'guided' or 'local', got {method!r}")
-    if isinstance(centroid, str) and centroid not in ("threshold", "weighted"):
+    if isinstance(centroid, str) and centroid not in ("threshold", "weighted", "epsf"):
         raise InvalidInputError(
-            f"centroid must be 'threshold', 'weighted' or a centroider object, got {centroid!r}"
+            f"centroid must be 'threshold', 'weighted', 'epsf' or a centroider object, got "
+            f"{centroid!r}"
         )
     pol = spec.polarity if polarity is None else polarity
     if pol not in ("bright", "dark"):
@@ -351,24 +357,34 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
                half_window: int | None, pitch_cam: float) -> DotMeasurement:
     """The final centre of every accepted dot (all windows at once), then the dirt checks."""
     fidmask = spec.fiducial_mask()
-    cen, fid_cen, hw, fid_hw = _estimators(st, spec, centroid, k, half_window, pitch_cam)
+    epsf = EPSFCentroid() if centroid == "epsf" else (
+        centroid if isinstance(centroid, EPSFCentroid) else None)
+    cen, fid_cen, hw, fid_hw = _estimators(st, spec, "weighted" if epsf else centroid, k,
+                                           half_window, pitch_cam)
     k_flat = np.flatnonzero(st.found.ravel())
     is_fid = fidmask.ravel()[k_flat]
     xy0 = st.xy.reshape(-1, 2)[k_flat]
-    parts = [(~is_fid, measure_windows(cap.work, xy0[~is_fid], half_window=hw, centroid=cen))]
+    if epsf is not None:  # weighted starts, then the ePSF of the ordinary dots and their refit
+        m_ord, st.epsf = epsf.measure_image(cap.work, xy0[~is_fid], cen, hw)
+    else:
+        m_ord = measure_windows(cap.work, xy0[~is_fid], half_window=hw, centroid=cen)
+    parts = [(~is_fid, m_ord)]
     if is_fid.any():
         parts.append((is_fid, measure_windows(cap.work, xy0[is_fid], half_window=fid_hw,
                                               centroid=fid_cen)))
     n = spec.n_dots
     flat = np.full((n, 2), np.nan)
     fields = {name: np.zeros(n, np.int64) if name == "area" else np.full(n, np.nan)
-              for name in ("flux", "area", "peak", "background")}
+              for name in ("flux", "area", "peak", "background", "noise", "aperture_flux",
+                           "aperture_px")}
     code = np.full(n, 1, np.int8)
     for sel, m in parts:
         flat[k_flat[sel]] = m.xy
         code[k_flat[sel]] = m.code
         for name, v in fields.items():
-            v[k_flat[sel]] = getattr(m, name)
+            got = getattr(m, name)
+            if got is not None:
+                v[k_flat[sel]] = got
     for q in np.flatnonzero(code[k_flat] != OK):
         kk = int(k_flat[q])
         j, i = divmod(kk, spec.cols)
@@ -378,13 +394,27 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
             st.rejected.append(RejectedDot(i, j, float(xy0[q, 0]), float(xy0[q, 1]),
                                            f"centroid failed: {REASONS[int(code[kk])]}"))
     flat[k_flat[code[k_flat] != OK]] = np.nan
-    _dirt(flat, fields["flux"], st, cap, spec, hw)
+    # the dust test's flux: the aperture flux where the estimator gives one; its noise from the
+    # window's background noise (pixels plus the fitted surface's error over the aperture)
+    w_ = 2 * hw + 1
+    has_ap = np.isfinite(fields["aperture_flux"])
+    dim_flux = np.where(has_ap, fields["aperture_flux"], fields["flux"])
+    npx = np.where(has_ap, fields["aperture_px"], w_**2)
+    fsig = fields["noise"] * np.sqrt(npx + (npx / w_**2) ** 2 * flux_variance_factor(w_))
+    if cap.polarity == "dark":  # a dark dot's contrast follows the light on the paper (shadows)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            light = float(cap.image.max()) - fields["background"]
+            scale = np.where(light > 0, float(np.nanmedian(light)) / light, np.nan)
+        dim_flux = dim_flux * scale
+        fsig = fsig * scale
+    _dirt(flat, fields["flux"], dim_flux, st, cap, spec, hw, fsig)
     st.xy = flat.reshape(spec.rows, spec.cols, 2)
     st.found = np.isfinite(st.xy[..., 0])
     ok = st.found.ravel()
     return DotMeasurement(xy=flat, flux=fields["flux"], area=fields["area"], peak=fields["peak"],
                           background=fields["background"], ok=ok.copy(),
-                          code=np.where(ok, OK, np.where(code == OK, REJECTED, code)).astype(np.int8))
+                          code=np.where(ok, OK, np.where(code == OK, REJECTED, code)).astype(np.int8),
+                          noise=fields["noise"])
 
 
 def _estimators(st: GrowthState, spec: DotGridSpec, centroid: Any, k: float,
@@ -400,7 +430,8 @@ def _estimators(st: GrowthState, spec: DotGridSpec, centroid: Any, k: float,
     if centroid == "weighted":
         centroid = WeightedCentroid(float(np.clip(0.45 * size, 1.0, 0.12 * pitch_cam)))
     if isinstance(centroid, WeightedCentroid):
-        cen, fid_cen = centroid, WeightedCentroid(centroid.sigma * fscale, n_iter=centroid.n_iter)
+        cen, fid_cen = centroid, WeightedCentroid(centroid.sigma * fscale, n_iter=centroid.n_iter,
+                                                   background=centroid.background)
         hw = half_window or int(math.ceil(3.5 * cen.sigma + 1))
         fid_hw = int(math.ceil(3.5 * cen.sigma * fscale + 1))
     else:
@@ -413,13 +444,14 @@ def _estimators(st: GrowthState, spec: DotGridSpec, centroid: Any, k: float,
     return cen, fid_cen, hw, fid_hw
 
 
-def _dirt(flat: np.ndarray, flux: np.ndarray, st: GrowthState, cap: _Capture, spec: DotGridSpec,
-          hw: int) -> None:
+def _dirt(flat: np.ndarray, flux: np.ndarray, dim_flux: np.ndarray, st: GrowthState,
+          cap: _Capture, spec: DotGridSpec, hw: int, flux_sigma: np.ndarray) -> None:
     """Reject (NaN in ``flat``) dots dimmed by dust and, on bright dots, pulled by a spike."""
     rows, cols = spec.rows, spec.cols
     fidmask = spec.fiducial_mask()
-    dim = dim_dots(flux.reshape(rows, cols), np.isfinite(flat[:, 0]).reshape(rows, cols), fidmask,
-                   flat.reshape(rows, cols, 2), st.rejected)
+    dim = dim_dots(dim_flux.reshape(rows, cols), np.isfinite(flat[:, 0]).reshape(rows, cols), fidmask,
+                   flat.reshape(rows, cols, 2), st.rejected,
+                   flux_sigma=flux_sigma.reshape(rows, cols))
     flat[dim] = np.nan
     ordinary = np.flatnonzero(np.isfinite(flat[:, 0]) & ~fidmask.ravel())
     if cap.polarity == "bright" and len(ordinary):

@@ -57,6 +57,8 @@ class GridDetection:
     blob_index : (rows, cols) ndarray of int64 or None
         Printed targets: index into ``blobs`` of each dot, -1 where not found. None for display
         patterns (their dots are measured in windows, not taken from blobs).
+    epsf : EPSFModel or None
+        The dots' effective PSF (``centroid="epsf"``; :mod:`panelrectify.detection.epsf`).
     """
 
     spec: DotGridSpec = field(repr=False)
@@ -70,6 +72,7 @@ class GridDetection:
     measurement: DotMeasurement | None = field(default=None, repr=False)
     blobs: Blobs | None = field(default=None, repr=False)
     blob_index: np.ndarray | None = field(default=None, repr=False)
+    epsf: Any = field(default=None, repr=False)
 
     @property
     def n_found(self) -> int:

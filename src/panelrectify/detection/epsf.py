@@ -1,0 +1,551 @@
+"""The effective PSF of the dot image, estimated from the dots themselves, and centres fitted with it.
+
+:class:`EPSFModel` is Anderson & King's (2000) effective PSF — the fraction of a dot's light that
+falls in a pixel at offset ``(dx, dy)`` from the dot's position, pixel response included — sampled
+``oversampling`` times per pixel, one per field region on a ``(ny, nx)`` grid and blended
+bilinearly between region centres, so it follows a blur that changes over the view. Its
+reference point is its **centre of light** (first moment), so a dot fitted with it is placed at
+its own centre of light whatever the blur's shape (a coma's tail, an asymmetric defocus), not at
+the peak that a Gaussian-weighted centroid follows. :func:`build_epsf` stacks the dots' windows
+(background-subtracted with :mod:`.background`, flux-normalised) and refines the ePSF by the
+binned mean of the residuals, as photutils' ``EPSFBuilder``; :func:`fit_epsf` fits each dot's
+position and flux by Gauss–Newton on bicubic (Keys) interpolation of the model.
+:class:`EPSFCentroid` runs both from weighted-centroid starts. Method and measurements:
+``docs/detection.md``, "Effective PSF".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from ..errors import InvalidInputError
+from .background import window_background
+from .centroid import OK, DotMeasurement, WeightedCentroid, measure_windows, window_stack
+
+__all__ = ["EPSFCentroid", "EPSFModel", "build_epsf", "fit_epsf"]
+
+EPSF_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class EPSFModel:
+    """A spatially varying effective PSF of the dot image (camera px).
+
+    Attributes
+    ----------
+    data : (ny, nx, S, S) ndarray of float64
+        The ePSF of each region on an oversampled grid: ``data[r, c, a, b]`` is the fraction of
+        a dot's flux in a pixel whose centre lies at ``((b - h) / os - ref_x, (a - h) / os - ref_y)``
+        from the dot's position, ``h = (S - 1) / 2``; each sums to ``os²``.
+    ref : (ny, nx, 2) ndarray of float64
+        Each region's centre of light on that grid (px; subtracted, so that the model's first
+        moment is zero at the dot's position).
+    centres_x : (nx,) ndarray of float64
+        Camera x of the region centres (columns of regions); ``centres_y`` ``(ny,)`` likewise.
+    oversampling : int
+    n_dots : (ny, nx) ndarray of int64
+        Dots that went into each region (with weight above one half).
+    camera_shape : (int, int)
+    """
+
+    data: np.ndarray
+    ref: np.ndarray
+    centres_x: np.ndarray
+    centres_y: np.ndarray
+    oversampling: int
+    n_dots: np.ndarray
+    camera_shape: tuple[int, int]
+
+    @property
+    def radius(self) -> float:
+        """Half extent of the grid, px."""
+        return (self.data.shape[-1] - 1) / 2.0 / self.oversampling
+
+    def evaluate(self, xy: object, dxy: object) -> np.ndarray:
+        """The ePSF of the dot at camera ``xy`` ``(N, 2)`` at pixel offsets ``dxy`` ``(N, M, 2)`` (x, y),
+        ``(N, M)`` float64 (0 beyond the grid)."""
+        p = np.ascontiguousarray(np.asarray(xy, np.float64).reshape(-1, 2))
+        d = np.ascontiguousarray(np.asarray(dxy, np.float64).reshape(len(p), -1, 2))
+        out = np.empty(d.shape[:2])
+        _evaluate_kernel(self.data, self.ref, self.centres_x, self.centres_y,
+                         float(self.oversampling), p, d, out)
+        return out
+
+    def centre_of_light(self) -> np.ndarray:
+        """``(ny, nx, 2)``: the first moment of each region's model about the reference point, px
+        (zero up to rounding: a check)."""
+        S = self.data.shape[-1]
+        t = (np.arange(S) - (S - 1) / 2.0) / self.oversampling
+        tot = self.data.sum(axis=(2, 3))
+        mx = (self.data * t[None, None, None, :]).sum(axis=(2, 3)) / tot - self.ref[..., 0]
+        my = (self.data * t[None, None, :, None]).sum(axis=(2, 3)) / tot - self.ref[..., 1]
+        return np.stack([mx, my], axis=-1)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"data": self.data, "ref": self.ref, "centres_x": self.centres_x,
+                "centres_y": self.centres_y, "n_dots": self.n_dots}
+
+    def params(self) -> dict[str, Any]:
+        return {"model": "EPSFModel", "version": EPSF_VERSION, "oversampling": self.oversampling,
+                "camera_shape": list(self.camera_shape), "regions": list(self.data.shape[:2])}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], params: dict[str, Any]) -> "EPSFModel":
+        """Rebuild from :meth:`to_arrays` and :meth:`params`; raises ``ValueError`` on a mismatch."""
+        if params.get("model") != "EPSFModel" or params.get("version") != EPSF_VERSION:
+            raise ValueError(f"not an EPSFModel of version {EPSF_VERSION}: {params!r}")
+        data = np.asarray(arrays["data"], np.float64)
+        ny, nx = data.shape[:2]
+        ref = np.asarray(arrays["ref"], np.float64)
+        cx = np.asarray(arrays["centres_x"], np.float64)
+        cy = np.asarray(arrays["centres_y"], np.float64)
+        if data.ndim != 4 or data.shape[2] != data.shape[3] or ref.shape != (ny, nx, 2) or cx.shape != (nx,) or cy.shape != (ny,):
+            raise ValueError(f"ePSF arrays of inconsistent shapes: data {data.shape}, ref {ref.shape}, "
+                             f"centres {cx.shape} {cy.shape}")
+        return cls(data=data, ref=ref, centres_x=cx, centres_y=cy,
+                   oversampling=int(params["oversampling"]),
+                   n_dots=np.asarray(arrays["n_dots"], np.int64),
+                   camera_shape=tuple(int(v) for v in params["camera_shape"]))  # type: ignore[arg-type]
+
+    def __repr__(self) -> str:
+        ny, nx, S, _ = self.data.shape
+        return (f"EPSFModel({nx}x{ny} regions, {S}x{S} samples at {self.oversampling}x, "
+                f"{int(self.n_dots.sum())} dots)")
+
+
+# ------------------------------------------------------------------------------------ kernels
+@numba.njit(cache=True, inline="always")
+def _keys(t):  # pragma: no cover - compiled
+    """Keys' cubic convolution kernel (a = -0.5) and its derivative at t."""
+    a = abs(t)
+    if a < 1.0:
+        v = (1.5 * a - 2.5) * a * a + 1.0
+        dv = (4.5 * a - 5.0) * a
+    elif a < 2.0:
+        v = ((-0.5 * a + 2.5) * a - 4.0) * a + 2.0
+        dv = (-1.5 * a + 5.0) * a - 4.0
+    else:
+        return 0.0, 0.0
+    return v, (dv if t >= 0 else -dv)
+
+
+@numba.njit(cache=True, inline="always")
+def _interp(G, gx, gy):  # pragma: no cover - compiled
+    """Bicubic value and gradient (per grid unit) of grid G at fractional index (gx, gy)."""
+    S = G.shape[0]
+    ix = int(math.floor(gx))
+    iy = int(math.floor(gy))
+    if ix < 1 or iy < 1 or ix > S - 3 or iy > S - 3:
+        return 0.0, 0.0, 0.0
+    v = 0.0
+    vx = 0.0
+    vy = 0.0
+    for a in range(-1, 3):
+        ky, dky = _keys(gy - (iy + a))
+        for b in range(-1, 3):
+            kx, dkx = _keys(gx - (ix + b))
+            g = G[iy + a, ix + b]
+            v += g * kx * ky
+            vx += g * dkx * ky
+            vy += g * kx * dky
+    return v, vx, vy
+
+
+@numba.njit(cache=True, inline="always")
+def _region_weights(X, Y, cxs, cys, wts, idx):  # pragma: no cover - compiled
+    """Bilinear weights of the (up to) 4 regions around camera (X, Y): fills idx (4, 2), wts (4,)."""
+    nx = cxs.shape[0]
+    ny = cys.shape[0]
+    if nx == 1:
+        i0 = 0
+        fx = 0.0
+    else:
+        i0 = 0
+        while i0 < nx - 2 and X > cxs[i0 + 1]:
+            i0 += 1
+        fx = min(max((X - cxs[i0]) / (cxs[i0 + 1] - cxs[i0]), 0.0), 1.0)
+    if ny == 1:
+        j0 = 0
+        fy = 0.0
+    else:
+        j0 = 0
+        while j0 < ny - 2 and Y > cys[j0 + 1]:
+            j0 += 1
+        fy = min(max((Y - cys[j0]) / (cys[j0 + 1] - cys[j0]), 0.0), 1.0)
+    m = 0
+    for a in range(2):
+        for b in range(2):
+            j = min(j0 + a, ny - 1)
+            i = min(i0 + b, nx - 1)
+            wy = fy if a == 1 else 1.0 - fy
+            wx = fx if b == 1 else 1.0 - fx
+            idx[m, 0] = j
+            idx[m, 1] = i
+            wts[m] = wx * wy
+            m += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _model(data, ref, idx, wts, os, h, dx, dy):  # pragma: no cover - compiled
+    """Blended ePSF value and gradient (per px of dx, dy) at pixel offset (dx, dy)."""
+    v = 0.0
+    vx = 0.0
+    vy = 0.0
+    for m in range(4):
+        if wts[m] == 0.0:
+            continue
+        j = idx[m, 0]
+        i = idx[m, 1]
+        g, gx, gy = _interp(data[j, i], (dx + ref[j, i, 0]) * os + h, (dy + ref[j, i, 1]) * os + h)
+        v += wts[m] * g
+        vx += wts[m] * gx * os
+        vy += wts[m] * gy * os
+    return v, vx, vy
+
+
+@numba.njit(cache=True, parallel=True)
+def _evaluate_kernel(data, ref, cxs, cys, os, p, d, out):  # pragma: no cover - compiled
+    h = (data.shape[2] - 1) / 2.0
+    for k in numba.prange(p.shape[0]):
+        idx = np.empty((4, 2), np.int64)
+        wts = np.empty(4)
+        _region_weights(p[k, 0], p[k, 1], cxs, cys, wts, idx)
+        for q in range(d.shape[1]):
+            out[k, q] = _model(data, ref, idx, wts, os, h, d[k, q, 0], d[k, q, 1])[0]
+
+
+@numba.njit(cache=True)
+def _accumulate(G, S_acc, W_acc, data, ref, cxs, cys, os, use_model, sig, origin, cxy, flux,
+                ok):  # pragma: no cover - compiled
+    """Bin each window pixel's flux-normalised value (or its residual about the current model) at
+    its offset from the dot's centre, weighted by the dot's region weights."""
+    n, w, _ = sig.shape
+    S = G.shape[2]
+    h = (S - 1) / 2.0
+    idx = np.empty((4, 2), np.int64)
+    wts = np.empty(4)
+    for k in range(n):
+        if not ok[k]:
+            continue
+        X = cxy[k, 0]
+        Y = cxy[k, 1]
+        _region_weights(X, Y, cxs, cys, wts, idx)
+        lx = X - origin[k, 0]
+        ly = Y - origin[k, 1]
+        for yy in range(w):
+            for xx in range(w):
+                dx = xx - lx
+                dy = yy - ly
+                val = sig[k, yy, xx] / flux[k]
+                if use_model:
+                    val -= _model(data, ref, idx, wts, os, h, dx, dy)[0]
+                for m in range(4):
+                    if wts[m] == 0.0:
+                        continue
+                    j = idx[m, 0]
+                    i = idx[m, 1]
+                    # each region's grid in its own frame: offset plus its reference point
+                    bx = int(math.floor((dx + ref[j, i, 0]) * os + h + 0.5))
+                    by = int(math.floor((dy + ref[j, i, 1]) * os + h + 0.5))
+                    if bx < 0 or by < 0 or bx >= S or by >= S:
+                        continue
+                    S_acc[j, i, by, bx] += wts[m] * val
+                    W_acc[j, i, by, bx] += wts[m]
+
+
+@numba.njit(cache=True, parallel=True)
+def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out):  # pragma: no cover
+    """Gauss-Newton fit of (x, y, flux) per window; out columns: x, y (full image), flux, code."""
+    n, w, _ = sig.shape
+    h = (data.shape[2] - 1) / 2.0
+    for k in numba.prange(n):
+        idx = np.empty((4, 2), np.int64)
+        wts = np.empty(4)
+        out[k, 0] = np.nan
+        out[k, 1] = np.nan
+        out[k, 2] = np.nan
+        out[k, 3] = 3.0
+        if not (np.isfinite(start[k, 0]) and np.isfinite(start[k, 1])):
+            continue
+        px = start[k, 0] - origin[k, 0]
+        py = start[k, 1] - origin[k, 1]
+        F = 0.0
+        good = True
+        for it in range(n_iter):
+            _region_weights(px + origin[k, 0], py + origin[k, 1], cxs, cys, wts, idx)
+            # flux by linear least squares at the current position
+            spp = 0.0
+            spd = 0.0
+            for yy in range(w):
+                for xx in range(w):
+                    v = _model(data, ref, idx, wts, os, h, xx - px, yy - py)[0]
+                    spp += v * v
+                    spd += v * sig[k, yy, xx]
+            if not spp > 0:
+                good = False
+                break
+            F = spd / spp
+            a11 = 0.0
+            a12 = 0.0
+            a22 = 0.0
+            b1 = 0.0
+            b2 = 0.0
+            for yy in range(w):
+                for xx in range(w):
+                    v, vx, vy = _model(data, ref, idx, wts, os, h, xx - px, yy - py)
+                    r = sig[k, yy, xx] - F * v
+                    jx = -F * vx  # d model / d px
+                    jy = -F * vy
+                    a11 += jx * jx
+                    a12 += jx * jy
+                    a22 += jy * jy
+                    b1 += jx * r
+                    b2 += jy * r
+            det = a11 * a22 - a12 * a12
+            if not det > 0:
+                good = False
+                break
+            sx = (a22 * b1 - a12 * b2) / det
+            sy = (a11 * b2 - a12 * b1) / det
+            sx = min(max(sx, -0.5), 0.5)
+            sy = min(max(sy, -0.5), 0.5)
+            px += sx
+            py += sy
+            if abs(sx) < 1e-6 and abs(sy) < 1e-6:
+                break
+        c = (w - 1) / 2.0
+        if not good or not F > 0:
+            continue
+        if abs(px - c) > lim or abs(py - c) > lim:
+            out[k, 3] = 4.0
+            continue
+        out[k, 0] = px + origin[k, 0]
+        out[k, 1] = py + origin[k, 1]
+        out[k, 2] = F
+        out[k, 3] = 0.0
+
+
+# ---------------------------------------------------------------------------------- the API
+def _signal(image: np.ndarray, xy: np.ndarray, half: int) -> tuple[np.ndarray, ...]:
+    """Windows at ``xy`` minus their fitted background: ``(signal, origin, inside, noise)``."""
+    stack, origin, inside = window_stack(image, np.where(np.isfinite(xy), xy, -1e9), half)
+    s = stack.astype(np.float64)
+    bg, noise = window_background(s)
+    return np.ascontiguousarray(s - bg), np.ascontiguousarray(origin, np.float64), inside, noise
+
+
+def _region_centres(shape: tuple[int, int], regions: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    H, W = shape
+    ny, nx = regions
+    return ((np.arange(nx) + 0.5) * W / nx - 0.5, (np.arange(ny) + 0.5) * H / ny - 0.5)
+
+
+def build_epsf(
+    image: np.ndarray,
+    xy: object,
+    *,
+    half_window: int,
+    regions: tuple[int, int] = (4, 6),
+    oversampling: int = 4,
+    n_iter: int = 3,
+    smooth: bool = True,
+    n_passes: int = 4,
+) -> tuple[EPSFModel, np.ndarray]:
+    """Estimate the ePSF from the dots at camera ``xy`` and refit them with it, ``n_iter`` times.
+
+    >>> import numpy as np
+    >>> yy, xx = np.mgrid[0:120, 0:160]
+    >>> rng = np.random.default_rng(0)
+    >>> g = np.meshgrid(np.arange(10, 150, 12.0), np.arange(10, 110, 12.0))
+    >>> true = np.stack(g, -1).reshape(-1, 2) + rng.uniform(-0.5, 0.5, (108, 2))
+    >>> img = np.zeros(yy.shape)
+    >>> for x, y in true:  # lopsided: a core 0.3 px left, a tail 0.7 px right (fluxes 7 : 3)
+    ...     img += np.exp(-((xx - x + 0.3) ** 2 + (yy - y) ** 2) / 1.6)
+    ...     img += 0.12 / 0.7 * np.exp(-((xx - x - 0.7) ** 2 + (yy - y) ** 2) / 4.0)
+    >>> model, fitted = build_epsf(1000 * img, true + 0.2, half_window=6, regions=(1, 1))
+    >>> model.data.shape[:2], bool(np.abs(model.centre_of_light()).max() < 1e-9)
+    ((1, 1), True)
+    >>> bool(np.abs(fitted - true).max() < 0.01)   # on the centre of light, not the core
+    True
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        Bright dots on a dark background (invert dark-dot captures first). Not modified.
+    xy : (N, 2) array_like of float
+        Starting camera (x, y) of the dots ((x, y), not numpy axis order), e.g. weighted
+        centroids; NaN rows are skipped.
+    half_window : int
+        Windows of ``2 half_window + 1`` px, as the centroid stage's.
+    regions : (int, int)
+        ``(ny, nx)`` field regions; each needs a few hundred dots (4 x 6 on the paper's 5184).
+    oversampling : int
+        Samples of the ePSF per pixel and axis.
+    n_iter : int
+        Build-and-refit rounds (the first from the starting positions).
+    smooth : bool
+        Smooth each update with a [1, 2, 1] / 4 kernel per axis of the oversampled grid.
+    n_passes : int
+        Residual passes per round (each adds the binned mean residual about the current model).
+
+    Returns
+    -------
+    (EPSFModel, (N, 2) ndarray)
+        The model and the dots' fitted camera (x, y) (NaN where a fit failed).
+    """
+    img = np.asarray(image)
+    p = np.asarray(xy, np.float64).reshape(-1, 2)
+    os_ = int(oversampling)
+    if os_ < 1 or os_ > 16:
+        raise InvalidInputError(f"oversampling must be 1..16, got {oversampling!r}")
+    ny, nx = (int(v) for v in regions)
+    if ny < 1 or nx < 1:
+        raise InvalidInputError(f"regions must be two positive ints (ny, nx), got {regions!r}")
+    hw = int(half_window)
+    sig, origin, inside, _ = _signal(img, p, hw)
+    R = hw + 1.5
+    S = 2 * int(math.ceil(R * os_)) + 1
+    cx, cy = _region_centres(img.shape[:2], (ny, nx))
+    data = np.zeros((ny, nx, S, S))
+    ref = np.zeros((ny, nx, 2))
+    cur = p.copy()
+    ok = inside & np.isfinite(p).all(axis=1)
+    flux = np.where(ok, sig.sum(axis=(1, 2)), np.nan)
+    ok &= flux > 0
+    t = (np.arange(S) - (S - 1) / 2.0) / os_
+    kern = np.array([0.25, 0.5, 0.25])
+    frame = np.zeros_like(ref)  # the grids' frame relative to the current positions
+    for it in range(max(int(n_iter), 1)):
+        for sub in range(n_passes + 1 if it == 0 else n_passes):  # the raw stack, then residuals
+            acc = np.zeros_like(data)
+            wacc = np.zeros_like(data)
+            _accumulate(data, acc, wacc, data, frame, cx, cy, float(os_), it > 0 or sub > 0, sig,
+                        origin, cur, np.where(ok, flux, 1.0), ok)
+            upd = np.where(wacc > 0, acc / np.where(wacc > 0, wacc, 1.0), 0.0)
+            if smooth:
+                from scipy.ndimage import convolve1d
+
+                upd = convolve1d(convolve1d(upd, kern, axis=2, mode="constant"), kern, axis=3,
+                                 mode="constant")
+            data = upd if (it == 0 and sub == 0) else data + upd
+            data = _normalise(data, os_)
+        # the reference point: each grid's centre of light; fitted positions are then centres of light
+        tot = data.sum(axis=(2, 3))
+        ref = np.stack([(data * t[None, None, None, :]).sum(axis=(2, 3)) / tot,
+                        (data * t[None, None, :, None]).sum(axis=(2, 3)) / tot], axis=-1)
+        fitted, F = _fit(data, ref, cx, cy, os_, sig, origin, np.where(ok[:, None], cur, np.nan), hw)
+        good = np.isfinite(fitted).all(axis=1)
+        cur = np.where(good[:, None], fitted, cur)
+        flux = np.where(good, F, flux)
+        ok &= good
+        frame = ref
+    # dots per region (weight > 1/2: nearest region)
+    n_dots = np.zeros((ny, nx), np.int64)
+    if ok.any():
+        ix = np.clip(np.floor((cur[ok, 0] + 0.5) / (img.shape[1] / nx)).astype(int), 0, nx - 1)
+        iy = np.clip(np.floor((cur[ok, 1] + 0.5) / (img.shape[0] / ny)).astype(int), 0, ny - 1)
+        np.add.at(n_dots, (iy, ix), 1)
+    model = EPSFModel(data=data, ref=ref, centres_x=cx, centres_y=cy, oversampling=os_,
+                      n_dots=n_dots, camera_shape=(int(img.shape[0]), int(img.shape[1])))
+    return model, np.where(ok[:, None], cur, np.nan)
+
+
+def _normalise(data: np.ndarray, os_: int) -> np.ndarray:
+    tot = data.sum(axis=(2, 3), keepdims=True)
+    return np.where(tot > 0, data * (os_**2) / np.where(tot > 0, tot, 1.0), data)
+
+
+def _fit(data, ref, cx, cy, os_, sig, origin, start, hw, n_iter: int = 8):
+    out = np.empty((len(sig), 4))
+    if len(sig):
+        _fit_kernel(data, ref, cx, cy, float(os_), sig, origin, np.ascontiguousarray(start),
+                    int(n_iter), float(hw - 1.0), out)
+    return out[:, :2], out[:, 2]
+
+
+def fit_epsf(model: EPSFModel, image: np.ndarray, xy: object, *, half_window: int,
+             n_iter: int = 8) -> DotMeasurement:
+    """Fit each dot near ``xy`` ``(N, 2)`` with ``model``: its position (the centre of light) and flux.
+
+    Each ``(2 half_window + 1)²`` window, minus its border's robust quadratic background, is fitted
+    by least squares with ``flux × ePSF(x − x0, y − y0)`` (Gauss–Newton on the bicubic model).
+    Returns a :class:`~panelrectify.detection.DotMeasurement` (flux: the fitted flux, DN).
+    """
+    if not isinstance(model, EPSFModel):
+        raise InvalidInputError(f"model must be an EPSFModel, got {type(model).__name__}")
+    img = np.asarray(image)
+    p = np.asarray(xy, np.float64).reshape(-1, 2)
+    hw = int(half_window)
+    if hw + 1 > model.radius:
+        raise InvalidInputError(f"half_window {hw} needs an ePSF of radius >= {hw + 1} px; this one "
+                                f"has {model.radius:g}")
+    sig, origin, inside, noise = _signal(img, p, hw)
+    fitted, F = _fit(model.data, model.ref, model.centres_x, model.centres_y, model.oversampling,
+                     sig, origin, np.where(inside[:, None], p, np.nan), hw, n_iter)
+    ok = np.isfinite(fitted).all(axis=1) & inside
+    code = np.where(ok, OK, np.where(inside, 3, 1)).astype(np.int8)
+    stack, _, _ = window_stack(img, np.where(np.isfinite(p), p, -1e9), hw)
+    return DotMeasurement(xy=np.where(ok[:, None], fitted, np.nan), flux=np.where(ok, F, np.nan),
+                          area=np.zeros(len(p), np.int64),
+                          peak=np.where(inside, stack.reshape(len(p), -1).max(axis=1), np.nan),
+                          background=np.full(len(p), np.nan), ok=ok, code=code, noise=noise)
+
+
+class EPSFCentroid:
+    """Centres fitted with the dots' own effective PSF (see the module docstring).
+
+    ``detect_grid(..., centroid="epsf")`` measures every dot with a :class:`WeightedCentroid`
+    first (its width from the dots' size, as ``"weighted"``), builds the ePSF from the ordinary
+    dots with those starts and refits them with it; the model is kept on the detection
+    (``GridDetection.epsf``) and the calibration (``Calibration.epsf``).
+
+    Parameters
+    ----------
+    regions : (int, int) or None
+        ``(ny, nx)`` field regions; None: about 200 dots per region, at most 4 x 6.
+    oversampling : int
+    n_iter : int
+    """
+
+    def __init__(self, *, regions: tuple[int, int] | None = None, oversampling: int = 4,
+                 n_iter: int = 3) -> None:
+        if regions is not None and (len(regions) != 2 or min(int(v) for v in regions) < 1):
+            raise InvalidInputError(f"regions must be None or two positive ints, got {regions!r}")
+        self.regions = None if regions is None else (int(regions[0]), int(regions[1]))
+        self.oversampling = int(oversampling)
+        self.n_iter = int(n_iter)
+
+    def regions_for(self, n_dots: int, shape: tuple[int, int]) -> tuple[int, int]:
+        if self.regions is not None:
+            return self.regions
+        H, W = shape
+        n_reg = max(1, min(24, n_dots // 200))
+        nx = max(1, min(6, int(round(math.sqrt(n_reg * W / H)))))
+        ny = max(1, min(4, n_reg // nx))
+        return ny, nx
+
+    def measure_image(self, image: np.ndarray, start: np.ndarray, weighted: WeightedCentroid,
+                      half_window: int) -> tuple[DotMeasurement, EPSFModel | None]:
+        """Weighted centroids at ``start``, then the ePSF built from them and the dots refitted."""
+        m0 = measure_windows(image, start, half_window=half_window, centroid=weighted)
+        good = m0.ok
+        if good.sum() < 20:
+            return m0, None
+        regions = self.regions_for(int(good.sum()), image.shape[:2])
+        model, fitted = build_epsf(image, np.where(good[:, None], m0.xy, np.nan),
+                                   half_window=half_window, regions=regions,
+                                   oversampling=self.oversampling, n_iter=self.n_iter)
+        ok = good & np.isfinite(fitted).all(axis=1)
+        xy = np.where(ok[:, None], fitted, np.nan)
+        code = np.where(ok, OK, np.where(good, 3, m0.code)).astype(np.int8)
+        return DotMeasurement(xy=xy, flux=m0.flux, area=m0.area, peak=m0.peak,
+                              background=m0.background, ok=ok, code=code, noise=m0.noise,
+                              aperture_flux=m0.aperture_flux, aperture_px=m0.aperture_px), model
+
+    def __repr__(self) -> str:
+        return f"EPSFCentroid(regions={self.regions}, oversampling={self.oversampling}, n_iter={self.n_iter})"

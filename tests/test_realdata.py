@@ -27,7 +27,7 @@ from panelrectify.detection import (
     ucl_photographed_spec,
 )
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.heldout import held_out_residual
+from panelrectify.heldout import held_out_residual, two_fold_residuals
 from panelrectify.io import read_image
 from panelrectify.mapping import Homography, LensPlaneModel
 from panelrectify.pattern import DotGridSpec, ucl_laparoscope_spec
@@ -259,6 +259,58 @@ def test_boofcv_held_out_residual(boof, n):
     assert r.held_out["count"] == 40
     assert r.held_out["rms"] < 0.7, r
     assert r.held_out["max"] < 2.0, r
+
+
+# OpenCV's findCirclesGrid (plain SYMMETRIC_GRID) finds the grid in these; issue 15's test
+BOOF_OPENCV = (1, 2, 3, 5)
+
+
+@realdata
+@pytest.mark.parametrize("n", BOOF_IMAGES)
+def test_boofcv_centres_beat_opencv_under_one_neutral_model(boof, n):
+    """Issue 15: the same neutral held-out model for both point sets — a homography plus a cubic
+    polynomial in the grid indices, fitted on the dots with i + j even and predicting the odd
+    ones, then the reverse (``two_fold_residuals``). Ours: 80 of 80 dots on all six; held-out RMS
+    <= OpenCV's centres' and max <= 1.1x OpenCV's where OpenCV finds the grid. Measured (ours /
+    OpenCV, RMS and max, px): 01 0.384/0.392, 1.097/1.107; 02 0.388/0.392, 1.190/1.218;
+    03 0.219/0.220, 0.656/0.666; 05 0.367/0.388, 1.181/1.137 (before the refined centres of
+    ``refine_dark_centres``: 05 0.489/1.625, 1.26x and 1.43x OpenCV's). The margins on 01-03 are
+    1-2 %: a change that loses them should be looked at, not the bound moved."""
+    import cv2
+
+    img, det = boof[n]
+    assert det.n_found == 80
+    ij, _, Y = det.points()
+    ours = two_fold_residuals(ij, Y)
+    assert np.isfinite(ours).all()
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    ok, c = cv2.findCirclesGrid(grey, (10, 8), flags=cv2.CALIB_CB_SYMMETRIC_GRID)
+    if n not in BOOF_OPENCV:
+        return  # (OpenCV finds nothing on 00 and 04; ours is 80 of 80 there too)
+    if not ok:
+        pytest.skip("this OpenCV's findCirclesGrid does not find the grid here; nothing to compare")
+    c = c.reshape(8, 10, 2).astype(np.float64)
+    cc = min((c, c[::-1, ::-1]), key=lambda q: np.hypot(*(q - det.camera_xy).reshape(-1, 2).T).max())
+    theirs = two_fold_residuals(ij, cc[ij[:, 1], ij[:, 0]])
+    rms_o, rms_c = np.sqrt(np.mean(ours**2)), np.sqrt(np.mean(theirs**2))
+    assert rms_o <= rms_c, (rms_o, rms_c)
+    assert ours.max() <= 1.1 * theirs.max(), (ours.max(), theirs.max())
+    if n == 5:  # the dots at the shadow's edge: on OpenCV's centres now (were 0.24 and 1.31 px off)
+        for i, j in ((3, 4), (4, 3)):
+            assert np.hypot(*(det.camera_xy[j, i] - cc[j, i])) < 0.3
+
+
+def test_two_fold_residuals_are_exact_on_the_model_and_refuse_bad_input():
+    jj, ii = np.mgrid[0:8, 0:10]
+    ij = np.stack([ii.ravel(), jj.ravel()], 1)
+    H = Homography(np.array([[30.0, 2.0, 50.0], [-1.5, 31.0, 40.0], [1e-4, -2e-4, 1.0]]))
+    xy = H(ij.astype(np.float64)) + 0.02 * (ij - 4.5) ** 3 / 10
+    r = two_fold_residuals(ij, xy)
+    assert r.max() < 1e-6  # a homography plus a cubic: the model holds it exactly
+    noisy = xy + np.random.default_rng(0).normal(0, 0.1, xy.shape)
+    assert 0.05 < np.sqrt(np.mean(two_fold_residuals(ij, noisy) ** 2)) < 0.3
+    with pytest.raises(InvalidInputError, match="finite"):
+        two_fold_residuals(ij, np.full_like(xy, np.nan))
 
 
 # SmoothMap's held-out residual per photograph, px (measured: RMS, max, held-out dots)

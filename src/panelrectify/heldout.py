@@ -3,7 +3,9 @@
 The measure of ``docs/realdata.md`` for photographed printed targets, where there is no truth:
 :func:`held_out_residual` fits one of the plane-lens models (or a homography, local homographies,
 a :class:`~panelrectify.mapping.SmoothMap`) to the dots with ``i + j`` even and reports the
-residuals at the odd ones.
+residuals at the odd ones. :func:`two_fold_residuals` is the neutral test of any two point sets
+(ours and OpenCV's centres): a homography plus a cubic polynomial in the grid indices, fitted to
+one checkerboard half and evaluated at the other, both ways.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from .errors import EstimationError, InvalidInputError
 from .mapping import LensPlaneModel, LensSplineModel, SmoothMap
 from .stats import error_stats
 
-__all__ = ["HeldOutResidual", "held_out_residual"]
+__all__ = ["HeldOutResidual", "held_out_residual", "two_fold_residuals"]
 
 
 @dataclass(frozen=True)
@@ -122,3 +124,59 @@ def held_out_residual(
             if fit is not None:
                 r_in[n] = np.hypot(*(fit[0] - Y[k]))
     return HeldOutResidual(model=model, held_out=error_stats(r_out), in_sample=error_stats(r_in))
+
+
+def _homography_cubic_fit(ij: np.ndarray, xy: np.ndarray):
+    """``predict(ij) -> xy``: a homography grid index → camera plus a cubic polynomial in the
+    (normalised) indices fitted to its residuals, by least squares."""
+    from .mapping import Homography
+
+    H = Homography.from_estimate(ij.astype(np.float64), xy)
+    if not H:
+        raise EstimationError(f"homography+cubic: the homography could not be fitted: {H.reason}")
+    c = ij.mean(axis=0)
+    s = max(float(np.abs(ij - c).max()), 1.0)
+
+    def basis(q: np.ndarray) -> np.ndarray:
+        u, v = ((q - c) / s).T
+        return np.stack([u**a * v**b for a in range(4) for b in range(4 - a)], axis=1)
+
+    B = basis(ij.astype(np.float64))
+    if len(ij) < B.shape[1] + 2:
+        raise EstimationError(f"homography+cubic needs at least {B.shape[1] + 2} dots, got {len(ij)}")
+    coef, *_ = np.linalg.lstsq(B, xy - H(ij.astype(np.float64)), rcond=None)
+    return lambda q: H(q.astype(np.float64)) + basis(q.astype(np.float64)) @ coef
+
+
+def two_fold_residuals(ij: object, camera_xy: object) -> np.ndarray:
+    """Held-out residual of every dot under the neutral model, camera px ``(M,)``.
+
+    The model — a homography from the grid indices ``(i, j)`` to the camera plus a cubic
+    polynomial in the indices (10 terms per axis) — is fitted to the dots with ``i + j`` even and
+    evaluated at those with ``i + j`` odd, then the reverse; it knows nothing of how the points were
+    measured, so it compares two point sets of one image fairly (ours and OpenCV's).
+
+    >>> import numpy as np
+    >>> jj, ii = np.mgrid[0:8, 0:10]
+    >>> ij = np.stack([ii.ravel(), jj.ravel()], 1)
+    >>> xy = 40.0 * ij + 0.01 * ij**2 + 7.0
+    >>> bool(two_fold_residuals(ij, xy).max() < 1e-6)
+    True
+
+    Parameters
+    ----------
+    ij : (M, 2) array_like of int
+        Grid index (column i, row j) of each point.
+    camera_xy : (M, 2) array_like of float
+        Camera (x, y) of each point ((x, y), not numpy axis order).
+    """
+    q = np.asarray(ij, dtype=np.int64).reshape(-1, 2)
+    X = np.asarray(camera_xy, dtype=np.float64).reshape(-1, 2)
+    if len(q) != len(X) or not np.isfinite(X).all():
+        raise InvalidInputError(f"ij and camera_xy must be (M, 2) and finite, got {q.shape} and {X.shape}")
+    even = (q.sum(axis=1) % 2) == 0
+    out = np.full(len(q), np.nan)
+    for train in (even, ~even):
+        f = _homography_cubic_fit(q[train], X[train])
+        out[~train] = np.hypot(*(f(q[~train]) - X[~train]).T)
+    return out

@@ -411,3 +411,64 @@ def _blobs_once(
     nan = np.full(len(idx), np.nan)
     return Blobs(xy=xy, area=area[idx].astype(np.float64), flux=nan, peak=nan, fill=fill[idx],
                  axis_ratio=ratio[idx], polarity="dark", threshold=threshold)
+
+
+def refine_dark_centres(grey: np.ndarray, xy: np.ndarray, area: np.ndarray, *,
+                        ramp: float = 0.4, light_scale: float = 0.35, n_iter: int = 3) -> np.ndarray:
+    """Centres of dark dots measured again against the light on the paper right around each.
+
+    For the dot at ``xy[k]`` (area ``area[k]`` px, diameter ``d``): the paper's light ``L`` is
+    the normalised convolution, with a Gaussian of ``light_scale · d``, of the window's pixels
+    farther than ``d/2 + 2`` px from the centre (the dot left out), so it follows a shadow's edge
+    that crosses the dot at the scale of the dot; ``n = grey / L``; the weight is the soft
+    threshold ``clip((m + D − n) / 2D, 0, 1)`` about the ink–paper midpoint ``m = (1 + ink) / 2``
+    (``ink`` the median of ``n`` in the dot's core, ``D = ramp (1 − ink)``) within
+    ``d/2 + 2.5`` px: the centre of the dot's shape, as an average of thresholded shapes, which
+    neither the ink's texture nor shadowed paper (n ≈ 0.6, weight 0) pulls. The window
+    (``1.2 d + 2`` px each side) is clipped to the image. Returns ``(N, 2)`` camera (x, y) ((x, y),
+    not numpy axis order); a dot whose window holds no weight keeps its ``xy``. ``n_iter`` times, each about the previous answer.
+    """
+    out = np.array(xy, dtype=np.float64, copy=True)
+    for _ in range(max(int(n_iter), 1)):
+        out = _refine_once(grey, out, area, ramp, light_scale)
+    return out
+
+
+def _refine_once(grey: np.ndarray, xy: np.ndarray, area: np.ndarray, ramp: float,
+                 light_scale: float) -> np.ndarray:
+    import cv2
+
+    g = np.asarray(grey, dtype=np.float64)
+    h, w = g.shape
+    out = np.array(xy, dtype=np.float64, copy=True)
+    for k, ((x, y), a) in enumerate(zip(out, np.asarray(area, np.float64))):
+        if not (np.isfinite(x) and np.isfinite(y) and a > 0):
+            continue
+        d = 2.0 * math.sqrt(a / math.pi)
+        R = int(math.ceil(1.2 * d)) + 2
+        # the window, clipped to the image (the dot itself is inside: blobs never touch the border)
+        xa, ya = max(int(round(x)) - R, 0), max(int(round(y)) - R, 0)
+        xb, yb = min(int(round(x)) + R + 1, w), min(int(round(y)) + R + 1, h)
+        if xb - xa < 3 or yb - ya < 3:
+            continue
+        win = g[ya:yb, xa:xb]
+        gy, gx = np.mgrid[ya:yb, xa:xb]
+        r = np.hypot(gx - x, gy - y)
+        paper = (r > 0.5 * d + 2.0).astype(np.float32)
+        s = light_scale * d
+        num = cv2.GaussianBlur((win * paper).astype(np.float32), (0, 0), s)
+        den = cv2.GaussianBlur(paper, (0, 0), s)
+        n = win / np.maximum(num / np.maximum(den, 1e-6), 1e-6)
+        core = r < 0.3 * d
+        if not core.any():
+            continue
+        ink = float(np.median(n[core]))
+        if not ink < 0.9:
+            continue
+        mid, D = 0.5 * (1.0 + ink), ramp * (1.0 - ink)
+        wgt = np.clip((mid + D - n) / (2.0 * D), 0.0, 1.0)
+        wgt[r > 0.5 * d + 2.5] = 0.0
+        S = float(wgt.sum())
+        if S > 0:
+            out[k] = ((wgt * gx).sum() / S, (wgt * gy).sum() / S)
+    return out

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from ..errors import InvalidInputError, PatternNotFoundError
 from ..mapping import Homography
 from ..pattern import DotGridSpec
-from .blobs import Blobs, find_dark_blobs
+from .blobs import Blobs, find_dark_blobs, refine_dark_centres, to_grey
 from .fiducial import local_dot_area, match_printed_fiducials
 from .lattice import (
     IndexedLattice,
@@ -115,6 +115,7 @@ def detect_printed_grid(
     verify_tol: float = 0.15,
     area_tol: float = 2.0,
     fiducial_area_ratio: tuple[float, float] | None = None,
+    refine: bool = True,
 ) -> GridDetection:
     """Find and index the dots of a printed dark-dot target.
 
@@ -142,6 +143,10 @@ def detect_printed_grid(
     fiducial_area_ratio : (float, float), optional
         Area ratio range (fiducial over neighbouring dots); default from the spec:
         ``(0.5 r, 2 r)`` with ``r = (fiducial_size / dot_size)²``.
+    refine : bool
+        Measure each indexed dot's centre again against the paper's light right around it
+        (:func:`~.blobs.refine_dark_centres`; a shadow's edge across a dot does not pull it).
+        False: the blobs' darkness-weighted centroids (before issue 15).
 
     Returns
     -------
@@ -179,6 +184,10 @@ def detect_printed_grid(
     found = lat.blob >= 0
     cam = np.full((spec.rows, spec.cols, 2), np.nan)
     cam[found] = blobs.xy[lat.blob[found]]
+    if refine and found.any():
+        k = lat.blob[found]
+        cam[found] = timed(timings, "refine", refine_dark_centres, to_grey(image), blobs.xy[k],
+                           blobs.area[k])
     timings["total"] = time.perf_counter() - t0
     stats = {"n_found": int(found.sum()), "n_expected": spec.n_dots, "n_rejected": len(rejected),
              "n_blobs": len(blobs), "method": "printed", "notes": list(notes), "warnings": [],

@@ -414,7 +414,7 @@ def simulate_capture(
     if spec is not None:
         _check_spec(spec, rig)
     values = _panel_values(panel_image, rig)
-    lit = _check_optics(lighting, psf)
+    light = _check_optics(lighting, psf)
 
     # a 7th stream for the lighting: SeedSequence children do not depend on how many are spawned
     names = ("missing_dots", "saturated_dots", "particles", "dust", "hot_pixels", "noise", "lighting")
@@ -423,14 +423,14 @@ def simulate_capture(
     values = apply_panel_defects(values, spec, df, rngs, report)
     extra = particle_sources(rig, spec, df, rngs["particles"], report)
 
-    if lit is not None:
-        lit = lit.resolve(rngs["lighting"], rig)
-        pf = lit.panel_factor(rig.panel_shape)
+    if light is not None:
+        light = light.resolve(rngs["lighting"], rig)
+        pf = light.panel_factor(rig.panel_shape)
         if pf is not None:
             values *= pf
     irr, m = render_irradiance(values, rig, photometry=ph, extra_sources=extra, psf=psf)
-    if lit is not None and lit.glare is not None:
-        irr += lit.glare_irradiance(rig.camera_shape)
+    if light is not None and light.glare is not None:
+        irr += light.glare_irradiance(rig.camera_shape)
     e = irr
     e *= ph.exposure * ph.full_well
     if ph.vignetting:
@@ -470,7 +470,7 @@ def simulate_capture(
         noise=bool(noise),
         spec=spec,
         subsamples=m,
-        lighting=lit,
+        lighting=light,
         psf=psf,
     )
 

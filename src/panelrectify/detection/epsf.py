@@ -30,6 +30,8 @@ from .centroid import OK, DotMeasurement, WeightedCentroid, measure_windows, win
 __all__ = ["EPSFCentroid", "EPSFModel", "build_epsf", "fit_epsf"]
 
 EPSF_VERSION = 1
+#: how far (in region spacings) the fit extrapolates the blend beyond the outermost region centres
+EXTRAPOLATE = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,10 +48,11 @@ class EPSFModel:
         Each region's centre of light on that grid (px; subtracted, so that the model's first
         moment is zero at the dot's position).
     centres_x : (nx,) ndarray of float64
-        Camera x of the region centres (columns of regions); ``centres_y`` ``(ny,)`` likewise.
+        Camera x of the nodes (columns of regions), from the first dot to the last; ``centres_y``
+        ``(ny,)`` likewise. A dot's ePSF is the bilinear blend of the four nodes around it.
     oversampling : int
     n_dots : (ny, nx) ndarray of int64
-        Dots that went into each region (with weight above one half).
+        Dots nearest to each node.
     camera_shape : (int, int)
     """
 
@@ -157,8 +160,10 @@ def _interp(G, gx, gy):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _region_weights(X, Y, cxs, cys, wts, idx):  # pragma: no cover - compiled
-    """Bilinear weights of the (up to) 4 regions around camera (X, Y): fills idx (4, 2), wts (4,)."""
+def _region_weights(X, Y, cxs, cys, wts, idx, ext=0.0):  # pragma: no cover - compiled
+    """Bilinear weights of the (up to) 4 regions around camera (X, Y): fills idx (4, 2), wts (4,).
+    Beyond the outermost region centres the blend is extrapolated linearly by up to ``ext`` of a
+    region (the weights still sum to 1, so the blend's centre of light stays at zero)."""
     nx = cxs.shape[0]
     ny = cys.shape[0]
     if nx == 1:
@@ -168,7 +173,7 @@ def _region_weights(X, Y, cxs, cys, wts, idx):  # pragma: no cover - compiled
         i0 = 0
         while i0 < nx - 2 and X > cxs[i0 + 1]:
             i0 += 1
-        fx = min(max((X - cxs[i0]) / (cxs[i0 + 1] - cxs[i0]), 0.0), 1.0)
+        fx = min(max((X - cxs[i0]) / (cxs[i0 + 1] - cxs[i0]), -ext), 1.0 + ext)
     if ny == 1:
         j0 = 0
         fy = 0.0
@@ -176,7 +181,7 @@ def _region_weights(X, Y, cxs, cys, wts, idx):  # pragma: no cover - compiled
         j0 = 0
         while j0 < ny - 2 and Y > cys[j0 + 1]:
             j0 += 1
-        fy = min(max((Y - cys[j0]) / (cys[j0 + 1] - cys[j0]), 0.0), 1.0)
+        fy = min(max((Y - cys[j0]) / (cys[j0 + 1] - cys[j0]), -ext), 1.0 + ext)
     m = 0
     for a in range(2):
         for b in range(2):
@@ -214,7 +219,7 @@ def _evaluate_kernel(data, ref, cxs, cys, os, p, d, out):  # pragma: no cover - 
     for k in numba.prange(p.shape[0]):
         idx = np.empty((4, 2), np.int64)
         wts = np.empty(4)
-        _region_weights(p[k, 0], p[k, 1], cxs, cys, wts, idx)
+        _region_weights(p[k, 0], p[k, 1], cxs, cys, wts, idx, EXTRAPOLATE)
         for q in range(d.shape[1]):
             out[k, q] = _model(data, ref, idx, wts, os, h, d[k, q, 0], d[k, q, 1])[0]
 
@@ -277,7 +282,7 @@ def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out): 
         F = 0.0
         good = True
         for it in range(n_iter):
-            _region_weights(px + origin[k, 0], py + origin[k, 1], cxs, cys, wts, idx)
+            _region_weights(px + origin[k, 0], py + origin[k, 1], cxs, cys, wts, idx, EXTRAPOLATE)
             # flux by linear least squares at the current position
             spp = 0.0
             spd = 0.0
@@ -339,10 +344,18 @@ def _signal(image: np.ndarray, xy: np.ndarray, half: int) -> tuple[np.ndarray, .
     return np.ascontiguousarray(s - bg), np.ascontiguousarray(origin, np.float64), inside, noise
 
 
-def _region_centres(shape: tuple[int, int], regions: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def _region_centres(xy: np.ndarray, shape: tuple[int, int],
+                    regions: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes of the blend: ``regions`` per axis from the first to the last dot (so every dot
+    lies between nodes and the blend never extrapolates); the frame's centre where there is one."""
     H, W = shape
     ny, nx = regions
-    return ((np.arange(nx) + 0.5) * W / nx - 0.5, (np.arange(ny) + 0.5) * H / ny - 0.5)
+    ok = np.isfinite(xy).all(axis=1)
+    lo = xy[ok].min(axis=0) if ok.any() else np.array([0.0, 0.0])
+    hi = xy[ok].max(axis=0) if ok.any() else np.array([W - 1.0, H - 1.0])
+    cx = np.linspace(lo[0], hi[0], nx) if nx > 1 else np.array([(W - 1) / 2.0])
+    cy = np.linspace(lo[1], hi[1], ny) if ny > 1 else np.array([(H - 1) / 2.0])
+    return cx, cy
 
 
 def build_epsf(
@@ -410,7 +423,7 @@ def build_epsf(
     sig, origin, inside, _ = _signal(img, p, hw)
     R = hw + 1.5
     S = 2 * int(math.ceil(R * os_)) + 1
-    cx, cy = _region_centres(img.shape[:2], (ny, nx))
+    cx, cy = _region_centres(p, img.shape[:2], (ny, nx))
     data = np.zeros((ny, nx, S, S))
     ref = np.zeros((ny, nx, 2))
     cur = p.copy()
@@ -447,8 +460,8 @@ def build_epsf(
     # dots per region (weight > 1/2: nearest region)
     n_dots = np.zeros((ny, nx), np.int64)
     if ok.any():
-        ix = np.clip(np.floor((cur[ok, 0] + 0.5) / (img.shape[1] / nx)).astype(int), 0, nx - 1)
-        iy = np.clip(np.floor((cur[ok, 1] + 0.5) / (img.shape[0] / ny)).astype(int), 0, ny - 1)
+        ix = np.abs(cur[ok, 0][:, None] - cx[None, :]).argmin(axis=1)
+        iy = np.abs(cur[ok, 1][:, None] - cy[None, :]).argmin(axis=1)
         np.add.at(n_dots, (iy, ix), 1)
     model = EPSFModel(data=data, ref=ref, centres_x=cx, centres_y=cy, oversampling=os_,
                       n_dots=n_dots, camera_shape=(int(img.shape[0]), int(img.shape[1])))
@@ -508,17 +521,18 @@ class EPSFCentroid:
     ----------
     regions : (int, int) or None
         ``(ny, nx)`` field regions; None: about 200 dots per region, at most 4 x 6.
-    oversampling : int
-    n_iter : int
+    oversampling, n_iter, n_passes : int
+        As :func:`build_epsf`.
     """
 
     def __init__(self, *, regions: tuple[int, int] | None = None, oversampling: int = 4,
-                 n_iter: int = 3) -> None:
+                 n_iter: int = 3, n_passes: int = 4) -> None:
         if regions is not None and (len(regions) != 2 or min(int(v) for v in regions) < 1):
             raise InvalidInputError(f"regions must be None or two positive ints, got {regions!r}")
         self.regions = None if regions is None else (int(regions[0]), int(regions[1]))
         self.oversampling = int(oversampling)
         self.n_iter = int(n_iter)
+        self.n_passes = int(n_passes)
 
     def regions_for(self, n_dots: int, shape: tuple[int, int]) -> tuple[int, int]:
         if self.regions is not None:
@@ -539,7 +553,8 @@ class EPSFCentroid:
         regions = self.regions_for(int(good.sum()), image.shape[:2])
         model, fitted = build_epsf(image, np.where(good[:, None], m0.xy, np.nan),
                                    half_window=half_window, regions=regions,
-                                   oversampling=self.oversampling, n_iter=self.n_iter)
+                                   oversampling=self.oversampling, n_iter=self.n_iter,
+                                   n_passes=self.n_passes)
         ok = good & np.isfinite(fitted).all(axis=1)
         xy = np.where(ok[:, None], fitted, np.nan)
         code = np.where(ok, OK, np.where(good, 3, m0.code)).astype(np.int8)

@@ -29,8 +29,8 @@ class ComaPSF:
 
     >>> psf = ComaPSF(split=1.5)
     >>> w, off, sig = coma_components(psf, 0.7, 1.0)   # at the corner (rho = 1)
-    >>> round(float(w @ off), 12), float(off[1] - off[0])
-    (0.0, 1.5)
+    >>> bool(abs(w @ off) < 1e-12), float(off[1] - off[0])
+    (True, 1.5)
 
     Parameters
     ----------

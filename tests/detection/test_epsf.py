@@ -61,7 +61,9 @@ def _errors(det, cap, spec):
 def test_epsf_centres_follow_the_centre_of_light_under_coma(coma_capture):
     """Scale 0.25, split 1.5 px at the corners: the weighted centroid follows the PSF's core
     (measured RMS 0.061 camera px, mostly bias growing to the corners); the ePSF fit puts each
-    dot at its centre of light (measured RMS 0.017 px with 2 x 3 regions; noise alone is 0.009 px)."""
+    dot at its centre of light (measured RMS 0.017 px with 2 x 3 nodes at the cells' centres, less
+    with the nodes spanning the dots: a radial bias of -0.01 px is left at the corners; noise
+    alone is 0.009 px)."""
     spec, cap = coma_capture
     w = detect_grid(cap.image, spec, centroid="weighted")
     e = detect_grid(cap.image, spec, centroid="epsf")

@@ -29,7 +29,7 @@ class ComaPSF:
 
     >>> psf = ComaPSF(split=1.5)
     >>> w, off, sig = coma_components(psf, 0.7, 1.0)   # at the corner (rho = 1)
-    >>> bool(abs(w @ off) < 1e-12), float(off[1] - off[0])
+    >>> bool(abs(w @ off) < 1e-12), round(float(off[1] - off[0]), 12)
     (True, 1.5)
 
     Parameters

@@ -368,6 +368,7 @@ def build_epsf(
     n_iter: int = 3,
     smooth: bool = True,
     n_passes: int = 4,
+    ref_radius: float | None = None,
 ) -> tuple[EPSFModel, np.ndarray]:
     """Estimate the ePSF from the dots at camera ``xy`` and refit them with it, ``n_iter`` times.
 
@@ -405,6 +406,12 @@ def build_epsf(
         Smooth each update with a [1, 2, 1] / 4 kernel per axis of the oversampled grid.
     n_passes : int
         Residual passes per round (each adds the binned mean residual about the current model).
+    ref_radius : float or None
+        Take each grid's centre of light within this radius (px) of its current reference point
+        instead of over the whole grid (None). Within 5 px the common shift under a glare band
+        falls from 0.0011 to 0.0002 px, but a coma's tail is cut (scale 0.25: dot RMS 0.0109 →
+        0.0143 px); within 7 px, 0.0006 px and no loss. An option until an adaptive radius is
+        measured.
 
     Returns
     -------
@@ -448,9 +455,7 @@ def build_epsf(
             data = upd if (it == 0 and sub == 0) else data + upd
             data = _normalise(data, os_)
         # the reference point: each grid's centre of light; fitted positions are then centres of light
-        tot = data.sum(axis=(2, 3))
-        ref = np.stack([(data * t[None, None, None, :]).sum(axis=(2, 3)) / tot,
-                        (data * t[None, None, :, None]).sum(axis=(2, 3)) / tot], axis=-1)
+        ref = _first_moment(data, t, frame, ref_radius)
         fitted, F = _fit(data, ref, cx, cy, os_, sig, origin, np.where(ok[:, None], cur, np.nan), hw)
         good = np.isfinite(fitted).all(axis=1)
         cur = np.where(good[:, None], fitted, cur)
@@ -466,6 +471,21 @@ def build_epsf(
     model = EPSFModel(data=data, ref=ref, centres_x=cx, centres_y=cy, oversampling=os_,
                       n_dots=n_dots, camera_shape=(int(img.shape[0]), int(img.shape[1])))
     return model, np.where(ok[:, None], cur, np.nan)
+
+
+def _first_moment(data: np.ndarray, t: np.ndarray, frame: np.ndarray,
+                  radius: float | None) -> np.ndarray:
+    """Each grid's centre of light (px), over the whole grid or within ``radius`` of the frame's
+    current reference point."""
+    if radius is None:
+        w = np.ones(data.shape[2:])[None, None]
+    else:
+        dx = t[None, None, None, :] - frame[..., 0, None, None]
+        dy = t[None, None, :, None] - frame[..., 1, None, None]
+        w = (dx**2 + dy**2 <= radius**2).astype(np.float64)
+    tot = (data * w).sum(axis=(2, 3))
+    return np.stack([(data * w * t[None, None, None, :]).sum(axis=(2, 3)) / tot,
+                     (data * w * t[None, None, :, None]).sum(axis=(2, 3)) / tot], axis=-1)
 
 
 def _normalise(data: np.ndarray, os_: int) -> np.ndarray:
@@ -523,16 +543,19 @@ class EPSFCentroid:
         ``(ny, nx)`` field regions; None: about 200 dots per region, at most 4 x 6.
     oversampling, n_iter, n_passes : int
         As :func:`build_epsf`.
+    ref_radius : float or None
+        As :func:`build_epsf`.
     """
 
     def __init__(self, *, regions: tuple[int, int] | None = None, oversampling: int = 4,
-                 n_iter: int = 3, n_passes: int = 4) -> None:
+                 n_iter: int = 3, n_passes: int = 4, ref_radius: float | None = None) -> None:
         if regions is not None and (len(regions) != 2 or min(int(v) for v in regions) < 1):
             raise InvalidInputError(f"regions must be None or two positive ints, got {regions!r}")
         self.regions = None if regions is None else (int(regions[0]), int(regions[1]))
         self.oversampling = int(oversampling)
         self.n_iter = int(n_iter)
         self.n_passes = int(n_passes)
+        self.ref_radius = ref_radius
 
     def regions_for(self, n_dots: int, shape: tuple[int, int]) -> tuple[int, int]:
         if self.regions is not None:
@@ -554,7 +577,7 @@ class EPSFCentroid:
         model, fitted = build_epsf(image, np.where(good[:, None], m0.xy, np.nan),
                                    half_window=half_window, regions=regions,
                                    oversampling=self.oversampling, n_iter=self.n_iter,
-                                   n_passes=self.n_passes)
+                                   n_passes=self.n_passes, ref_radius=self.ref_radius)
         ok = good & np.isfinite(fitted).all(axis=1)
         xy = np.where(ok[:, None], fitted, np.nan)
         code = np.where(ok, OK, np.where(good, 3, m0.code)).astype(np.int8)

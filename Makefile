@@ -58,6 +58,8 @@ gpu-wheelhouse: install
 		--implementation cp $(GPU_WHEEL_PLATFORMS) -d .whl 'numba-cuda==0.30.4'
 	ls -l .whl
 
+# the published tables (docs/results.md, docs/measure.md, docs/uncertainty.md): about an hour at
+# full size on the 2-core machine, most of it the luminance, uncertainty and lighting benches
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_rectify.py
@@ -65,6 +67,9 @@ bench: install
 	$(BIN)/python bench/bench_batch.py
 	$(BIN)/python bench/bench_report.py
 	nice $(BIN)/python bench/bench_measure.py
+	nice $(BIN)/python bench/bench_uncertainty.py --size full
+	nice $(BIN)/python bench/bench_lighting.py --size full --centroids weighted,epsf
+	nice $(BIN)/python bench/bench_epsf_default.py --size full
 
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install

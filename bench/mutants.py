@@ -4,7 +4,7 @@ Run every registered mutant (one whole `make test` each, about the suite's time 
 
     .venv/bin/python bench/mutants.py                     # dot-shift, rectify-bright, smooth-shift, ...
     .venv/bin/python bench/mutants.py rectify-bright      # named ones; --list shows them
-    .venv/bin/python bench/mutants.py --target 'panelrectify.measure:measure*1.01' --name luminance
+    .venv/bin/python bench/mutants.py --target 'panelrectify.rectify.compact:CompactMap.apply*1.01' --name X
 
 ``--target MODULE:QUALNAME*F`` (or ``+D``) wraps any function or method so that the array it returns
 (or the first array of a returned tuple) is scaled by F (or offset by D); integer arrays are
@@ -169,27 +169,24 @@ def _batch_differs() -> str:
     return "batch worker's rectify task: written file x 1.01"
 
 
-# Features still to land: candidates for their public call; after merging, check the name and pass
-# --target if it differs (the driver says which it found).
-LATER = {
-    "luminance": ("issue #10: a luminance 1 % off",
-                  ("panelrectify.measure:measure_luminance*1.01", "panelrectify.measure:measure*1.01",
-                   "panelrectify.luminance:measure*1.01")),
-}
+def _luminance_off() -> str:
+    """The measured luminance 1 % too high over the left half of the panel (sparse and full-field
+    estimators; a uniform 1 % scale would be invisible: the output is relative)."""
+    import dataclasses
 
+    from panelrectify.measure import estimate
 
-def _later(name: str) -> Callable[[], str]:
-    def plant() -> str:
-        errors = []
-        for target in LATER[name][1]:
-            try:
-                return wrap_target(target)
-            except (ImportError, AttributeError) as exc:
-                errors.append(f"{target}: {type(exc).__name__}: {exc}")
-        raise LookupError(f"{LATER[name][0]}: none of its candidate targets exists yet ("
-                          + "; ".join(errors) + "); pass --target MODULE:QUALNAME*1.01")
-    plant.__doc__ = LATER[name][0]
-    return plant
+    def wrap(fn: Callable) -> Callable:
+        def mutated(*args: Any, **kw: Any) -> Any:
+            res = fn(*args, **kw)
+            flux = np.array(res.flux, copy=True)
+            flux[:, : flux.shape[1] // 2] *= np.float32(1.01)
+            return dataclasses.replace(res, flux=flux)
+        return mutated
+
+    estimate.measure_sparse = wrap(estimate.measure_sparse)
+    estimate.measure_full = wrap(estimate.measure_full)
+    return "measure_sparse/measure_full: flux x 1.01 on the left half of the panel"
 
 
 MUTANTS: dict[str, Callable[[], str]] = {
@@ -198,9 +195,9 @@ MUTANTS: dict[str, Callable[[], str]] = {
     "smooth-shift": _smooth_shift,
     "remap-bright": _remap_bright,
     "batch": _batch_differs,
-    **{name: _later(name) for name in LATER},
+    "luminance": _luminance_off,
 }
-DEFAULT = ("dot-shift", "rectify-bright", "smooth-shift", "remap-bright")
+DEFAULT = ("dot-shift", "rectify-bright", "smooth-shift", "remap-bright", "batch", "luminance")
 
 
 def plant(name_or_target: str) -> str:

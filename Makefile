@@ -58,8 +58,8 @@ gpu-wheelhouse: install
 		--implementation cp $(GPU_WHEEL_PLATFORMS) -d .whl 'numba-cuda==0.30.4'
 	ls -l .whl
 
-# the published tables (docs/results.md, docs/measure.md, docs/uncertainty.md): about an hour at
-# full size on the 2-core machine, most of it the luminance, uncertainty and lighting benches
+# the published tables (docs/results.md, docs/measure.md, docs/uncertainty.md); not timed as a
+# whole: the luminance bench alone took about an hour at load 8-18 (all lenses, S = 3, 4, full field)
 bench: install
 	$(BIN)/python bench/run_bench.py
 	$(BIN)/python bench/bench_rectify.py

@@ -362,7 +362,9 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     noise : NoiseModel
         Gain, read noise and the flat the frames were divided by.
     psf : PixelPSF, optional
-        Footprint model; None: estimated from the frames (:func:`~.psf.estimate_pixel_psf`).
+        Footprint model; None: estimated from the frames (:func:`~.psf.estimate_pixel_psf` with
+        ``n_frames=1``: half as costly as its default 2, as accurate on a Gaussian-like PSF; pass
+        one estimated from 2 frames for a strongly field-dependent PSF).
     iterations : int
         Jacobi sweeps after the first (each re-weights with the model's variance).
 
@@ -388,7 +390,7 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     if psf is None:
         t = time.perf_counter()
         psf = _psf_from_sparse(geo, frames, S, noise, grid=(6, 9), oversample=8, radius=4,
-                               iterations=3, n_frames=2, sigma0=0.9)
+                               iterations=3, n_frames=1, sigma0=0.9)
         timings["psf"] = time.perf_counter() - t
     hp, wp = geo.panel_shape
     flux = np.full((hp, wp), np.nan, np.float32)

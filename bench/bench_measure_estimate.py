@@ -139,7 +139,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{min(ts):6.2f} {min(cpus):6.2f}  {load:.2f}"
             )
             print(f"# {lens} S={S}: set made in {t_gen:.1f} s; timings {res.info['timings_s']}; "
-                  f"chi2/dof {res.info['chi2_dof']}; psf {res.psf.info.get('node_rms_width_px', [])[:2]}",
+                  f"chi2/dof {res.info['chi2_dof']}; psf {res.psf!r} light outside 7x7 {res.psf.info.get('light_outside')} "
+                  f"widths {res.psf.info.get('node_rms_width_px', [])[:2]}",
                   flush=True)
             if a.full and S == a.S[0]:
                 rig = preset_rig(lens, scale=a.scale)

@@ -228,3 +228,16 @@ def test_docstring_examples(name):
     mod = importlib.import_module(f"panelrectify.measure.{name}")
     res = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert res.failed == 0 and res.attempted > 0, res
+
+
+def test_psf_window_cut():
+    psf = _result("paper", 3).psf
+    # the simulated footprint (σ ≈ 0.82 px with the pixel box) keeps > 99.95 % in 7×7 at any phase
+    assert psf.radius == 3 and psf.info["cropped_from_radius"] == 4
+    assert 0 <= psf.info["light_outside"] < 5e-4
+    wide = PixelPSF.gaussian(1.5, camera_shape=psf.camera_shape)
+    assert wide.light_outside(3) > 5e-4  # a 1.5 px blur would keep the 9×9 window
+    small = wide.cropped(2)
+    assert small.n == 5 * 8 + 1 and np.allclose(small.tables, wide.tables[:, :, 16:-16, 16:-16])
+    with pytest.raises(InvalidInputError, match="radius must be in 1..4"):
+        wide.cropped(5)

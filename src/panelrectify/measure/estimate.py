@@ -27,6 +27,8 @@ __all__ = ["FluxResult", "measure_sparse", "measure_full"]
 MIN_INSIDE = 0.9
 #: ... and one keeping less than this is left out of the solve
 MIN_SOLVE = 0.05
+#: an estimated PSF is cut to a 7×7 window where no phase loses more light than this
+MAX_LIGHT_OUTSIDE = 5e-4
 #: the PSF's field grid is shrunk until each node has at least this many sampled sources
 SOURCES_PER_NODE = 10000
 
@@ -364,7 +366,8 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     psf : PixelPSF, optional
         Footprint model; None: estimated from the frames (:func:`~.psf.estimate_pixel_psf` with
         ``n_frames=1``: half as costly as its default 2, as accurate on a Gaussian-like PSF; pass
-        one estimated from 2 frames for a strongly field-dependent PSF).
+        one estimated from 2 frames for a strongly field-dependent PSF), and cut to a 7×7 window
+        where that loses at most 0.05 % of any pixel's light (``psf.info["light_outside"]``).
     iterations : int
         Jacobi sweeps after the first (each re-weights with the model's variance).
 
@@ -391,6 +394,8 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
         t = time.perf_counter()
         psf = _psf_from_sparse(geo, frames, S, noise, grid=(6, 9), oversample=8, radius=4,
                                iterations=3, n_frames=1, sigma0=0.9)
+        if psf.light_outside(3) < MAX_LIGHT_OUTSIDE:  # a 7×7 window holds it: 40 % less work
+            psf = psf.cropped(3)
         timings["psf"] = time.perf_counter() - t
     hp, wp = geo.panel_shape
     flux = np.full((hp, wp), np.nan, np.float32)

@@ -161,6 +161,31 @@ class PixelPSF:
             self._cache[key] = np.ascontiguousarray(P, dtype=np.float32)
         return self._cache[key]
 
+    def light_outside(self, radius: int) -> float:
+        """Largest fraction (over nodes and sub-pixel phases) of a window's light that falls
+        outside the smaller window of half-width ``radius``."""
+        O, R = self.oversample, self.radius
+        if not 1 <= radius <= R:
+            raise InvalidInputError(f"radius must be in 1..{R}, got {radius!r}")
+        K = 2 * R + 1
+        a = np.arange(O + 1)[:, None] + O * np.arange(K)[None, :]
+        P = self.tables.astype(np.float64)[:, :, a[:, None, :, None], a[None, :, None, :]]
+        m = R - radius
+        full = P.sum(axis=(-1, -2))
+        inner = P[..., m:K - m, m:K - m].sum(axis=(-1, -2))
+        return float(np.max(1.0 - inner / np.where(full > 0, full, 1.0)))
+
+    def cropped(self, radius: int) -> "PixelPSF":
+        """The same PSF on the smaller window of half-width ``radius`` (the light beyond is
+        dropped; windows are renormalised when evaluated)."""
+        O, R = self.oversample, self.radius
+        if not 1 <= radius <= R:
+            raise InvalidInputError(f"radius must be in 1..{R}, got {radius!r}")
+        c = O * (R - radius)
+        t = self.tables[:, :, c:self.n - c, c:self.n - c]
+        info = dict(self.info, cropped_from_radius=R, light_outside=round(self.light_outside(radius), 6))
+        return PixelPSF(t, O, radius, self.camera_shape, info)
+
     def at(self, camera_xy: Any) -> np.ndarray:
         """``(N, n, n)`` float64: the tables blended at camera points ``(N, 2)`` (x, y), not numpy
         axis order."""

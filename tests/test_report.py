@@ -445,8 +445,12 @@ def _measurement(shape):
                {"x": 300, "y": 200, "kind": "dim", "relative": 0.7},
                {"x": 310, "y": 202, "kind": "dim", "relative": 0.8},
                {"x": 700, "y": 400, "kind": "bright", "relative": 1.4}]
-    return lum, mura, defects, {"uniformity": 0.95, "thresholds": {"dead": 0.2, "dim": 0.85},
-                                "units": "DN per pixel footprint", "psf": {"knots": [1, 2]}}
+    # the keys of panelrectify measure's --report (docs/measure.md)
+    return lum, mura, defects, {"mode": "sparse", "S": 3, "mura": {"uniformity": 0.95},
+                                "defects": {"thresholds": {"dead": 0.2, "dim": 0.85}},
+                                "unit": "DN per pixel footprint",
+                                "psf": {"schema": "panelrectify.PixelPSF/1", "tables_b64_f4le": "QUFB" * 400},
+                                "estimator_info": {"iterations": 3}}
 
 
 def test_measurement_section_from_files_via_the_cli(files):
@@ -455,9 +459,12 @@ def test_measurement_section_from_files_via_the_cli(files):
     p = _parse(text)
     assert {"fig-luminance", "fig-mura"} <= {a.get("id") for t, a in p.tags if t == "figure"}
     assert [int(p.keys[f"measurement.n_{k}"][0]) for k in ("dead", "dim", "bright")] == [1, 2, 1]
-    assert float(p.keys["measurement.report.uniformity"][0]) == 0.95
-    assert float(p.keys["measurement.report.thresholds.dim"][0]) == 0.85
-    assert "Units: DN per pixel footprint." in text and "measurement.report.psf" not in text  # lists left out
+    assert float(p.keys["measurement.report.mura.uniformity"][0]) == 0.95
+    assert float(p.keys["measurement.report.defects.thresholds.dim"][0]) == 0.85
+    assert int(p.keys["measurement.report.S"][0]) == 3
+    assert "Units: DN per pixel footprint." in text
+    # the PSF tables and the estimator's internals stay in the JSON file
+    assert "QUFBQUFB" not in text and "measurement.report.estimator_info.iterations" not in p.keys
     n = int(np.isfinite(lum).sum())
     assert int(p.keys["measurement.n_measured"][0]) == n
     assert float(p.keys["measurement.mean"][0]) == pytest.approx(float(np.nanmean(lum.astype(np.float64))))

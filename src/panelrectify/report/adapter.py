@@ -66,7 +66,8 @@ def reason_category(reason: str) -> str:
     'residual # camera px against the smooth map'
     """
     head = reason.split(":", 1)[0].strip()
-    return re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "#", head)[:60] or "unspecified"
+    text = re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "#", head)
+    return (text if len(text) <= 90 else text[:89].rsplit(" ", 1)[0] + "…") or "unspecified"
 
 
 def rejected_dots(calib: "Calibration") -> list[RejectedRecord]:

@@ -191,6 +191,19 @@ def block_mean(values: np.ndarray, factor: int) -> np.ndarray:
     return out
 
 
+# the measurement report's entries the summary shows (the PSF tables, the estimator's internals and
+# per-stage timings stay in the JSON file)
+_SHOWN = ("schema_version", "mode", "S", "unit", "estimator", "noise.", "frames.n_", "frames.hot_pixels",
+          "coverage.", "flux.", "defects.counts.", "defects.thresholds.", "mura.", "timings.total_s")
+_MAX_TEXT = 120  # longer strings (e.g. base64 tables) are not shown
+
+
+def _shown(key: str, value: Any) -> bool:
+    if isinstance(value, str) and len(value) > _MAX_TEXT:
+        return False
+    return any(key == p or (p.endswith(".") and key.startswith(p)) for p in _SHOWN)
+
+
 def _flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     out: list[tuple[str, Any]] = []
     for k, v in d.items():
@@ -217,7 +230,7 @@ def _summary_table(m: Measurement) -> str:
     counts = {k: sum(d["kind"] == k for d in m.defects) for k in DEFECT_KINDS}
     rows.append(("defects", ", ".join(f'{num(counts[k], key=f"measurement.n_{k}")} {k}'
                                       for k in DEFECT_KINDS)))
-    for k, val in _flat(m.summary)[:60]:
+    for k, val in [kv for kv in _flat(m.summary) if _shown(*kv)][:60]:
         rows.append((k, esc(val) if isinstance(val, str) else num(val, key=f"measurement.report.{k}")))
     return kv_table(rows)
 
@@ -256,7 +269,8 @@ def measurement_sections(m: Measurement) -> Sequence[tuple[str, str, str]]:
         caption=(f"Luminance of {esc(m.sources.get('luminance', 'the measurement'))}, shown as "
                  f"means of {s} × {s} panel pixels (colour scale over the 0.5–99.5 % range); defects marked by kind at "
                  f"their panel pixel. Grey: not measured."
-                 + (f" Units: {esc(m.summary['units'])}." if isinstance(m.summary.get("units"), str) else "")))
+                 + "".join(f" Units: {esc(m.summary[k])}." for k in ("unit", "units")
+                           if isinstance(m.summary.get(k), str))))
     out = [("luminance", "Luminance", body)]
     if m.mura is not None:
         dev = 100.0 * (block_mean(m.mura, s) - 1.0)

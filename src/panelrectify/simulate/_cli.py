@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -103,7 +104,6 @@ def run(args: argparse.Namespace) -> int:
     """Run ``panelrectify simulate``; returns 0, raises PanelRectifyError on user errors."""
     from ..io import read_image, write_image
     from .defects import Defects
-    from .geometry import preset_rig
     from .render import Photometry, render_dot_capture, simulate_capture
 
     if getattr(args, "measure_set", None) is not None:
@@ -112,16 +112,7 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError("simulate needs -o capture.tiff (or --measure-set DIR)")
     if args.pattern is None and args.image is None:
         raise InvalidInputError("simulate needs --pattern DIR/pattern.json or --image PANEL.png")
-    overrides = {
-        field: getattr(args, flag) for flag, field in _RIG_FLAGS.items()
-        if getattr(args, flag, None) is not None
-    }
-    rig = preset_rig(args.lens, scale=args.scale, **overrides)
-    ph_kw = {}
-    if args.full_well is not None:
-        ph_kw["full_well"] = args.full_well
-    if args.vignetting is not None:
-        ph_kw["vignetting"] = args.vignetting
+    rig, ph_kw = _rig_and_photometry(args)
     photometry = Photometry(**ph_kw)
     defects = Defects(
         missing_dots=args.missing_dots,
@@ -172,22 +163,27 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_measure_set(args: argparse.Namespace) -> int:
-    from .frames import measurement_photometry, simulate_measurement_set, write_measurement_set
+def _rig_and_photometry(args: argparse.Namespace) -> tuple[Any, dict[str, float]]:
+    """The rig of ``--lens``/``--scale`` and the geometry overrides, and the photometry options
+    given (``--full-well``, ``--vignetting``) as keywords."""
     from .geometry import preset_rig
 
-    if args.pattern is not None or args.image is not None or args.output is not None:
-        raise InvalidInputError("--measure-set writes its own files; leave out --pattern, --image and -o")
     overrides = {
         field: getattr(args, flag) for flag, field in _RIG_FLAGS.items()
         if getattr(args, flag, None) is not None
     }
     rig = preset_rig(args.lens, scale=args.scale, **overrides)
-    ph_kw = {}
-    if args.full_well is not None:
-        ph_kw["full_well"] = args.full_well
-    if args.vignetting is not None:
-        ph_kw["vignetting"] = args.vignetting
+    ph_kw = {name: getattr(args, name) for name in ("full_well", "vignetting")
+             if getattr(args, name) is not None}
+    return rig, ph_kw
+
+
+def _run_measure_set(args: argparse.Namespace) -> int:
+    from .frames import measurement_photometry, simulate_measurement_set, write_measurement_set
+
+    if args.pattern is not None or args.image is not None or args.output is not None:
+        raise InvalidInputError("--measure-set writes its own files; leave out --pattern, --image and -o")
+    rig, ph_kw = _rig_and_photometry(args)
     ph = measurement_photometry(rig, **ph_kw)
     ms = simulate_measurement_set(rig, S=None if args.full else args.sparse, n_dark=args.darks,
                                   n_flat=args.flats, seed=args.seed, photometry=ph)

@@ -324,6 +324,24 @@ def _gather(buf, rows0, out):
                 out[r, c] += buf[ch, lr, c]
 
 
+def chunk_buffers(su, sv, side, m, P, R, n_chunks, shape):
+    """The sources split into ``n_chunks`` runs, the first camera row each chunk touches and a
+    zeroed ``(n_chunks, rows, W)`` buffer tall enough for every chunk's rows (``R``: splat radius):
+    ``(starts, rows0, buf)`` for the chunked splats."""
+    H, W = shape
+    n = su.shape[0]
+    n_chunks = max(1, min(int(n_chunks), n))
+    starts = np.linspace(0, n, n_chunks + 1).round().astype(np.int64)
+    fp = _footprints(su, sv, side, m, P, starts, R)
+    lo = np.clip(fp[:, 0], 0, H - 1)
+    hi = np.clip(fp[:, 1], 0, H - 1)
+    empty = fp[:, 1] < fp[:, 0]
+    lo[empty] = 0
+    hi[empty] = 0
+    nrows = int((hi - lo).max()) + 1
+    return starts, lo.astype(np.int64), np.zeros((n_chunks, nrows, W))
+
+
 def splat(su, sv, flux, side, m, P, sigma, shape, n_chunks, *, tail=5.0):
     """Render point-sampled square apertures into a float64 image of ``shape``.
 
@@ -339,17 +357,7 @@ def splat(su, sv, flux, side, m, P, sigma, shape, n_chunks, *, tail=5.0):
     if n == 0:
         return out
     R = int(math.ceil(tail * sigma + 0.5))
-    n_chunks = max(1, min(int(n_chunks), n))
-    starts = np.linspace(0, n, n_chunks + 1).round().astype(np.int64)
-    fp = _footprints(su, sv, side, m, P, starts, R)
-    lo = np.clip(fp[:, 0], 0, H - 1)
-    hi = np.clip(fp[:, 1], 0, H - 1)
-    empty = fp[:, 1] < fp[:, 0]
-    lo[empty] = 0
-    hi[empty] = 0
-    nrows = int((hi - lo).max()) + 1
-    buf = np.zeros((n_chunks, nrows, W))
-    rows0 = lo.astype(np.int64)
+    starts, rows0, buf = chunk_buffers(su, sv, side, m, P, R, n_chunks, shape)
     _splat_chunks(su, sv, flux, side, m, P, float(sigma), R, starts, rows0, buf, H, W, get_phi_table())
     _gather(buf, rows0, out)
     return out

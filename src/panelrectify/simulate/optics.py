@@ -156,17 +156,7 @@ def splat_coma(su, sv, flux, side, m, P, sigma_core, sigma_tail, shape, n_chunks
     smax = psf.split * (math.hypot(max(principal_point[0], W - principal_point[0]),
                                    max(principal_point[1], H - principal_point[1])) / half_diag) ** psf.power
     R = int(math.ceil(tail * max(sigma, sig_tail) + smax + 0.5))
-    n_chunks = max(1, min(int(n_chunks), n))
-    starts = np.linspace(0, n, n_chunks + 1).round().astype(np.int64)
-    fp = K._footprints(su, sv, side, m, P, starts, R)
-    lo = np.clip(fp[:, 0], 0, H - 1)
-    hi = np.clip(fp[:, 1], 0, H - 1)
-    empty = fp[:, 1] < fp[:, 0]
-    lo[empty] = 0
-    hi[empty] = 0
-    nrows = int((hi - lo).max()) + 1
-    buf = np.zeros((n_chunks, nrows, W))
-    rows0 = lo.astype(np.int64)
+    starts, rows0, buf = K.chunk_buffers(su, sv, side, m, P, R, n_chunks, shape)
     pp = np.array(principal_point, dtype=np.float64)
     _coma_chunks(su, sv, flux, side, int(m), P, float(sigma), float(sig_tail),
                  float(psf.tail_fraction), float(psf.split), float(psf.power), pp, half_diag, R,

@@ -160,28 +160,27 @@ def _interp(G, gx, gy):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
+def _axis_cell(X, cs, ext):  # pragma: no cover - compiled
+    """Along one axis of region centres ``cs``: the lower centre's index and the fraction towards
+    the next one (clipped to [-ext, 1 + ext]); ``(0, 0.0)`` for a single centre."""
+    n = cs.shape[0]
+    if n == 1:
+        return 0, 0.0
+    i0 = 0
+    while i0 < n - 2 and X > cs[i0 + 1]:
+        i0 += 1
+    return i0, min(max((X - cs[i0]) / (cs[i0 + 1] - cs[i0]), -ext), 1.0 + ext)
+
+
+@numba.njit(cache=True, inline="always")
 def _region_weights(X, Y, cxs, cys, wts, idx, ext=0.0):  # pragma: no cover - compiled
     """Bilinear weights of the (up to) 4 regions around camera (X, Y): fills idx (4, 2), wts (4,).
     Beyond the outermost region centres the blend is extrapolated linearly by up to ``ext`` of a
     region (the weights still sum to 1, so the blend's centre of light stays at zero)."""
     nx = cxs.shape[0]
     ny = cys.shape[0]
-    if nx == 1:
-        i0 = 0
-        fx = 0.0
-    else:
-        i0 = 0
-        while i0 < nx - 2 and X > cxs[i0 + 1]:
-            i0 += 1
-        fx = min(max((X - cxs[i0]) / (cxs[i0 + 1] - cxs[i0]), -ext), 1.0 + ext)
-    if ny == 1:
-        j0 = 0
-        fy = 0.0
-    else:
-        j0 = 0
-        while j0 < ny - 2 and Y > cys[j0 + 1]:
-            j0 += 1
-        fy = min(max((Y - cys[j0]) / (cys[j0 + 1] - cys[j0]), -ext), 1.0 + ext)
+    i0, fx = _axis_cell(X, cxs, ext)
+    j0, fy = _axis_cell(Y, cys, ext)
     m = 0
     for a in range(2):
         for b in range(2):

@@ -268,13 +268,40 @@ def _footprints(su, sv, side, m, P, starts, R):
     return out
 
 
+@nb.njit(cache=True, inline="always")
+def splat_gaussian(buf, ch, y0, x, y, f, inv_s, R, H, W, bx, by, tab):  # pragma: no cover - compiled
+    """Add flux ``f`` at camera (x, y), spread by the pixel-integrated Gaussian of width
+    ``1 / inv_s`` over ``2R + 1`` px per axis, to chunk ``ch`` of ``buf`` (its rows start at camera
+    row ``y0``); ``bx``, ``by``: scratch of ``2R + 2``. Shared by the Gaussian and coma splats."""
+    nrows = buf.shape[1]
+    ix0 = int(math.floor(x + 0.5)) - R
+    iy0 = int(math.floor(y + 0.5)) - R
+    if ix0 + 2 * R < 0 or ix0 >= W or iy0 + 2 * R < 0 or iy0 >= H:
+        return
+    for t in range(2 * R + 2):
+        bx[t] = _phi_lut((ix0 - 0.5 + t - x) * inv_s, tab)
+        by[t] = _phi_lut((iy0 - 0.5 + t - y) * inv_s, tab)
+    for ty in range(2 * R + 1):
+        row = iy0 + ty
+        if row < 0 or row >= H:
+            continue
+        lr = row - y0
+        if lr < 0 or lr >= nrows:
+            continue
+        wy = f * (by[ty + 1] - by[ty])
+        for tx in range(2 * R + 1):
+            col = ix0 + tx
+            if col < 0 or col >= W:
+                continue
+            buf[ch, lr, col] += wy * (bx[tx + 1] - bx[tx])
+
+
 @nb.njit(cache=True, parallel=True)
 def _splat_chunks(su, sv, flux, side, m, P, sigma, R, starts, rows0, buf, H, W, tab):
     nch = starts.shape[0] - 1
     nb_ = 2 * R + 2
     for ch in nb.prange(nch):
         y0 = rows0[ch]
-        nrows = buf.shape[1]
         bx = np.empty(nb_)
         by = np.empty(nb_)
         inv_s = 1.0 / sigma
@@ -288,26 +315,7 @@ def _splat_chunks(su, sv, flux, side, m, P, sigma, R, starts, rows0, buf, H, W, 
                     x, y = fwd(u0 + b * step, v0 + a * step, P)
                     if not (np.isfinite(x) and np.isfinite(y)):
                         continue
-                    ix0 = int(math.floor(x + 0.5)) - R
-                    iy0 = int(math.floor(y + 0.5)) - R
-                    if ix0 + 2 * R < 0 or ix0 >= W or iy0 + 2 * R < 0 or iy0 >= H:
-                        continue
-                    for t in range(nb_):
-                        bx[t] = _phi_lut((ix0 - 0.5 + t - x) * inv_s, tab)
-                        by[t] = _phi_lut((iy0 - 0.5 + t - y) * inv_s, tab)
-                    for ty in range(2 * R + 1):
-                        row = iy0 + ty
-                        if row < 0 or row >= H:
-                            continue
-                        lr = row - y0
-                        if lr < 0 or lr >= nrows:
-                            continue
-                        wy = f * (by[ty + 1] - by[ty])
-                        for tx in range(2 * R + 1):
-                            col = ix0 + tx
-                            if col < 0 or col >= W:
-                                continue
-                            buf[ch, lr, col] += wy * (bx[tx + 1] - bx[tx])
+                    splat_gaussian(buf, ch, y0, x, y, f, inv_s, R, H, W, bx, by, tab)
 
 
 @nb.njit(cache=True, parallel=True)

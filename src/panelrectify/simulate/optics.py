@@ -83,7 +83,6 @@ def _coma_chunks(su, sv, flux, side, m, P, sig_core, sig_tail, f, split, power, 
     nb_ = 2 * R + 2
     for ch in nb.prange(nch):
         y0 = rows0[ch]
-        nrows = buf.shape[1]
         bx = np.empty(nb_)
         by = np.empty(nb_)
         for k in range(starts[ch], starts[ch + 1]):
@@ -115,28 +114,8 @@ def _coma_chunks(su, sv, flux, side, m, P, sig_core, sig_tail, f, split, power, 
                             wgt = f
                             off = (1.0 - f) * s
                             inv_s = 1.0 / sig_tail
-                        cx = x + off * ux
-                        cy = y + off * uy
-                        ix0 = int(math.floor(cx + 0.5)) - R
-                        iy0 = int(math.floor(cy + 0.5)) - R
-                        if ix0 + 2 * R < 0 or ix0 >= W or iy0 + 2 * R < 0 or iy0 >= H:
-                            continue
-                        for t in range(nb_):
-                            bx[t] = K._phi_lut((ix0 - 0.5 + t - cx) * inv_s, tab)
-                            by[t] = K._phi_lut((iy0 - 0.5 + t - cy) * inv_s, tab)
-                        for ty in range(2 * R + 1):
-                            row = iy0 + ty
-                            if row < 0 or row >= H:
-                                continue
-                            lr = row - y0
-                            if lr < 0 or lr >= nrows:
-                                continue
-                            wy = fk * wgt * (by[ty + 1] - by[ty])
-                            for tx in range(2 * R + 1):
-                                col = ix0 + tx
-                                if col < 0 or col >= W:
-                                    continue
-                                buf[ch, lr, col] += wy * (bx[tx + 1] - bx[tx])
+                        K.splat_gaussian(buf, ch, y0, x + off * ux, y + off * uy, fk * wgt, inv_s,
+                                         R, H, W, bx, by, tab)
 
 
 def splat_coma(su, sv, flux, side, m, P, sigma_core, sigma_tail, shape, n_chunks, psf: ComaPSF,

@@ -128,7 +128,7 @@ class Calibration:
 
     # ------------------------------------------------------------------ building
     @classmethod
-    @threadpool_limits.wrap(limits=1, user_api="blas")  # small products only: see mapping/smoother.py
+    @threadpool_limits.wrap(limits=1, user_api="blas")  # small products only: see SmoothMap.from_estimate
     def from_capture(
         cls,
         image: np.ndarray,

@@ -111,8 +111,13 @@ class SmoothMap(PanelToCamera):
         self.set_error_terms(sigma_systematic, sigma_model, noise_rel)
 
     # ------------------------------------------------------------------ estimation
+    # One BLAS thread: the λ search (smoother.choose_smoothing) is hundreds of small batched
+    # products (np.einsum -> matmul), for which OpenBLAS's threads only add hand-offs. Measured on a
+    # full-size smooth calibration (2-core AMD EPYC, same process, interleaved): 0.44-0.47 s either
+    # way when the machine is quiet, but 5.5-24.7 s with the default 2 threads against 1.2-1.4 s
+    # with one at load 16 (bench workers, Dask batches and other jobs beside it).
     @classmethod
-    @threadpool_limits.wrap(limits=1, user_api="blas")  # small products only: see smoother.py
+    @threadpool_limits.wrap(limits=1, user_api="blas")
     def from_estimate(
         cls,
         spec: DotGridSpec,

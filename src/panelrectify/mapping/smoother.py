@@ -12,7 +12,6 @@ import math
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
-from threadpoolctl import threadpool_limits
 
 __all__ = ["GridSmoother", "choose_smoothing", "grid_smoother"]
 
@@ -129,12 +128,6 @@ def grid_smoother(rows: int, cols: int, pitch_x: float, pitch_y: float, order: i
     return GridSmoother(rows, cols, pitch_x, pitch_y, order)
 
 
-# One BLAS thread: the search is hundreds of small batched products (np.einsum -> matmul), for
-# which OpenBLAS's threads only add hand-offs. Measured on a full-size smooth calibration (2-core
-# AMD EPYC, same process, interleaved): 0.44-0.47 s either way when the machine is quiet, but
-# 5.5-24.7 s with the default 2 threads against 1.2-1.4 s with one at load 16 (bench workers,
-# Dask batches and other jobs beside it).
-@threadpool_limits.wrap(limits=1, user_api="blas")
 def choose_smoothing(smoothers: dict[int, GridSmoother], R: np.ndarray, w: np.ndarray,
                       lams: np.ndarray) -> tuple[int, float, float]:
     """(order, λ, CV score) minimising the leave-one-dot-out error over the observed dots.

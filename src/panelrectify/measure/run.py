@@ -28,17 +28,6 @@ REPORT_SCHEMA_VERSION = 1
 UNIT = "DN of the dark-subtracted, flat-divided capture, summed over the panel pixel's footprint"
 
 
-def _estimator() -> tuple[Callable[..., Any], Callable[..., Any], str]:
-    try:
-        from .estimate import measure_full, measure_sparse
-
-        return measure_sparse, measure_full, "measure/estimate.py"
-    except ImportError:
-        from . import _standin
-
-        return _standin.measure_sparse, _standin.measure_full, _standin.NAME
-
-
 def _view_mask(calib: Any, camera_shape: tuple[int, int]) -> np.ndarray:
     """Camera pixels inside the image of the panel (the polygon of its mapped border)."""
     import cv2
@@ -77,6 +66,7 @@ def measure_arrays(
     ``flux``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured;
     ``defects`` the list of ``defects.json``; ``report`` the JSON-able report.
     """
+    from .estimate import measure_full, measure_sparse
     from .frames import prepare_frames
 
     th = DefectThresholds() if thresholds is None else thresholds
@@ -90,23 +80,14 @@ def measure_arrays(
     t["prepare_s"] = time.perf_counter() - t0
     say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "
         f"{finfo['hot_pixels']} hot pixels")
-    sparse_fn, full_fn, est_name = _estimator()
     t1 = time.perf_counter()
     if S is not None:
-        res = sparse_fn(calib, corrected, S, noise, psf=psf)
-        if est_name == "measure/estimate.py":
-            est_name = "weighted least squares over footprints (measure/estimate.py measure_sparse)"
+        res = measure_sparse(calib, corrected, S, noise, psf=psf)
+        est_name = "weighted least squares over footprints (measure/estimate.py measure_sparse)"
     else:
-        try:
-            res = full_fn(calib, corrected[0], noise, psf=psf)
-            if est_name == "measure/estimate.py":
-                est_name = ("regularised deconvolution over footprints (measure/estimate.py "
-                            f"measure_full; PSF {'given' if psf is not None else 'generic guess'})")
-        except NotImplementedError:  # the estimator's full-field mode is not there yet
-            from . import _standin
-
-            res = _standin.measure_full(calib, corrected[0], noise)
-            est_name = _standin.NAME
+        res = measure_full(calib, corrected[0], noise, psf=psf)
+        est_name = ("regularised deconvolution over footprints (measure/estimate.py "
+                    f"measure_full; PSF {'given' if psf is not None else 'generic guess'})")
     t["estimate_s"] = time.perf_counter() - t1
     flux = np.asarray(res.flux, np.float32)
     sigma = np.asarray(res.sigma, np.float32)

@@ -7,7 +7,8 @@ These are the small jitted functions a GPU kernel mirrors line for line (``docs/
 * :func:`to_u16` — rounding to uint16 (ties to even, clipped, NaN → 0);
 * :func:`patch_xy` — the map at one panel point from its cell's bicubic patch (:func:`row_poly`
   restricts a patch to a panel row, :func:`cubic` evaluates it along the row);
-* :func:`load_pair`, :func:`load_quad`, :func:`prefetch` — wide loads and a cache hint (LLVM).
+* :func:`load_pair`, :func:`load_quad`, :func:`prefetch` — wide loads and a cache hint (LLVM);
+  :func:`u64_as_f64` — a bit cast.
 
 numba keys a cached kernel on its own source file only: after editing this file, touch the files
 whose kernels inline it (``_compact_kernels.py``, ``_numba.py``) or their cache keeps old code.
@@ -23,7 +24,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 __all__ = ["cubic", "lerp2", "load_pair", "load_quad", "patch_xy", "prefetch", "row_poly", "sample_mono",
-           "to_u16"]
+           "to_u16", "u64_as_f64"]
 
 
 @intrinsic
@@ -169,5 +170,18 @@ def prefetch(typingctx: Any, arr: Any, i: Any) -> Any:
         fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
         builder.call(fn, [ptr, i32(0), i32(3), i32(1)])
         return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def u64_as_f64(typingctx: Any, v: Any) -> Any:
+    """The float64 whose bits are the uint64 ``v`` (a bit cast, no conversion; vectorises)."""
+    if not (isinstance(v, types.Integer) and v.bitwidth == 64):
+        return None
+    sig = types.float64(v)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.bitcast(args[0], ir.DoubleType())
 
     return sig, codegen

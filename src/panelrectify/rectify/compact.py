@@ -138,6 +138,11 @@ class CompactMap:
         self.panel_shape = (int(panel_shape[0]), int(panel_shape[1]))
         self.camera_shape = (int(camera_shape[0]), int(camera_shape[1]))
         hp, wp = self.panel_shape
+        if self.camera_shape[0] * self.camera_shape[1] >= 2**31:
+            raise InvalidInputError(
+                f"a camera of {self.camera_shape[1]}x{self.camera_shape[0]} px (width x height) has "
+                f"2**31 pixels or more; the rectify kernels index the capture with int32: split it"
+            )
         if len(support.ptr) != hp + 1 or support.width != wp:
             raise InvalidInputError(
                 f"support spans are for {len(support.ptr) - 1} rows of {support.width} px, the "
@@ -149,16 +154,23 @@ class CompactMap:
         row_start = np.clip(np.ceil(self.by), 0, hp).astype(np.int64)
         self.col_cell = np.repeat(np.arange(ncx, dtype=np.int64), np.diff(self.col_start))
         self.row_cell = np.repeat(np.arange(ncy, dtype=np.int64), np.diff(row_start))
-        for a in (self.coef, self.ox, self.oy, self.bx, self.by, self.col_start, self.col_cell,
-                  self.row_cell):
+        # the kernels' layout: (ncy, 2, 4, 4, ncx), one cell row's coefficients contiguous per
+        # term, so a row's polynomials for every cell are one vectorised loop (_row_polys)
+        self.row_coef = np.ascontiguousarray(np.moveaxis(self.coef, 1, -1))
+        self.col_x = np.arange(wp, dtype=np.float64)  # the kernels read t = x - ox from it
+        for a in (self.coef, self.row_coef, self.col_x, self.ox, self.oy, self.bx, self.by,
+                  self.col_start, self.col_cell, self.row_cell):
             a.setflags(write=False)
         self.spans = self._inside_spans(self.camera_shape[1] - 1.0, self.camera_shape[0] - 1.0)
         self.n_valid = self.spans.count()
 
     # ------------------------------------------------------------------ kernels' arguments
     def kernel_args(self) -> tuple[np.ndarray, ...]:
-        """``(coef, ox, oy, col_start, col_cell, row_cell)``: the patch arrays every kernel takes."""
-        return (self.coef, self.ox, self.oy, self.col_start, self.col_cell, self.row_cell)
+        """``(row_coef, ox, oy, col_x, col_start, col_cell, row_cell)``: the patch arrays every
+        CPU kernel takes (``row_coef`` is :attr:`coef` as ``(ncy, 2, 4, 4, ncx)``, ``col_x`` the
+        panel columns as float64)."""
+        return (self.row_coef, self.ox, self.oy, self.col_x, self.col_start, self.col_cell,
+                self.row_cell)
 
     def _inside_spans(self, xhi: float, yhi: float) -> Spans:
         from ._compact_kernels import inside_runs
@@ -181,8 +193,8 @@ class CompactMap:
     @property
     def nbytes(self) -> int:
         """Bytes held by the compact form's arrays."""
-        arrays = (self.coef, self.ox, self.oy, self.bx, self.by, self.col_start, self.col_cell,
-                  self.row_cell)
+        arrays = (self.coef, self.row_coef, self.col_x, self.ox, self.oy, self.bx, self.by,
+                  self.col_start, self.col_cell, self.row_cell)
         return int(sum(a.nbytes for a in arrays) + self.support.nbytes + self.spans.nbytes)
 
     def __repr__(self) -> str:

@@ -90,11 +90,10 @@ def test_gradient_correction_against_the_noise_free_centre_error(centroid):
     assert g["corrected"] is False  # "measure": the dots are used as measured
     from panelrectify.uncertainty import flux_gradient, gradient_response
     # rebuild the correction from the public pieces and compare it with the noise-free bias
-    from panelrectify.detection import detect_grid
+    from panelrectify.detection import detect_grid, remeasure
 
     det = detect_grid(cap.image, spec, centroid=centroid)
-    beta = gradient_response(cap.image, lambda im: detect_grid(im, spec, centroid=centroid),
-                             det.camera_xy)
+    beta = gradient_response(cap.image, lambda im: remeasure(det, im), det.camera_xy)
     ok = np.isfinite(beta).all(axis=2) & np.isfinite(bias).all(axis=2) & ~spec.fiducial_mask()
     assert np.median(beta[ok], axis=0) == pytest.approx(g["beta_px2"], rel=1e-6)
     grad = flux_gradient(spec, det.measurement.flux.reshape(spec.rows, spec.cols),

@@ -168,8 +168,8 @@ class Calibration:
         systematics : {"correct", "measure", "off"}, optional
             The smooth method on a display pattern (the default there: ``"correct"``): measure
             the systematic and model terms of the σ map from the data
-            (:func:`panelrectify.uncertainty.measure_systematics`: one more detection of a
-            perturbed copy of the capture), and with ``"correct"`` subtract the estimated
+            (:func:`panelrectify.uncertainty.measure_systematics`: the dots of a perturbed copy
+            of the capture measured again in their windows), and with ``"correct"`` subtract the estimated
             illumination-gradient bias from the dots before the fit. ``"off"``: the σ map holds
             the noise part only (as before). Other methods: ``"off"`` only.
 
@@ -182,7 +182,7 @@ class Calibration:
         EstimationError
             Too few dots for the model.
         """
-        from .detection import detect_grid, detect_printed_grid
+        from .detection import detect_grid, detect_printed_grid, remeasure
 
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -204,15 +204,11 @@ class Calibration:
                 f"σ map is the smooth map's); got method {method!r}, unit {spec.unit!r}; use "
                 f"systematics='off'")
         t0 = time.perf_counter()
-        detect = None
         if spec.unit == "px":
             options = {"k": k, "half_window": half_window}
             opts = {n: v for n, v in options.items() if v is not None}
             dmethod = "local" if method == "local" else "guided"
             det = detect_grid(image, spec, method=dmethod, centroid=centroid, **opts)
-
-            def detect(img: np.ndarray) -> Any:
-                return detect_grid(img, spec, method=dmethod, centroid=centroid, **opts)
         else:  # a photograph of a printed target (dark dots on paper, clutter, partial view)
             det = detect_printed_grid(image, spec)
         if not det.H_cam_panel:
@@ -229,8 +225,8 @@ class Calibration:
             flux = None if det.measurement is None else det.measurement.flux
             t_sys = time.perf_counter()
             model, camera_xy, terms = measure_systematics(
-                image, spec, camera_xy, flux, detect, lambda xy: _fit_model(method, spec, xy),
-                correct=systematics == "correct")
+                image, spec, camera_xy, flux, lambda img: remeasure(det, img),
+                lambda xy: _fit_model(method, spec, xy), correct=systematics == "correct")
             model.set_error_terms(terms.sigma_systematic, terms.sigma_model, terms.noise_rel)
             t_sys = time.perf_counter() - t_sys
         t2 = time.perf_counter()

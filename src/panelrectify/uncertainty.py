@@ -1,8 +1,8 @@
 """The σ map's systematic and model terms, measured from the data when a capture is calibrated.
 
 :func:`measure_systematics` is called from one place, :meth:`Calibration.from_capture`. It measures
-the centre estimator's bias from an illumination gradient (by re-detecting a perturbed copy of the
-capture with the same estimator, whichever it is), the illumination gradient at each dot (from the
+the centre estimator's bias from an illumination gradient (by measuring the dots of a perturbed
+copy of the capture again, in the same windows with the same estimator, whichever it is), the illumination gradient at each dot (from the
 dots' fluxes), the pixel-phase S-curve (the residuals binned by sub-pixel phase) and the model term
 (the gap between leave-one-out residuals and the noise alone). Method, limits and measured figures:
 ``docs/uncertainty.md``.
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 from .pattern import DotGridSpec
 
 __all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
+           "log_flux_gradient_panel", "panel_to_camera_gradient",
            "phase_curve", "difference_noise", "model_gap", "sigma_summary"]
 
 #: relative amplitude of the synthetic illumination ramp (0.2: the capture is scaled by 0.9 at
@@ -76,14 +78,16 @@ class Systematics:
 
 # ---------------------------------------------------------------------------------- gradient
 def ramp(shape: tuple[int, int], xy: np.ndarray | None = None,
-         amplitude: float = RAMP_AMPLITUDE) -> tuple[np.ndarray, np.ndarray | None]:
-    """The synthetic illumination ``f = 1 + a (u + v) / 2`` (u, v in -1..1 across the frame) and,
-    at camera points ``xy`` (..., 2), its log-gradient ``∇ ln f`` per camera px (..., 2)."""
+         amplitude: float = RAMP_AMPLITUDE, dtype: Any = np.float64
+         ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The synthetic illumination ``f = 1 + a (u + v) / 2`` (u, v in -1..1 across the frame), as
+    ``dtype``, and at camera points ``xy`` (..., 2) its log-gradient ``∇ ln f`` per camera px
+    (..., 2, float64)."""
     h, w = shape
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-    fx = (0.5 * amplitude / cx) * (np.arange(w) - cx)
-    fy = (0.5 * amplitude / cy) * (np.arange(h) - cy)
-    f = 1.0 + fy[:, None] + fx[None, :]
+    fx = ((0.5 * amplitude / cx) * (np.arange(w) - cx)).astype(dtype)
+    fy = ((0.5 * amplitude / cy) * (np.arange(h) - cy)).astype(dtype)
+    f = dtype(1.0) + fy[:, None] + fx[None, :]
     if xy is None:
         return f, None
     fk = 1.0 + 0.5 * amplitude * ((xy[..., 0] - cx) / cx + (xy[..., 1] - cy) / cy)
@@ -91,23 +95,25 @@ def ramp(shape: tuple[int, int], xy: np.ndarray | None = None,
     return f, g
 
 
-def gradient_response(image: np.ndarray, detect: Callable[[np.ndarray], Any],
+def gradient_response(image: np.ndarray, measure: Callable[[np.ndarray], np.ndarray],
                       camera_xy: np.ndarray, *, amplitude: float = RAMP_AMPLITUDE) -> np.ndarray:
     """β: how far the centre estimator moves a dot per unit illumination log-gradient, px².
 
     The capture above its background (its median) is multiplied by a known ramp (:func:`ramp`)
-    and detected again by ``detect`` (the same detection and estimator); each dot's shift over
-    the ramp's log-gradient at the dot is its β, per axis. The noise is the same in both images,
-    so the shift is measured almost without noise.
+    and its dots measured again by ``measure`` (the same estimator in the same windows:
+    :func:`~panelrectify.detection.remeasure`); each dot's shift over the ramp's log-gradient at
+    the dot is its β, per axis. The noise is the same in both images, so the shift is measured
+    almost without noise.
 
     Parameters
     ----------
     image : (H, W) ndarray
         The capture.
-    detect : callable
-        ``image -> GridDetection``, the detection that measured ``camera_xy``.
+    measure : callable
+        ``image -> (rows, cols, 2) camera (x, y)``: the dots measured in another image as they
+        were measured in this one, NaN where not found.
     camera_xy : (rows, cols, 2) ndarray of float64
-        The dots it measured ((x, y), not numpy axis order), NaN where not found.
+        The dots as measured in ``image`` ((x, y), not numpy axis order), NaN where not found.
 
     Returns
     -------
@@ -115,11 +121,13 @@ def gradient_response(image: np.ndarray, detect: Callable[[np.ndarray], Any],
         β per dot and axis, NaN where a dot was not found in both images.
     """
     img = np.asarray(image)
-    bg = float(np.median(img[::4, ::4]))
-    f, g = ramp(img.shape[:2], camera_xy, amplitude)
-    pert = (bg + (img.astype(np.float32) - np.float32(bg)) * f.astype(np.float32)).astype(np.float32)
-    det = detect(pert)
-    return (np.asarray(det.camera_xy, dtype=np.float64) - camera_xy) / g
+    bg = np.float32(np.median(img[::4, ::4]))
+    f, g = ramp(img.shape[:2], camera_xy, amplitude, np.float32)
+    pert = img.astype(np.float32)  # bg + (img - bg) f, in place in float32
+    pert -= bg
+    pert *= f
+    pert += bg
+    return (np.asarray(measure(pert), dtype=np.float64) - camera_xy) / g
 
 
 def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
@@ -128,9 +136,16 @@ def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
     dots' log-fluxes on the grid (the fiducials, brighter by design, left out).
 
     The log-flux is smoothed by the grid smoother (order 3, strength by cross-validation), its
-    gradient taken in panel coordinates and carried to camera coordinates by ``J⁻ᵀ``, ``J`` the
-    map's Jacobian d camera / d panel (``jacobian(panel_xy) -> (N, 2, 2)``).
+    gradient taken in panel coordinates (:func:`log_flux_gradient_panel`) and carried to camera
+    coordinates by ``J⁻ᵀ``, ``J`` the map's Jacobian d camera / d panel (``jacobian(panel_xy) ->
+    (N, 2, 2)``).
     """
+    return panel_to_camera_gradient(spec, log_flux_gradient_panel(spec, flux, use), jacobian)
+
+
+def log_flux_gradient_panel(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """``∇ ln(flux)`` at every dot per panel px ``(N, 2)`` (dots row-major): the part of
+    :func:`flux_gradient` that needs no map."""
     from .mapping import _grid
     from .mapping.smoother import choose_smoothing, grid_smoother
 
@@ -150,9 +165,15 @@ def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
     gs = _grid.GridSpline(xs, ys, Z)
     p = spec.dot_centers()
     e = 0.25 * min(spec.pitch_x, spec.pitch_y)
-    gp = np.stack([(gs.points(p + [e, 0.0]) - gs.points(p - [e, 0.0]))[:, 0],
-                   (gs.points(p + [0.0, e]) - gs.points(p - [0.0, e]))[:, 0]], axis=1) / (2 * e)
-    Jinv = np.linalg.inv(jacobian(p))
+    return np.stack([(gs.points(p + [e, 0.0]) - gs.points(p - [e, 0.0]))[:, 0],
+                     (gs.points(p + [0.0, e]) - gs.points(p - [0.0, e]))[:, 0]], axis=1) / (2 * e)
+
+
+def panel_to_camera_gradient(spec: DotGridSpec, gp: np.ndarray,
+                             jacobian: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """A gradient per panel px at the dots ``(N, 2)`` as one per camera px ``(rows, cols, 2)``:
+    ``J⁻ᵀ g``."""
+    Jinv = np.linalg.inv(jacobian(spec.dot_centers()))
     gc = np.einsum("nji,nj->ni", Jinv, gp)  # J^-T g_panel
     return gc.reshape(spec.rows, spec.cols, 2)
 
@@ -314,7 +335,7 @@ def measure_systematics(
     spec: DotGridSpec,
     camera_xy: np.ndarray,
     flux: np.ndarray | None,
-    detect: Callable[[np.ndarray], Any],
+    measure: Callable[[np.ndarray], np.ndarray],
     fit: Callable[[np.ndarray], Any],
     *,
     correct: bool = True,
@@ -330,8 +351,9 @@ def measure_systematics(
         The measured dots ((x, y), not numpy axis order), NaN where not found.
     flux : (rows, cols) ndarray of float64 or None
         The estimator's flux per dot (the detection's ``measurement.flux``).
-    detect : callable
-        ``image -> GridDetection``: the detection that measured ``camera_xy``, same options.
+    measure : callable
+        ``image -> (rows, cols, 2) camera (x, y)``: the dots measured in another image as they
+        were in this one (:func:`~panelrectify.detection.remeasure`).
     fit : callable
         ``camera_xy -> SmoothMap``: the map fit (raises on failure).
     correct : bool
@@ -347,20 +369,33 @@ def measure_systematics(
     notes: list[str] = []
     rows, cols = spec.rows, spec.cols
     found = np.isfinite(camera_xy).all(axis=2)
-    model = fit(camera_xy)
     correction = np.zeros((rows, cols, 2))
     summary: dict[str, Any] = {}
     grad_ok = False
-    if flux is None or np.asarray(image).ndim != 2:
+    with_gradient = flux is not None and np.asarray(image).ndim == 2
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        # the gradient response and the log-flux field need no map: computed in two more threads
+        # while the first fit runs (their kernels and solvers release the GIL; BLAS runs on one
+        # thread during a fit). Measured: 0.25 s less at full size on 2 cores (docs/results.md)
+        response = field = None
+        if with_gradient:
+            response = pool.submit(gradient_response, image, measure, camera_xy)
+            field = pool.submit(log_flux_gradient_panel, spec,
+                                np.asarray(flux, dtype=np.float64).reshape(rows, cols), found)
+        model = fit(camera_xy)
+        for fut in (response, field):
+            if fut is not None:
+                fut.exception()  # wait; raised below
+    if not with_gradient:
         notes.append("illumination-gradient bias not estimated: the detection has no per-dot "
                      "flux (printed target or colour capture)")
     else:
         try:
-            beta = gradient_response(image, detect, camera_xy)
+            beta = response.result()
         except PanelRectifyError as exc:
             beta = None
             notes.append(f"illumination-gradient bias not estimated: the perturbed capture was "
-                         f"not detected ({exc})")
+                         f"not measured ({exc})")
         if beta is not None:
             bok = np.isfinite(beta).all(axis=2) & ~spec.fiducial_mask()
             if bok.sum() < 20:
@@ -368,8 +403,7 @@ def measure_systematics(
                              "found in the perturbed capture")
             else:
                 b_med = np.median(beta[bok], axis=0)
-                g = flux_gradient(spec, np.asarray(flux, dtype=np.float64).reshape(rows, cols),
-                                  found, model.jacobian)
+                g = panel_to_camera_gradient(spec, field.result(), model.jacobian)
                 fid = spec.fiducial_mask()
                 fok = fid & np.isfinite(beta).all(axis=2)
                 # the enlarged fiducial dots are measured with a wider estimator: their own β

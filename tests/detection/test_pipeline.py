@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.detection import GridDetection, detect_grid, find_blobs
+from panelrectify.detection import GridDetection, detect_grid, find_blobs, remeasure
 from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Defects, Photometry, preset_rig, render_dot_capture, simulate_capture
 
@@ -158,6 +158,41 @@ def test_dark_polarity():
     assert det.found.all() and np.nanmax(errors(det, truth)) < 0.06
     det2 = detect_grid(dark_img, spec, polarity="dark", centroid="weighted")
     np.testing.assert_array_equal(det.camera_xy, det2.camera_xy)
+
+
+@pytest.mark.parametrize("centroid,polarity", [("weighted", "bright"), ("threshold", "bright"),
+                                               ("weighted", "dark"), ("epsf", "bright")])
+def test_remeasure_repeats_the_final_stage(centroid, polarity):
+    # the same image measured again in the detection's own windows gives its centres exactly;
+    # in a second capture (another noise draw) it gives what a whole detection of it gives
+    spec, cap, truth = capture("paper")
+    img, sp = cap.image, spec
+    if polarity == "dark":
+        img, sp = (4095 - cap.image).astype(np.uint16), dataclasses.replace(spec, polarity="dark")
+    det = detect_grid(img, sp, centroid=centroid)
+    again = remeasure(det, img)
+    np.testing.assert_array_equal(again, det.camera_xy)
+    _, cap2, _ = capture("paper", seed=1)
+    img2 = cap2.image if polarity == "bright" else (4095 - cap2.image).astype(np.uint16)
+    other = remeasure(det, img2)
+    full = detect_grid(img2, sp, centroid=centroid).camera_xy
+    assert np.isfinite(other).all() and np.isfinite(full).all()
+    # measured: thresholded identical; weighted max 5.2e-4 px (35 of 1296 windows one px apart:
+    # the detection of img2 places them from its own growth); ePSF 2.3e-5 px
+    assert np.abs(other - full).max() < 2e-3
+    # and the dots' own error (measured max 0.028 px, thresholded centroid 0.12)
+    d = np.hypot(*(other - truth).transpose(2, 0, 1))
+    assert d.max() < (0.15 if centroid == "threshold" else 0.04)
+
+
+def test_remeasure_refuses_what_it_cannot_repeat():
+    spec, cap, _ = capture("paper")
+    det = detect_grid(cap.image, spec, method="local")
+    with pytest.raises(InvalidInputError, match="keeps no final windows"):
+        remeasure(det, cap.image)
+    det = detect_grid(cap.image, spec, centroid="weighted")
+    with pytest.raises(InvalidInputError, match="the detection's capture is"):
+        remeasure(det, cap.image[:-4])
 
 
 def test_homography_is_the_global_model():

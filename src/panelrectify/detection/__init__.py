@@ -15,7 +15,7 @@ from .centroid import (
     centroid_weighted,
     measure_dots,
 )
-from .pipeline import detect_grid
+from .pipeline import detect_grid, remeasure
 from .printed import boofcv_circle_regular_spec, detect_printed_grid, ucl_photographed_spec
 from .result import GridDetection
 
@@ -35,5 +35,6 @@ __all__ = [
     "find_blobs",
     "find_dark_blobs",
     "measure_dots",
+    "remeasure",
     "ucl_photographed_spec",
 ]

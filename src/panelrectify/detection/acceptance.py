@@ -15,6 +15,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._threads import split_run
 from ..errors import PatternNotFoundError
 from ..mapping import Homography
 from ..pattern import DotGridSpec
@@ -176,9 +177,9 @@ def inspect_windows(
     """
     p = np.ascontiguousarray(pred, dtype=np.float64)
     hm = int(half) if half_min is None else int(min(half_min, half))
-    o = _inspect_kernel(
-        img, p[:, 0].copy(), p[:, 1].copy(), np.ascontiguousarray(radius, np.float64), int(half), hm
-    )
+    o = split_run(_inspect_kernel, len(p), (img, p[:, 0].copy(), p[:, 1].copy(),
+                  np.ascontiguousarray(radius, np.float64), int(half), hm), (1, 2, 3),
+                  min_items=16)
     return {
         "xy": o[:, :2],
         "peak": o[:, 2],

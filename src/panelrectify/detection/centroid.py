@@ -28,6 +28,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numba
 import numpy as np
 
+from .._threads import split_run
 from ..errors import InvalidInputError
 from ..io import as_points, check_image
 from .background import eval_background, ring_fit_stack
@@ -391,7 +392,7 @@ class ThresholdCentroid:
         NaN where failed), ``flux``, ``area``, ``peak``, ``background``, ``code``.
         """
         s = np.ascontiguousarray(_check_stack(stack))
-        return _kernel_columns(_threshold_kernel(s, self.k))
+        return _kernel_columns(split_run(_threshold_kernel, len(s), (s, self.k), (0,)))
 
     def __repr__(self) -> str:
         return f"ThresholdCentroid(k={self.k:g})"
@@ -467,8 +468,8 @@ class WeightedCentroid:
         s = np.ascontiguousarray(_check_stack(stack))
         w = s.shape[1]
         lim = (w / 2.0 - 1.0) if self.max_shift is None else self.max_shift
-        return _kernel_columns(_weighted_kernel(s, self.sigma, self.n_iter, float(lim),
-                                                self.background == "quadratic"))
+        return _kernel_columns(split_run(_weighted_kernel, len(s), (
+            s, self.sigma, self.n_iter, float(lim), self.background == "quadratic"), (0,)))
 
     def __repr__(self) -> str:
         return (f"WeightedCentroid(sigma={self.sigma:g}, n_iter={self.n_iter}, "

@@ -4,8 +4,9 @@ Each stage is one function below, timed under its name in ``stats["timings"]``: 
 ``blobs`` (:mod:`.blobs`), ``fiducial`` (:mod:`.fiducial`), ``seed`` (the dots around the
 fiducial and the homography ``H_cam_panel``), ``grow`` (guided growth, :mod:`.lattice` with the
 window checks of :mod:`.acceptance`), ``check`` (clipped dots, the spec's extent) and ``centroid``
-(:mod:`.centroid`, then the dirt checks of :mod:`.dirt`). The method and its measured accuracy
-and speed: ``docs/detection.md``.
+(:mod:`.centroid`, then the dirt checks of :mod:`.dirt`). :func:`remeasure` measures the final
+stage's windows again in another capture of the same view (the calibration's gradient response).
+The method and its measured accuracy and speed: ``docs/detection.md``.
 
 >>> import numpy as np
 >>> from panelrectify.pattern import DotGridSpec
@@ -54,7 +55,7 @@ from .fiducial import apply_affine, fit_affine, identify_fiducials
 from .lattice import GrowthState, check_spec_extent, grow_rings
 from .result import GridDetection, normalise_orientation
 
-__all__ = ["detect_grid", "timed"]
+__all__ = ["FinalWindows", "detect_grid", "remeasure", "timed"]
 
 T = TypeVar("T")
 
@@ -176,7 +177,87 @@ def detect_grid(
         measurement=measurement,
         blobs=blobs,
         epsf=getattr(st, "epsf", None),
+        windows=getattr(st, "windows", None),
     )
+
+
+@dataclass(frozen=True)
+class FinalWindows:
+    """What the final centroid stage of :func:`detect_grid` measured, enough to measure the same
+    windows in another image (:func:`remeasure`): the dots (flat ``k = j*cols + i``), their window
+    centres before the final estimate, which are enlarged dots, the estimators and half windows."""
+
+    k_flat: np.ndarray
+    xy0: np.ndarray
+    is_fid: np.ndarray
+    cen: Any
+    fid_cen: Any
+    hw: int
+    fid_hw: int
+    epsf: EPSFCentroid | None
+    polarity: Literal["bright", "dark"]
+    shape: tuple[int, int]
+
+    def measure(self, work: np.ndarray) -> tuple[list[tuple[np.ndarray, DotMeasurement]], Any]:
+        """``([(selection of k_flat, measurement)], ePSF model or None)``: the ordinary dots, then
+        the enlarged ones (which keep their weighted centres under the ePSF)."""
+        is_fid, xy0 = self.is_fid, self.xy0
+        model = None
+        if self.epsf is not None:  # weighted starts, then the ePSF of the ordinary dots and refit
+            m_ord, model = self.epsf.measure_image(work, xy0[~is_fid], self.cen, self.hw)
+        else:
+            m_ord = measure_windows(work, xy0[~is_fid], half_window=self.hw, centroid=self.cen)
+        parts = [(~is_fid, m_ord)]
+        if is_fid.any():
+            parts.append((is_fid, measure_windows(work, xy0[is_fid], half_window=self.fid_hw,
+                                                  centroid=self.fid_cen)))
+        return parts, model
+
+
+def remeasure(det: GridDetection, image: np.ndarray) -> np.ndarray:
+    """The dots of ``det`` measured again in ``image``: the final stage's windows, estimators and
+    half windows as they were, without finding, growing or the dirt checks again.
+
+    For another capture of the same view: the calibration's gradient response measures a copy of
+    the capture under a synthetic illumination ramp this way (``docs/uncertainty.md``), 0.6 s less
+    than a whole detection at full size.
+
+    Parameters
+    ----------
+    det : GridDetection
+        A display-pattern detection by :func:`detect_grid` with ``method="guided"``.
+    image : (H, W) ndarray
+        A capture of the size ``det`` was measured in.
+
+    Returns
+    -------
+    (rows, cols, 2) ndarray of float64
+        Camera (x, y) per dot; NaN where ``det`` has no dot or the estimator failed in ``image``.
+
+    Raises
+    ------
+    InvalidInputError
+        ``det`` has no final windows (``method="local"`` or a printed target), or ``image`` is not
+        a capture of its size.
+    """
+    w = getattr(det, "windows", None)
+    if not isinstance(w, FinalWindows):
+        raise InvalidInputError(
+            "this detection keeps no final windows to measure again (only detect_grid with "
+            "method='guided' does); detect the image itself instead"
+        )
+    img = check_image(image)
+    if img.shape != w.shape:
+        raise InvalidInputError(
+            f"image is {img.shape[1]}x{img.shape[0]} px (width x height); the detection's capture "
+            f"is {w.shape[1]}x{w.shape[0]}"
+        )
+    work = np.float32(img.max()) - img.astype(np.float32) if w.polarity == "dark" else img
+    flat = np.full((det.spec.n_dots, 2), np.nan)
+    for sel, m in w.measure(work)[0]:
+        flat[w.k_flat[sel]] = np.where((m.code == OK)[:, None], m.xy, np.nan)
+    flat[~det.found.ravel()] = np.nan
+    return flat.reshape(det.spec.rows, det.spec.cols, 2)
 
 
 # ------------------------------------------------------------------------------------- stages
@@ -364,14 +445,11 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
     k_flat = np.flatnonzero(st.found.ravel())
     is_fid = fidmask.ravel()[k_flat]
     xy0 = st.xy.reshape(-1, 2)[k_flat]
-    if epsf is not None:  # weighted starts, then the ePSF of the ordinary dots and their refit
-        m_ord, st.epsf = epsf.measure_image(cap.work, xy0[~is_fid], cen, hw)
-    else:
-        m_ord = measure_windows(cap.work, xy0[~is_fid], half_window=hw, centroid=cen)
-    parts = [(~is_fid, m_ord)]
-    if is_fid.any():
-        parts.append((is_fid, measure_windows(cap.work, xy0[is_fid], half_window=fid_hw,
-                                              centroid=fid_cen)))
+    st.windows = FinalWindows(k_flat, xy0, is_fid, cen, fid_cen, hw, fid_hw, epsf, cap.polarity,
+                              cap.shape)
+    parts, model = st.windows.measure(cap.work)
+    if epsf is not None:
+        st.epsf = model
     n = spec.n_dots
     flat = np.full((n, 2), np.nan)
     fields = {name: np.zeros(n, np.int64) if name == "area" else np.full(n, np.nan)

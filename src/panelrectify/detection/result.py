@@ -59,6 +59,9 @@ class GridDetection:
         patterns (their dots are measured in windows, not taken from blobs).
     epsf : EPSFModel or None
         The dots' effective PSF (``centroid="epsf"``; :mod:`panelrectify.detection.epsf`).
+    windows : FinalWindows or None
+        ``detect_grid(method="guided")``: the final stage's windows and estimators, which
+        :func:`~panelrectify.detection.pipeline.remeasure` measures again in another image.
     """
 
     spec: DotGridSpec = field(repr=False)
@@ -73,6 +76,7 @@ class GridDetection:
     blobs: Blobs | None = field(default=None, repr=False)
     blob_index: np.ndarray | None = field(default=None, repr=False)
     epsf: Any = field(default=None, repr=False)
+    windows: Any = field(default=None, repr=False)
 
     @property
     def n_found(self) -> int:

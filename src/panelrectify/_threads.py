@@ -33,6 +33,15 @@ def n_parts() -> int:
     return max(1, min(n, 8))
 
 
+def _forget_pool() -> None:  # a forked child has none of the parent's threads
+    global _POOL, _LOCK
+    _POOL, _LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def _pool() -> ThreadPoolExecutor:
     global _POOL
     with _LOCK:

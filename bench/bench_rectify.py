@@ -240,13 +240,15 @@ def status(key):
 with open("/proc/self/clear_refs", "w") as fh:
     fh.write("5")  # reset the peak RSS (VmHWM) to the current RSS
 rss0 = status("VmRSS")
-tracemalloc.start()
+trace = sys.argv[4] == "trace"  # tracemalloc slows Python code (numba's set-up) 2-3x: not timed
+if trace:
+    tracemalloc.start()
 t0 = time.perf_counter()
 cal = Calibration.load(sys.argv[1])
 t1 = time.perf_counter()
 out = cal.rectify(img)
 t2 = time.perf_counter()
-cur, peak = tracemalloc.get_traced_memory()
+cur, peak = tracemalloc.get_traced_memory() if trace else (0, 0)
 rss_peak = status("VmHWM")
 t3 = time.perf_counter(); cal.rectify(img); t4 = time.perf_counter()
 print(json.dumps(dict(load_s=t1 - t0, first_rectify_s=t2 - t1, second_rectify_s=t4 - t3,
@@ -258,8 +260,9 @@ print(json.dumps(dict(load_s=t1 - t0, first_rectify_s=t2 - t1, second_rectify_s=
 def first_call(lens: str = "barrel", method: str = "smooth", runs: int = 3) -> dict[str, Any]:
     """In fresh processes (median of ``runs``), cold (the first numba call of the process pays
     numba's one-time set-up) and with numba already initialised: ``Calibration.load`` then the first
-    and second ``rectify``, tracemalloc's peak and what the calibration holds after it (beyond the
-    output), and the growth of the peak RSS (``VmHWM``) over the RSS before the load."""
+    and second ``rectify`` (timed without tracemalloc), tracemalloc's peak and what the calibration
+    holds after it beyond the output (in as many more processes under tracemalloc), and the growth
+    of the peak RSS (``VmHWM``) over the RSS before the load."""
     import json
     import subprocess
     import tempfile
@@ -272,10 +275,16 @@ def first_call(lens: str = "barrel", method: str = "smooth", runs: int = 3) -> d
         calib.save(cal_path)
         np.save(img_path, cap)
         for mode in ("cold", "numba-initialised"):
-            runs_ = [json.loads(subprocess.run(
-                [sys.executable, "-c", _FIRST_CALL, str(cal_path), str(img_path), mode], check=True,
-                capture_output=True, text=True).stdout) for _ in range(runs)]
-            res[mode] = {k: statistics.median(r[k] for r in runs_) for k in runs_[0]}
+            def one(what: str) -> dict[str, float]:
+                return json.loads(subprocess.run(
+                    [sys.executable, "-c", _FIRST_CALL, str(cal_path), str(img_path), mode, what],
+                    check=True, capture_output=True, text=True).stdout)
+
+            timed = [one("time") for _ in range(runs)]
+            traced = [one("trace") for _ in range(runs)]
+            res[mode] = {k: statistics.median(r[k] for r in timed) for k in timed[0]}
+            for k in ("held_mb", "peak_mb"):  # memory from the runs under tracemalloc
+                res[mode][k] = statistics.median(r[k] for r in traced)
     return res
 
 

@@ -226,7 +226,8 @@ class Calibration:
             t_sys = time.perf_counter()
             model, camera_xy, terms = measure_systematics(
                 image, spec, camera_xy, flux, lambda img: remeasure(det, img),
-                lambda xy: _fit_model(method, spec, xy), correct=systematics == "correct")
+                lambda xy, start: _fit_model(method, spec, xy, start),
+                correct=systematics == "correct")
             model.set_error_terms(terms.sigma_systematic, terms.sigma_model, terms.noise_rel)
             t_sys = time.perf_counter() - t_sys
         t2 = time.perf_counter()
@@ -533,7 +534,9 @@ class Calibration:
         )
 
 
-def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray) -> Any:
+def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, start: Any = None) -> Any:
+    """The calibration's model fitted to the dots; ``start``: a smooth map fitted to nearly the
+    same dots, whose lens parameters start the fit."""
     if method == "global":
         # the best single homography: refitted to every dot the guided detection found (the
         # fiducial neighbourhood's H alone extrapolates its noise over the whole panel)
@@ -544,7 +547,8 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray) -> Any:
     from .mapping import CellBilinearMap, ParametricMap, SmoothMap
 
     cls = {"smooth": SmoothMap, "parametric": ParametricMap}.get(method, CellBilinearMap)
-    model = cls.from_estimate(spec, camera_xy)
+    model = (SmoothMap.from_estimate(spec, camera_xy, start=start) if cls is SmoothMap
+             else cls.from_estimate(spec, camera_xy))
     if not model:
         raise EstimationError(f"the {method} map could not be fitted: {model.reason}")
     return model

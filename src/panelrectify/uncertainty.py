@@ -336,7 +336,7 @@ def measure_systematics(
     camera_xy: np.ndarray,
     flux: np.ndarray | None,
     measure: Callable[[np.ndarray], np.ndarray],
-    fit: Callable[[np.ndarray], Any],
+    fit: Callable[[np.ndarray, Any], Any],
     *,
     correct: bool = True,
 ) -> tuple[Any, np.ndarray, Systematics]:
@@ -355,7 +355,8 @@ def measure_systematics(
         ``image -> (rows, cols, 2) camera (x, y)``: the dots measured in another image as they
         were in this one (:func:`~panelrectify.detection.remeasure`).
     fit : callable
-        ``camera_xy -> SmoothMap``: the map fit (raises on failure).
+        ``(camera_xy, start) -> SmoothMap``: the map fit (raises on failure); ``start`` is None
+        for the first fit, the first fit's map for the refit to the corrected dots.
     correct : bool
         Subtract the estimated gradient bias from the dots before the final fit.
 
@@ -382,7 +383,7 @@ def measure_systematics(
             response = pool.submit(gradient_response, image, measure, camera_xy)
             field = pool.submit(log_flux_gradient_panel, spec,
                                 np.asarray(flux, dtype=np.float64).reshape(rows, cols), found)
-        model = fit(camera_xy)
+        model = fit(camera_xy, None)
         for fut in (response, field):
             if fut is not None:
                 fut.exception()  # wait; raised below
@@ -422,7 +423,7 @@ def measure_systematics(
                 }
     used_xy = camera_xy - correction if (correct and grad_ok) else camera_xy
     if correct and grad_ok:
-        model = fit(used_xy)
+        model = fit(used_xy, model)
     use = model.measured
     src = spec.dot_centers().reshape(rows, cols, 2)
     resid = np.full((rows, cols, 2), np.nan)

@@ -130,6 +130,7 @@ class SmoothMap(PanelToCamera):
         reject_sigma: float = 6.0,
         reject_floor: float = 0.05,
         max_reject_rounds: int = 3,
+        start: "SmoothMap | None" = None,
     ) -> "SmoothMap | FailedEstimation":
         """Fit the lens model and the residual smoother to measured dot positions.
 
@@ -158,6 +159,10 @@ class SmoothMap(PanelToCamera):
             probability 1.5e-8) and its residual exceeds ``reject_floor`` camera px.
         max_reject_rounds : int
             Rounds of rejection and refit.
+        start : SmoothMap, optional
+            A map fitted to nearly the same dots (the calibration's first fit, before the
+            gradient correction moves them by ~1e-3 px): its lens parameters start the lens fit
+            (full size: 0.023 s instead of 0.063 s; the same minimum).
 
         Returns
         -------
@@ -179,7 +184,10 @@ class SmoothMap(PanelToCamera):
                      for d in orders if min(spec.rows, spec.cols) > d + 1}
         if not smoothers:
             return FailedEstimation(f"the grid is too small for penalty orders {orders}")
-        lens = ParametricMap.fit_dots(spec, xy, measured.copy(), sig, radial=radial, f_scale=1.0)
+        warm = ({} if start is None else
+                {"theta0": np.asarray(start.lens.theta), "norm": dict(start.lens.norm)})
+        lens = ParametricMap.fit_dots(spec, xy, measured.copy(), sig, radial=radial, f_scale=1.0,
+                                      **warm)
         if not lens:
             return lens
         fit = _fit_and_reject(spec, xy, measured, sig, w_dot, lens, smoothers, lams, radial=radial,

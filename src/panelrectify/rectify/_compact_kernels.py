@@ -56,6 +56,12 @@ def _row_polys(rcoef, j, ty, rp):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _cell(rp, ox, i):  # pragma: no cover - compiled
+    """Cell ``i``'s row polynomials ``a0…a3`` (x), ``b0…b3`` (y) and its origin ``ox[i]``."""
+    return rp[0, i], rp[1, i], rp[2, i], rp[3, i], rp[4, i], rp[5, i], rp[6, i], rp[7, i], ox[i]
+
+
+@njit(cache=True, inline="always")
 def _row_positions(rp, ox, colx, col_start, col_cell, lo, hi, xs, ys, base):  # pragma: no cover
     """Camera (x, y) of pixels ``[lo, hi)`` of one row into ``xs[k - base]``, ``ys[k - base]``:
     cell by cell, the row polynomials ``rp`` (:func:`_row_polys`) evaluated per pixel
@@ -64,9 +70,7 @@ def _row_positions(rp, ox, colx, col_start, col_cell, lo, hi, xs, ys, base):  # 
     while k < hi:
         i = col_cell[k]
         ke = min(hi, col_start[i + 1])
-        a0, a1, a2, a3 = rp[0, i], rp[1, i], rp[2, i], rp[3, i]
-        b0, b1, b2, b3 = rp[4, i], rp[5, i], rp[6, i], rp[7, i]
-        o = ox[i]
+        a0, a1, a2, a3, b0, b1, b2, b3, o = _cell(rp, ox, i)
         cx = colx[k:ke]
         m0 = np.uint64(k - base)  # unsigned offsets: no negative-index fix-up in the vector loop
         for m in range(np.uint64(ke - k)):
@@ -87,9 +91,7 @@ def _positions(rp, ox, colx, col_start, col_cell, c, e, xmax, ymax, wc, idx, fx,
     while k < e:
         i = col_cell[k]
         ke = min(e, col_start[i + 1])
-        a0, a1, a2, a3 = rp[0, i], rp[1, i], rp[2, i], rp[3, i]
-        b0, b1, b2, b3 = rp[4, i], rp[5, i], rp[6, i], rp[7, i]
-        o = ox[i]
+        a0, a1, a2, a3, b0, b1, b2, b3, o = _cell(rp, ox, i)
         cx = colx[k:ke]
         m0 = np.uint64(k - c)
         for m in range(np.uint64(ke - k)):

@@ -64,3 +64,23 @@ def test_export_map_writes_uncertainty(tmp_path):
     assert 0.5 * 1.87e-4 <= float(np.nanmedian(noise)) <= 2 * 1.87e-4
     # the total holds the noise part and never less
     assert (panel >= noise * (1 - 1e-9)).all()
+
+
+def test_uncertainty_parts_equal_map_uncertainty_part_by_part():
+    # the calibration's summary evaluates every part once on a grid: the same numbers as
+    # map_uncertainty(part=...) at those points (measured: within 4e-16 relative)
+    rig = preset_rig("barrel", scale=0.5)
+    h, w = rig.panel_shape
+    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
+    c = Calibration.from_capture(simulate_capture(render_pattern(spec), rig, seed=2).image, spec)
+    m = c.model
+    assert set(m.error_terms) >= {"noise", "systematic"}
+    xs, ys = np.linspace(30.0, w - 40.0, 17), np.linspace(25.0, h - 30.0, 9)
+    X, Y = np.meshgrid(xs, ys)
+    p = np.stack([X.ravel(), Y.ravel()], axis=1)
+    parts = m.uncertainty_parts(xs, ys)
+    assert set(parts) == {"total", *m.error_terms}
+    for name in parts:
+        ref = m.map_uncertainty(p, part=name)
+        np.testing.assert_allclose(parts[name], ref, rtol=1e-9, atol=1e-15)
+    assert (parts["total"] >= parts["noise"]).all() and (parts["total"] > parts["noise"]).any()

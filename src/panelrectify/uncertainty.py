@@ -472,10 +472,10 @@ def sigma_summary(model: Any, *, nodes: int = 64) -> dict[str, dict[str, float]]
     spec = model.spec
     x0, y0, x1, y1 = spec.grid_bounds()
     ny = max(2, round(nodes * (y1 - y0) / max(x1 - x0, 1e-9)))
-    X, Y = np.meshgrid(np.linspace(x0, x1, nodes), np.linspace(y0, y1, ny))
-    p = np.stack([X.ravel(), Y.ravel()], axis=1)
+    xs, ys = np.linspace(x0, x1, nodes), np.linspace(y0, y1, ny)
+    parts = model.uncertainty_parts(xs, ys)
     out = {}
     for part in ("total", *model.error_terms):
-        st = error_stats(model.map_uncertainty(p, part=part))
+        st = error_stats(parts[part])
         out[part] = {k: st[k] for k in ("rms", "p99", "max")}
     return out

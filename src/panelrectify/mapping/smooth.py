@@ -446,6 +446,27 @@ class SmoothMap(PanelToCamera):
             return out
         return np.sqrt(0.5 * (out**2).sum(axis=-1))
 
+    def uncertainty_parts(self, xs: np.ndarray, ys: np.ndarray) -> dict[str, np.ndarray]:
+        """The σ map's total and each part this map carries (:attr:`error_terms`) on the tensor
+        grid of panel points ``ys × xs``, panel px, the per-axis σ in quadrature (as
+        :meth:`map_uncertainty` gives them part by part), flattened row-major: each part
+        computed once and the magnification once, for a summary of all of them."""
+        xs = np.asarray(xs, dtype=np.float64)
+        ys = np.asarray(ys, dtype=np.float64)
+        X, Y = np.meshgrid(xs, ys)
+        p = np.stack([X.ravel(), Y.ravel()], axis=1)
+        var = {"noise": self._noise_var(p, (xs, ys))}
+        for name, gs in self._terms_setup().items():
+            var[name] = np.clip(np.stack(gs.grid(xs, ys), axis=-1).reshape(len(p), 2), 0.0, None)
+        mag2 = np.abs(np.linalg.det(self.jacobian(p)))[:, None]
+
+        def quad(v: np.ndarray) -> np.ndarray:
+            return np.sqrt(0.5 * (v / mag2).sum(axis=-1))
+
+        out = {"total": quad(sum(var.values()))}
+        out.update({name: quad(v) for name, v in var.items()})
+        return out
+
     def _unc_points(self, p: np.ndarray, units: str,
                     grid: tuple[np.ndarray, np.ndarray] | None = None,
                     part: str = "total") -> np.ndarray:

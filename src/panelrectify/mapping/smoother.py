@@ -76,11 +76,14 @@ class GridSmoother:
         return 1.0 / (1.0 + lam * self.E)
 
     def to_eig(self, R: np.ndarray) -> np.ndarray:
-        """``(rows, cols, C)`` → eigen coefficients ``(rows, cols, C)``."""
-        return np.einsum("bi,bac,aj->ijc", self.Uy, R, self.Ux, optimize=True)
+        """``(rows, cols, C)`` → eigen coefficients ``(rows, cols, C)``: ``Uyᵀ R_c Ux`` per channel
+        (two matrix products; half the time of the equivalent ``einsum``, whose path search each
+        call cost as much as the products)."""
+        return np.stack([self.Uy.T @ R[:, :, c] @ self.Ux for c in range(R.shape[2])], axis=2)
 
     def from_eig(self, T: np.ndarray) -> np.ndarray:
-        return np.einsum("bi,ijc,aj->bac", self.Uy, T, self.Ux, optimize=True)
+        """Eigen coefficients ``(rows, cols, C)`` → values: ``Uy T_c Uxᵀ`` per channel."""
+        return np.stack([self.Uy @ T[:, :, c] @ self.Ux.T for c in range(T.shape[2])], axis=2)
 
     def smooth(self, R: np.ndarray, lam: float) -> np.ndarray:
         """Complete-grid, unit-weight smoothing of ``(rows, cols, C)``."""

@@ -33,7 +33,8 @@ __all__ = ["CudaBackend", "gpu_available", "rectify_many"]
 @functools.lru_cache(maxsize=1)
 def gpu_available() -> bool:
     """Whether ``backend="auto"`` may pick ``"cuda"``: the ``gpu`` extra (numba-cuda) is installed,
-    the CUDA simulator is off, and the driver reports a device. Cached for the process."""
+    the CUDA simulator is off, and the driver reports a device. Checked on every call (without
+    the ``gpu`` extra that is one ``importlib.util.find_spec``, microseconds)."""
     if importlib.util.find_spec("numba_cuda") is None:
         return False
     from numba.core import config

@@ -563,3 +563,21 @@ def test_batch_measure_usage_errors(measure_set, tmp_path, capsys):
     assert main(["batch", "--jobs", str(jobs), "--measure"]) == 2
     assert "missing 'dark', 'flat'" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_measure_task_uses_the_workers_loaded_calibration(measure_set, tmp_path, monkeypatch):
+    # the worker's cached calibration is the one measured with: the file is not loaded again
+    from panelrectify.batch.worker import TASK_KINDS
+
+    p = measure_set
+    calib = Calibration.load(p["calib"])
+
+    def no_second_load(*args, **kwargs):
+        raise AssertionError("Calibration.load called again")
+
+    monkeypatch.setattr(Calibration, "load", no_second_load)
+    out = tmp_path / "m" / "lum.tiff"
+    out.parent.mkdir()
+    written = TASK_KINDS["measure"](calib, p["captures"], str(out), calibration=p["calib"],
+                                    darks=p["darks"], flats=p["flats"], sparse=3)
+    assert written == out and out.stat().st_size > 0 and (out.parent / "measure.json").exists()

@@ -49,12 +49,13 @@ def _measure_task(calib: Any, inputs: Sequence[str], output: str, *, calibration
     from ..measure.run import measure_files
     from .jobs import MEASURE_OUTPUTS
 
-    del calib  # measure_files loads the file itself (and checks it is a display calibration)
     folder = Path(output).parent
     outs = {k: folder / name for k, name in MEASURE_OUTPUTS.items()}
     if str(outs["output"]) != output:
         raise RuntimeError(f"the batch planned {output!r}, a measurement writes {str(outs['output'])!r}")
-    measure_files(calibration, list(inputs), darks=list(darks), flats=list(flats), S=sparse, **outs)
+    # the worker's cached calibration of that file (measure_files checks it is a display one)
+    measure_files(calibration, list(inputs), darks=list(darks), flats=list(flats), S=sparse,
+                  loaded=calib, **outs)
     return outs["output"]
 
 

@@ -198,12 +198,15 @@ def measure_files(
     thresholds: DefectThresholds | None = None,
     psf: str | os.PathLike[str] | None = None,
     log: Callable[[str], None] | None = None,
+    loaded: Any = None,
 ) -> dict[str, Any]:
     """``panelrectify measure``: read, check, measure, write. Returns the report.
 
     ``psf``: a JSON file holding a pixel PSF — the report of an earlier (sparse) measurement of
     this rig, or a ``PixelPSF.to_dict()`` — used instead of estimating one (the full-field mode
-    has no isolated pixel to estimate it from).
+    has no isolated pixel to estimate it from). ``loaded``: ``calib_path`` already loaded (a
+    :class:`~panelrectify.calibration.Calibration`, e.g. a batch worker's cached one), not loaded
+    again.
 
     Raises
     ------
@@ -238,7 +241,7 @@ def measure_files(
     _check_outputs({"output": output, "sigma": sigma, "mura": mura, "defects": defects, "report": report},
                    [*captures, *darks, *flats, str(calib_path), *([str(psf)] if psf else [])])
     psf_obj = _load_psf(psf) if psf is not None else None
-    calib = Calibration.load(calib_path)
+    calib = loaded if isinstance(loaded, Calibration) else Calibration.load(calib_path)
     if calib.spec.unit != "px":
         raise InvalidInputError(
             f"{calib_path} is a calibration of a printed target; luminance is measured on a display"

@@ -237,6 +237,8 @@ def test_out_argument_inputs_unchanged_and_errors(barrel_smooth):
         compact_map(cm, printed, rig.camera_shape)
     with pytest.raises(InvalidInputError, match="compact map arrays disagree"):
         CompactMap(cm.coef[:, :-1], cm.ox, cm.oy, cm.bx, cm.by, cm.support, SPEC.panel_shape, (9, 9))
+    with pytest.raises(InvalidInputError, match="2\\*\\*31 pixels or more"):  # int32 indices
+        CompactMap(cm.coef, cm.ox, cm.oy, cm.bx, cm.by, cm.support, SPEC.panel_shape, (46341, 46341))
     assert "bicubic spline patches every 40 px" in repr(cm) and cm.nbytes < 1_000_000
 
 

@@ -169,8 +169,8 @@ class Calibration:
             The smooth method on a display pattern (the default there: ``"correct"``): measure
             the systematic and model terms of the σ map from the data
             (:func:`panelrectify.uncertainty.measure_systematics`: the dots of a perturbed copy
-            of the capture measured again in their windows), and with ``"correct"`` subtract the estimated
-            illumination-gradient bias from the dots before the fit. ``"off"``: the σ map holds
+            of the capture measured again in their windows), and with ``"correct"`` subtract the
+            estimated illumination-gradient bias from the dots before the fit. ``"off"``: the σ map holds
             the noise part only (as before). Other methods: ``"off"`` only.
 
         Raises

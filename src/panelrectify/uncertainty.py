@@ -2,10 +2,10 @@
 
 :func:`measure_systematics` is called from one place, :meth:`Calibration.from_capture`. It measures
 the centre estimator's bias from an illumination gradient (by measuring the dots of a perturbed
-copy of the capture again, in the same windows with the same estimator, whichever it is), the illumination gradient at each dot (from the
-dots' fluxes), the pixel-phase S-curve (the residuals binned by sub-pixel phase) and the model term
-(the gap between leave-one-out residuals and the noise alone). Method, limits and measured figures:
-``docs/uncertainty.md``.
+copy of the capture again, in the same windows with the same estimator, whichever it is), the
+illumination gradient at each dot (from the dots' fluxes), the pixel-phase S-curve (the residuals
+binned by sub-pixel phase) and the model term (the gap between leave-one-out residuals and the
+noise alone). Method, limits and measured figures: ``docs/uncertainty.md``.
 """
 
 from __future__ import annotations

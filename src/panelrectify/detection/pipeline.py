@@ -219,8 +219,8 @@ def remeasure(det: GridDetection, image: np.ndarray) -> np.ndarray:
     half windows as they were, without finding, growing or the dirt checks again.
 
     For another capture of the same view: the calibration's gradient response measures a copy of
-    the capture under a synthetic illumination ramp this way (``docs/uncertainty.md``), 0.6 s less
-    than a whole detection at full size.
+    the capture under a synthetic illumination ramp this way (``docs/uncertainty.md``); at full
+    size 0.06–0.11 s against 0.27–0.36 s for a whole detection.
 
     Parameters
     ----------

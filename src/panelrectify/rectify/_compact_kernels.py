@@ -21,8 +21,9 @@ re-anchor. Every kernel computes positions with the same expression, so the samp
 
 Arguments shared by all kernels (the compact form's arrays, see ``docs/backends.md``):
 ``rcoef (ncy, 2, 4, 4, ncx) float64`` (``CompactMap.row_coef``), ``ox (ncx,)``, ``oy (ncy,)``
-float64 cell origins, ``colx (W,) float64`` the panel columns 0, 1, … as floats, ``col_start (ncx + 1,) int64`` first panel column of each cell column, ``col_cell (W,) int64`` and
-``row_cell (H,) int64`` the cell of each panel column / row, ``ptr (H + 1,) int64`` and
+float64 cell origins, ``colx (W,) float64`` the panel columns 0, 1, … as floats,
+``col_start (ncx + 1,) int64`` first panel column of each cell column, ``col_cell (W,) int64``
+and ``row_cell (H,) int64`` the cell of each panel column / row, ``ptr (H + 1,) int64`` and
 ``spans (n, 2) int64`` the CSR list of ``[lo, hi)`` column spans of each row.
 """
 

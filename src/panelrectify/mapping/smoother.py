@@ -147,15 +147,22 @@ def choose_smoothing(smoothers: dict[int, GridSmoother], R: np.ndarray, w: np.nd
     if np.isinf(lams).any():
         # no residual field (the lens model alone): the LOO residual is r itself
         best = (min(smoothers), math.inf, float((w * (R**2).sum(axis=2))[obs].sum() / w[obs].sum()))
+    finite = lams[np.isfinite(lams)]
+    wsum = w[obs].sum()
     for d, sm in smoothers.items():
         T = sm.to_eig(R)
-        for lam in lams[np.isfinite(lams)]:
-            g = sm.gains(lam)
-            Z = sm.from_eig(T * g[:, :, None])
-            h = sm.Uy2 @ g @ sm.Ux2.T
-            e2 = ((R - Z) ** 2).sum(axis=2) / np.maximum(1.0 - h, 1e-6) ** 2
-            cv = float((w * e2)[obs].sum() / w[obs].sum())
+        # every λ at once: the gains (L, rows, cols), the smoothed fields and the leverages by
+        # stacked matrix products (one Python step per order instead of one per λ)
+        G = 1.0 / (1.0 + finite[:, None, None] * sm.E[None, :, :])
+        e = np.zeros(G.shape)
+        for c in range(R.shape[2]):
+            Zc = sm.Uy @ (T[None, :, :, c] * G) @ sm.Ux.T
+            e += (R[None, :, :, c] - Zc) ** 2
+        H = sm.Uy2 @ G @ sm.Ux2.T
+        e2 = e / np.maximum(1.0 - H, 1e-6) ** 2
+        cvs = (w[None] * e2)[:, obs].sum(axis=1) / wsum
+        for lam, cv in zip(finite, cvs):
             if cv < best[2] * (1 - 1e-9):
-                best = (d, float(lam), cv)
+                best = (d, float(lam), float(cv))
     return best
 

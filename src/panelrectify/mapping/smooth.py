@@ -455,9 +455,7 @@ class SmoothMap(PanelToCamera):
         ys = np.asarray(ys, dtype=np.float64)
         X, Y = np.meshgrid(xs, ys)
         p = np.stack([X.ravel(), Y.ravel()], axis=1)
-        var = {"noise": self._noise_var(p, (xs, ys))}
-        for name, gs in self._terms_setup().items():
-            var[name] = np.clip(np.stack(gs.grid(xs, ys), axis=-1).reshape(len(p), 2), 0.0, None)
+        var = self._part_vars(p, (xs, ys), self.error_terms)
         mag2 = np.abs(np.linalg.det(self.jacobian(p)))[:, None]
 
         def quad(v: np.ndarray) -> np.ndarray:
@@ -467,26 +465,29 @@ class SmoothMap(PanelToCamera):
         out.update({name: quad(v) for name, v in var.items()})
         return out
 
+    def _part_vars(self, p: np.ndarray, grid: tuple[np.ndarray, np.ndarray] | None,
+                   parts: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """Per-axis variance (camera px²) at points ``p`` of each of ``parts`` this map carries,
+        in the order noise, systematic, model; with ``grid = (xs, ys)``, ``p`` is their
+        meshgrid."""
+        out = {"noise": self._noise_var(p, grid)} if "noise" in parts else {}
+        for name, gs in self._terms_setup().items():
+            if name in parts:
+                v = (gs.points(p) if grid is None
+                     else np.stack(gs.grid(grid[0], grid[1]), axis=-1).reshape(len(p), 2))
+                out[name] = np.clip(v, 0.0, None)
+        return out
+
     def _unc_points(self, p: np.ndarray, units: str,
                     grid: tuple[np.ndarray, np.ndarray] | None = None,
                     part: str = "total") -> np.ndarray:
         """Per-axis σ at points ``p``; with ``grid = (xs, ys)``, ``p`` is their meshgrid."""
-        var = np.zeros((len(p), 2))
-        if part in ("total", "noise"):
-            var += self._noise_var(p, grid)
-        terms = self._terms_setup()
-        for name in ("systematic", "model"):
-            if part not in ("total", name):
-                continue
-            if name not in terms:
-                if part == name:
-                    var[:] = np.nan
-                continue
-            gs = terms[name]
-            v = (gs.points(p) if grid is None
-                 else np.stack(gs.grid(grid[0], grid[1]), axis=-1).reshape(len(p), 2))
-            var += np.clip(v, 0.0, None)
-        out = np.sqrt(var)
+        want = ("noise", "systematic", "model") if part == "total" else (part,)
+        var = self._part_vars(p, grid, want)
+        if part != "total" and part not in var:  # a part this map does not carry
+            out = np.full((len(p), 2), np.nan)
+        else:
+            out = np.sqrt(sum(var.values(), np.zeros((len(p), 2))))
         if units == "panel":
             J = self.jacobian(p)
             out /= np.sqrt(np.abs(np.linalg.det(J)))[:, None]

@@ -170,8 +170,8 @@ class Calibration:
             the systematic and model terms of the σ map from the data
             (:func:`panelrectify.uncertainty.measure_systematics`: the dots of a perturbed copy
             of the capture measured again in their windows), and with ``"correct"`` subtract the
-            estimated illumination-gradient bias from the dots before the fit. ``"off"``: the σ map holds
-            the noise part only (as before). Other methods: ``"off"`` only.
+            estimated illumination-gradient bias from the dots before the fit. ``"off"``: the σ
+            map holds the noise part only (as before). Other methods: ``"off"`` only.
 
         Raises
         ------
@@ -206,9 +206,8 @@ class Calibration:
         t0 = time.perf_counter()
         if spec.unit == "px":
             options = {"k": k, "half_window": half_window}
-            opts = {n: v for n, v in options.items() if v is not None}
-            dmethod = "local" if method == "local" else "guided"
-            det = detect_grid(image, spec, method=dmethod, centroid=centroid, **opts)
+            det = detect_grid(image, spec, method="local" if method == "local" else "guided",
+                              centroid=centroid, **{n: v for n, v in options.items() if v is not None})
         else:  # a photograph of a printed target (dark dots on paper, clutter, partial view)
             det = detect_printed_grid(image, spec)
         if not det.H_cam_panel:

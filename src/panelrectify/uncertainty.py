@@ -463,7 +463,6 @@ def measure_systematics(
                                        np.asarray(gap["field"]), noise_rel, summary)
 
 
-
 def sigma_summary(model: Any, *, nodes: int = 64) -> dict[str, dict[str, float]]:
     """RMS, p99 and max of each part of the σ map (panel px, per axis) on a ``nodes``-wide grid
     of panel points inside the dot grid: the figures the calibration's JSON report keeps."""

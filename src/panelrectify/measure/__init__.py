@@ -37,12 +37,7 @@ def __getattr__(name: str) -> Any:
     mod = _EXPORTS.get(name)
     if mod is None:
         raise AttributeError(f"module 'panelrectify.measure' has no attribute {name!r}")
-    try:
-        return getattr(importlib.import_module(mod, __name__), name)
-    except ImportError:
-        if name == "NoiseModel":  # the stand-in of measure/frames.py until measure/noise.py exists
-            return importlib.import_module(".frames", __name__).NoiseModel
-        raise
+    return getattr(importlib.import_module(mod, __name__), name)
 
 
 def __dir__() -> list[str]:

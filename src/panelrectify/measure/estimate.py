@@ -135,10 +135,6 @@ def _check_psf(psf: Any, shape: tuple[int, int]) -> PixelPSF:
 # --------------------------------------------------------------------------------- geometry
 
 
-def _geometry(calib: Any) -> PanelGeometry:
-    return panel_geometry(calib)
-
-
 @dataclass
 class _Lit:
     ys: np.ndarray
@@ -388,7 +384,7 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     if psf is not None:
         psf = _check_psf(psf, shape)
     timings: dict[str, float] = {}
-    geo = _geometry(calib)
+    geo = panel_geometry(calib)
     timings["geometry"] = time.perf_counter() - t0
     if psf is None:
         t = time.perf_counter()
@@ -455,14 +451,25 @@ def _degree(mask: np.ndarray) -> np.ndarray:
     return deg
 
 
-def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np.ndarray,
-               w: np.ndarray, rhs_img: np.ndarray, lam: float, n_iter: int, tol: float,
-               x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int, float]:
+def _fisher_diag(fp: Footprints, w: np.ndarray) -> np.ndarray:
+    """``diag(Fᵀ W F)`` per source: ``Σ F² w`` over its footprint (the flux's Fisher information
+    with the neighbours known)."""
+    diag = np.empty(fp.n)
+    sq = np.empty((fp.n, fp.values.shape[1], fp.values.shape[2]), np.float32)
+    np.multiply(fp.values, fp.values, out=sq)
+    K.gather(sq, fp.origin, np.ones(w.shape, np.float32), w, diag)
+    return diag
+
+
+def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, w: np.ndarray,
+               rhs_img: np.ndarray, lam: float, n_iter: int, tol: float,
+               diag: np.ndarray) -> tuple[np.ndarray, int, float]:
     """Preconditioned CG for ``(Fᵀ W F + λ L) x = Fᵀ W rhs_img`` on one stripe of panel rows;
     ``grid_idx`` (rows, W_panel) holds each source's index (−1 where none), ``mask`` its
-    validity. Returns ``(x, diag(Fᵀ W F), iterations, relative residual)``."""
+    validity, ``diag`` is :func:`_fisher_diag` of ``fp``. Returns ``(x, iterations, relative
+    residual)``."""
     n = fp.n
-    H, W = frame.shape
+    H, W = w.shape
     flat_idx = grid_idx[mask]
 
     def to_grid(v: np.ndarray) -> np.ndarray:
@@ -475,12 +482,6 @@ def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np
         v[flat_idx] = g[mask]
         return v
 
-    ones_img = np.ones((H, W), np.float32)
-    diag = np.empty(n)
-    sq = np.empty((fp.n, fp.values.shape[1], fp.values.shape[2]), np.float32)
-    np.multiply(fp.values, fp.values, out=sq)
-    K.gather(sq, fp.origin, ones_img, w, diag)
-    del sq
     deg = from_grid(_degree(mask))
     P = 1.0 / np.maximum(diag + lam * deg, 1e-30)
     img = np.zeros((H, W), np.float32)
@@ -496,7 +497,7 @@ def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np
 
     b = np.empty(n)
     K.gather(fp.values, fp.origin, rhs_img, w, b)
-    x = b * P if x0 is None else x0.copy()
+    x = b * P
     r = b - A(x)
     z = P * r
     p = z.copy()
@@ -515,7 +516,7 @@ def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, frame: np
         rz = rz_new
         it += 1
         res = float(np.sqrt(r @ r)) / bn
-    return x, diag, it, res
+    return x, it, res
 
 
 def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,
@@ -563,7 +564,7 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     for name, v, lo in (("regularization", regularization, 0.0), ("tol", tol, 0.0)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
             raise InvalidInputError(f"{name} must be a number >= {lo:g}, got {v!r}")
-    geo = _geometry(calib)
+    geo = panel_geometry(calib)
     H, W = shape
     hp, wp = geo.panel_shape
     R = psf.radius
@@ -592,13 +593,10 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         pos = np.stack([mx[a0:a1][jj, ii], my[a0:a1][jj, ii]], axis=1)
         fp = footprints(pos, psf, row_ptr)
+        diag = _fisher_diag(fp, w)
         if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
-            sq = (fp.values.astype(np.float64) ** 2)
-            d0 = np.empty(fp.n)
-            K.gather(sq.astype(np.float32), fp.origin, np.ones(shape, np.float32), w, d0)
-            lam_abs = float(regularization) * float(np.median(d0[d0 > 0]))
-            del sq
-        x, diag, it, res = _cg_stripe(fp, grid_idx, mask, frame, w, frame, lam_abs, iterations, tol)
+            lam_abs = float(regularization) * float(np.median(diag[diag > 0]))
+        x, it, res = _cg_stripe(fp, grid_idx, mask, w, frame, lam_abs, iterations, tol, diag)
         its.append(it)
         resids.append(float(f"{res:.3g}"))
         keep = (jj + a0 >= r0) & (jj + a0 < r1) & (fp.inside >= MIN_INSIDE) & geo.in_view[jj + a0, ii] & (diag > 0)
@@ -608,7 +606,7 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
             rng = np.random.default_rng(seed)
             var = noise.variance(np.maximum(frame, 0)) if noise.flat is not None else gain * np.maximum(frame, 0) + read2
             nz = (rng.standard_normal(shape) * np.sqrt(var)).astype(np.float32)
-            xn, _, _, _ = _cg_stripe(fp, grid_idx, mask, nz, w, nz, lam_abs, iterations, tol)
+            xn, _, _ = _cg_stripe(fp, grid_idx, mask, w, nz, lam_abs, iterations, tol, diag)
             k2 = keep & (jj + a0 >= r0 + overlap) & (jj + a0 < r1 - overlap)
             if k2.sum() > 100:
                 inflation = float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2])))

@@ -18,21 +18,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-try:  # the estimator helper's class (measure/noise.py); a stand-in with its API until merged
-    from .noise import NoiseModel
-except ImportError:  # pragma: no cover - replaced when the estimator's branch is merged
-    from dataclasses import dataclass
-
-    @dataclass(frozen=True)
-    class NoiseModel:  # type: ignore[no-redef]
-        gain: float
-        read_dn: float
-        flat: np.ndarray | None = None
-
-        def variance(self, corrected: np.ndarray) -> np.ndarray:
-            f = 1.0 if self.flat is None else self.flat
-            return (self.gain * corrected * f + self.read_dn**2) / (f * f)
-
+from .noise import NoiseModel
 
 __all__ = ["NoiseModel", "load_frames", "average", "normalised_flat", "estimate_noise", "prepare",
            "prepare_frames",
@@ -42,11 +28,11 @@ _DTYPES = (np.uint8, np.uint16, np.float32)
 _TILE = 32
 
 
-def load_frames(paths: Sequence[str | os.PathLike[str]], *, camera_shape: tuple[int, int] | None = None,
+def load_frames(paths: Sequence[str | os.PathLike[str]], *, camera_shape: tuple[int, int],
                 what: str = "frame") -> list[np.ndarray]:
     """Read mono frames, checking every header first (size, before any pixel is decoded).
 
-    ``camera_shape`` defaults to the first frame's; every frame must have it. Raises
+    Every frame must have ``camera_shape`` (the calibration's). Raises
     :class:`InvalidInputError` naming the file: missing, undecodable, colour, another size, NaN.
     """
     from ..rectify.stream import check_capture_header, read_capture
@@ -54,11 +40,6 @@ def load_frames(paths: Sequence[str | os.PathLike[str]], *, camera_shape: tuple[
     paths = list(paths)
     if not paths:
         raise InvalidInputError(f"no {what} files given")
-    if camera_shape is None:
-        from ..io import read_image
-
-        first = read_image(paths[0])
-        camera_shape = first.shape[:2]
     for p in paths:
         check_capture_header(p, camera_shape)
     return [read_capture(p, camera_shape=tuple(camera_shape)) for p in paths]
@@ -281,10 +262,7 @@ def prepare_frames(
                         f"{nm(role, k)} has {len(xs)} NaN or inf pixel(s) (first at camera x={xs[0]}, "
                         f"y={ys[0]}); replace them (e.g. by the raw value) before measuring"
                     )
-    all_frames = captures + darks + flats
-    sat = saturation_level(all_frames)
-    if ref_dtype == np.uint16 and sat == 65535.0 and max(int(f.max()) for f in captures + flats) <= 4095:
-        sat = 4095.0
+    sat = saturation_level(captures + flats)  # the darks' own level does not clip the signal
     dark = average(darks)
     hot = hot_pixel_mask(dark)
     for k, f in enumerate(flats):

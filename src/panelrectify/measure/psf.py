@@ -296,9 +296,10 @@ def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
     J. Anderson & I. R. King (2000), PASP 112, 1360: "Toward high-precision astrometry with WFPC2.
     I. Deriving an accurate point-spread function" (the effective PSF); photutils ``EPSFBuilder``.
     """
-    from .estimate import _geometry, _check_frames, _psf_from_sparse
+    from .estimate import _check_frames, _psf_from_sparse
+    from .footprint import panel_geometry
 
     frames = _check_frames(frames, S, calib)
-    geo = _geometry(calib)
+    geo = panel_geometry(calib)
     return _psf_from_sparse(geo, frames, S, noise, grid=grid, oversample=oversample, radius=radius,
                             iterations=iterations, n_frames=n_frames, sigma0=sigma0)

@@ -100,7 +100,7 @@ def measure_arrays(
     in_view = calib.compact_map().spans.mask()
     measured = np.isfinite(flux)
     counts = {k: sum(1 for d in defects if d["kind"] == k) for k in ("dead", "dim", "bright")}
-    psf = res.psf.to_dict() if hasattr(res.psf, "to_dict") else None
+    psf = res.psf.to_dict()
     ok = measured & in_view
     report = {
         "schema_version": REPORT_SCHEMA_VERSION,

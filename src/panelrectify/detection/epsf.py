@@ -270,6 +270,9 @@ def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out): 
     for k in numba.prange(n):
         idx = np.empty((4, 2), np.int64)
         wts = np.empty(4)
+        mv = np.empty((w, w))  # the model and its gradient at this step's position, per pixel
+        mvx = np.empty((w, w))
+        mvy = np.empty((w, w))
         out[k, 0] = np.nan
         out[k, 1] = np.nan
         out[k, 2] = np.nan
@@ -287,7 +290,10 @@ def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out): 
             spd = 0.0
             for yy in range(w):
                 for xx in range(w):
-                    v = _model(data, ref, idx, wts, os, h, xx - px, yy - py)[0]
+                    v, vx, vy = _model(data, ref, idx, wts, os, h, xx - px, yy - py)
+                    mv[yy, xx] = v
+                    mvx[yy, xx] = vx
+                    mvy[yy, xx] = vy
                     spp += v * v
                     spd += v * sig[k, yy, xx]
             if not spp > 0:
@@ -301,10 +307,9 @@ def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out): 
             b2 = 0.0
             for yy in range(w):
                 for xx in range(w):
-                    v, vx, vy = _model(data, ref, idx, wts, os, h, xx - px, yy - py)
-                    r = sig[k, yy, xx] - F * v
-                    jx = -F * vx  # d model / d px
-                    jy = -F * vy
+                    r = sig[k, yy, xx] - F * mv[yy, xx]
+                    jx = -F * mvx[yy, xx]  # d model / d px
+                    jy = -F * mvy[yy, xx]
                     a11 += jx * jx
                     a12 += jx * jy
                     a22 += jy * jy

@@ -31,22 +31,6 @@ Measure = Callable[..., tuple[Any, ...]]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _image_ring(img, cx, cy, half, ring):  # pragma: no cover - compiled
-    """Fill ``ring`` with the border pixels of the ``(2 half + 1)²`` window of ``img`` at (cx, cy)."""
-    w = 2 * half + 1
-    m = 0
-    for t in range(w):
-        ring[m] = img[cy - half, cx - half + t]
-        ring[m + 1] = img[cy + half, cx - half + t]
-        m += 2
-    for t in range(1, w - 1):
-        ring[m] = img[cy - half + t, cx - half]
-        ring[m + 1] = img[cy - half + t, cx + half]
-        m += 2
-    return ring
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
 def _largest_spike(g, d2, r2, w):  # pragma: no cover - compiled
     """Largest excess of one pixel of ``g[:w, :w]`` within ``d2 <= r2`` over its 4 neighbours (a
     hot pixel stands out; a dot does not)."""

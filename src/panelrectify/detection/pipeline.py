@@ -252,10 +252,9 @@ def remeasure(det: GridDetection, image: np.ndarray) -> np.ndarray:
             f"image is {img.shape[1]}x{img.shape[0]} px (width x height); the detection's capture "
             f"is {w.shape[1]}x{w.shape[0]}"
         )
-    work = np.float32(img.max()) - img.astype(np.float32) if w.polarity == "dark" else img
     flat = np.full((det.spec.n_dots, 2), np.nan)
-    for sel, m in w.measure(work)[0]:
-        flat[w.k_flat[sel]] = np.where((m.code == OK)[:, None], m.xy, np.nan)
+    for sel, m in w.measure(_work_image(img, w.polarity))[0]:
+        flat[w.k_flat[sel]] = m.xy  # NaN where the estimator failed
     flat[~det.found.ravel()] = np.nan
     return flat.reshape(det.spec.rows, det.spec.cols, 2)
 
@@ -284,9 +283,14 @@ def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
         raise InvalidInputError(f"polarity must be 'bright' or 'dark', got {pol!r}")
     h, w = img.shape
     prior_pitch = min(w / spec.cols, h / spec.rows)
-    work = np.float32(img.max()) - img.astype(np.float32) if pol == "dark" else img
-    return _Capture(image=img, work=work, polarity=pol, saturation=saturation_level(img),
-                    prior_pitch=prior_pitch, prior_dot=spec.dot_size / spec.pitch * prior_pitch)
+    return _Capture(image=img, work=_work_image(img, pol), polarity=pol,
+                    saturation=saturation_level(img), prior_pitch=prior_pitch,
+                    prior_dot=spec.dot_size / spec.pitch * prior_pitch)
+
+
+def _work_image(img: np.ndarray, polarity: str) -> np.ndarray:
+    """What the stages measure: the image for bright dots, the inverted float32 image for dark."""
+    return np.float32(img.max()) - img.astype(np.float32) if polarity == "dark" else img
 
 
 def _blobs_and_fiducial(cap: _Capture, spec: DotGridSpec, method: str, global_k: float,
@@ -447,9 +451,7 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
     xy0 = st.xy.reshape(-1, 2)[k_flat]
     st.windows = FinalWindows(k_flat, xy0, is_fid, cen, fid_cen, hw, fid_hw, epsf, cap.polarity,
                               cap.shape)
-    parts, model = st.windows.measure(cap.work)
-    if epsf is not None:
-        st.epsf = model
+    parts, st.epsf = st.windows.measure(cap.work)  # the ePSF model, None without one
     n = spec.n_dots
     flat = np.full((n, 2), np.nan)
     fields = {name: np.zeros(n, np.int64) if name == "area" else np.full(n, np.nan)

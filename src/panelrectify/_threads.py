@@ -18,19 +18,23 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["n_parts", "split_run"]
+__all__ = ["available_cores", "n_parts", "split_run"]
 
 _POOL: ThreadPoolExecutor | None = None
 _LOCK = threading.Lock()
 
 
-def n_parts() -> int:
-    """Threads a split uses: the CPUs this process may run on (at most 8)."""
+def available_cores() -> int:
+    """CPU cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
     try:
-        n = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(n, 8))
+        return os.cpu_count() or 1
+
+
+def n_parts() -> int:
+    """Threads a split uses: the cores this process may run on (at most 8)."""
+    return max(1, min(available_cores(), 8))
 
 
 def _forget_pool() -> None:  # a forked child has none of the parent's threads

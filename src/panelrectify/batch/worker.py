@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .._threads import available_cores
 from ..errors import CalibrationFileError, PanelRectifyError
 from ..rectify import rectify_file
 
@@ -61,14 +62,6 @@ def _measure_task(calib: Any, inputs: Sequence[str], output: str, *, calibration
 
 # kind -> fn(calibration, input paths, output path, **options) -> the file written.
 TASK_KINDS: dict[str, TaskFn] = {"rectify": _rectify_task, "measure": _measure_task}
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (``os.sched_getaffinity``, else ``os.cpu_count``)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 class CalibrationCache:

@@ -152,3 +152,11 @@ def test_simulate_measurement_set_refuses_bad_options():
         simulate_measurement_set(RIG, S=1)
     with pytest.raises(InvalidInputError, match="n_flat"):
         simulate_measurement_set(RIG, S=3, n_flat=0)
+
+
+def test_measurement_set_has_a_seed_for_every_frame_at_large_S():
+    # S = 8: 1 + 64 + 2 + 2 = 69 frames, more than the 64 seeds that were once drawn up front
+    ms = simulate_measurement_set(preset_rig("paper", scale=0.1), S=8, n_dark=2, n_flat=2, seed=1)
+    assert len(ms.captures) == 64 and len(ms.darks) == 2 and len(ms.flats) == 2
+    # every frame its own noise: no two flats alike
+    assert not np.array_equal(ms.flats[0].image, ms.flats[1].image)

@@ -194,7 +194,10 @@ def simulate_measurement_set(
     tr = make_panel_truth(rig.panel_shape, seed=seed) if truth is None else truth
     if tr.panel_shape != rig.panel_shape:
         raise InvalidInputError(f"truth is for a {tr.panel_shape} panel, the rig's is {rig.panel_shape}")
-    seeds = iter(np.random.SeedSequence([seed, 0x3E7]).generate_state(64))
+    # one seed per capture (dots, S² or 1 panel captures, darks, flats): a count derived from the
+    # frames, not a fixed 64 that S >= 8 ran past; the leading words do not depend on the count
+    n_frames = 1 + (1 if S is None else S * S) + n_dark + n_flat
+    seeds = iter(np.random.SeedSequence([seed, 0x3E7]).generate_state(n_frames))
 
     h, w = rig.panel_shape
     p = pitch or max(16, min(40, int(round(40 * h / 2160 * 2)) // 2 * 2))

@@ -187,18 +187,18 @@ def sigma_parts(calib: "Calibration", xs: np.ndarray, ys: np.ndarray,
         What is and is not estimated, for the reader (the calibration's own notes).
     """
     model = calib.model
-    if not hasattr(model, "map_uncertainty"):
+    if not hasattr(model, "uncertainty_parts"):
         return [], (f"the {calib.method} method predicts no map uncertainty (only the smooth method "
                     f"does)")
-    X, Y = np.meshgrid(xs, ys)
-    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
-    terms = tuple(getattr(model, "error_terms", ("noise",)))
+    xs = np.asarray(xs, dtype=np.float64)
+    ys = np.asarray(ys, dtype=np.float64)
+    vals = model.uncertainty_parts(xs, ys)  # the total and every part, each computed once
+    terms = tuple(model.error_terms)
     info = calib.report.get("systematics") or {}
 
     def part(name: str, description: str) -> SigmaPart:
-        s = np.asarray(model.map_uncertainty(pts, part=name), dtype=np.float64).reshape(X.shape)
-        return SigmaPart(name, description, np.asarray(xs, dtype=np.float64),
-                         np.asarray(ys, dtype=np.float64), np.where(valid, s, np.nan))
+        s = vals[name].reshape(len(ys), len(xs))
+        return SigmaPart(name, description, xs, ys, np.where(valid, s, np.nan))
 
     sig = getattr(model, "sigma_hat", float("nan"))
     parts = [part("noise", f"dot-position noise (σ̂ {sig:.3g} camera px per axis, estimated from "

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import erf
 
 from ..errors import InvalidInputError
 
@@ -128,6 +127,8 @@ class BacklightStep:
         h, w = panel_shape
         s = self.edge * 2.0 * math.hypot(w / 2.0, h / 2.0)
         d = _line_distance(panel_shape, self.angle_deg, self.offset)
+        from scipy.special import erf  # here: scipy.special adds ~0.1 s to importing simulate
+
         return 1.0 - self.depth * 0.5 * (1.0 + erf(d / (math.sqrt(2.0) * s)))
 
 

@@ -429,8 +429,9 @@ def refine_dark_centres(grey: np.ndarray, xy: np.ndarray, area: np.ndarray, *,
     not numpy axis order); a dot whose window holds no weight keeps its ``xy``. ``n_iter`` times, each about the previous answer.
     """
     out = np.array(xy, dtype=np.float64, copy=True)
+    g = np.asarray(grey, dtype=np.float64)  # once, not once per pass
     for _ in range(max(int(n_iter), 1)):
-        out = _refine_once(grey, out, area, ramp, light_scale)
+        out = _refine_once(g, out, area, ramp, light_scale)
     return out
 
 

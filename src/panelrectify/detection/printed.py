@@ -166,7 +166,8 @@ def detect_printed_grid(
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     _check_options(spec, threshold, match_tol, verify_tol, area_tol)
-    blobs = timed(timings, "blobs", find_dark_blobs, image, background_size=background_size,
+    grey = to_grey(image)  # checked and grey once, for the blobs and the refinement
+    blobs = timed(timings, "blobs", find_dark_blobs, grey, background_size=background_size,
                   threshold=threshold, min_area=min_area)
     if len(blobs) < 9:
         raise PatternNotFoundError(
@@ -186,7 +187,7 @@ def detect_printed_grid(
     cam[found] = blobs.xy[lat.blob[found]]
     if refine and found.any():
         k = lat.blob[found]
-        cam[found] = timed(timings, "refine", refine_dark_centres, to_grey(image), blobs.xy[k],
+        cam[found] = timed(timings, "refine", refine_dark_centres, grey, blobs.xy[k],
                            blobs.area[k])
     timings["total"] = time.perf_counter() - t0
     stats = {"n_found": int(found.sum()), "n_expected": spec.n_dots, "n_rejected": len(rejected),

@@ -17,12 +17,18 @@ from typing import IO, Any
 
 from ..errors import InvalidInputError
 
-__all__ = ["MANIFEST_NAME", "SETTINGS", "Manifest"]
+__all__ = ["MANIFEST_NAME", "SETTINGS", "Manifest", "recorded_input"]
 
 MANIFEST_NAME = "manifest.jsonl"
 # the fields of a record that must match for an output to count as done with this batch's settings
 # (a measurement's: its sparse S and its dark and flat frames; absent, i.e. None, for rectify)
 SETTINGS = ("kind", "calibration", "dtype", "fill", "sparse", "dark", "flat")
+
+
+def recorded_input(inputs: list[str]) -> str | list[str]:
+    """A task's inputs as the manifest records them (its ``input`` key): one path as the path,
+    several as their list. The worker writes it and the client compares with it (``is_done``)."""
+    return inputs[0] if len(inputs) == 1 else list(inputs)
 
 
 class Manifest:

@@ -27,7 +27,7 @@ from typing import Any, Literal
 from ..errors import InvalidInputError
 from ..rectify.stream import Progress
 from .jobs import MEASURE_OUTPUTS, Job, plan_outputs
-from .manifest import Manifest
+from .manifest import Manifest, recorded_input
 from .worker import available_cores, failure_record, run_task, worker_info
 
 __all__ = ["BatchResult", "assign_workers", "local_cluster", "run_batch"]
@@ -201,7 +201,7 @@ def _measure_tasks(job: Job, out: Path, m: Manifest, sizes: dict[Path, int],
     inputs = [str(p) for p in job.images]
     for name in MEASURE_OUTPUTS.values():
         m.remove_stale_temporaries(out.parent / name)
-    if m.is_done(inputs if len(inputs) > 1 else inputs[0], out,
+    if m.is_done(recorded_input(inputs), out,
                  {"kind": "measure", "calibration": str(job.calibration), **settings}):
         result.skipped += 1
         return []

@@ -20,6 +20,7 @@ from typing import Any
 from .._threads import available_cores
 from ..errors import CalibrationFileError, PanelRectifyError
 from ..rectify import rectify_file
+from .manifest import recorded_input
 
 __all__ = [
     "TASK_KINDS",
@@ -157,8 +158,7 @@ def failure_record(task: dict[str, Any], error: str) -> dict[str, Any]:
 
 
 def _base_record(task: dict[str, Any]) -> dict[str, Any]:
-    inputs = list(task["inputs"])
-    return {"input": inputs[0] if len(inputs) == 1 else inputs, "output": task["output"],
+    return {"input": recorded_input(list(task["inputs"])), "output": task["output"],
             "kind": task["kind"], "calibration": task["calibration"], **task["settings"]}
 
 

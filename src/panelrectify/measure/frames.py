@@ -21,7 +21,7 @@ from ..errors import InvalidInputError
 from .noise import NoiseModel
 
 __all__ = ["NoiseModel", "load_frames", "average", "normalised_flat", "estimate_noise", "prepare",
-           "prepare_frames",
+           "prepare_frames", "check_counts",
            "saturation_level", "hot_pixel_mask"]
 
 _DTYPES = (np.uint8, np.uint16, np.float32)
@@ -174,6 +174,26 @@ def prepare(captures: Sequence[np.ndarray], darks: Sequence[np.ndarray], flats: 
     return corrected, noise
 
 
+def check_counts(S: int | None, n_captures: int, n_darks: int) -> None:
+    """Refuse a sparse step outside 2..16, a number of captures that is not ``S²`` (one without
+    ``S``: full field) and no darks, naming what to give (before any frame is read or used)."""
+    if S is not None:
+        if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16:
+            raise InvalidInputError(f"--sparse S must be an int in 2..16, got {S!r}")
+        if n_captures != S * S:
+            raise InvalidInputError(
+                f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
+                f"(sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1}), got {n_captures}"
+            )
+    elif n_captures != 1:
+        raise InvalidInputError(
+            f"without --sparse, measure takes one full-field capture, got {n_captures}; for "
+            f"interleaved sparse captures give --sparse S"
+        )
+    if not n_darks:
+        raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
+
+
 def prepare_frames(
     captures: Sequence[np.ndarray],
     darks: Sequence[np.ndarray],
@@ -215,21 +235,7 @@ def prepare_frames(
         return repr(str(lst[k])) if lst is not None and k < len(lst) else f"{role[:-1]} {k}"
 
     captures, darks, flats = list(captures), list(darks), list(flats)
-    if S is not None:
-        if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16:
-            raise InvalidInputError(f"--sparse S must be an int in 2..16, got {S!r}")
-        if len(captures) != S * S:
-            raise InvalidInputError(
-                f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
-                f"(sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1}), got {len(captures)}"
-            )
-    elif len(captures) != 1:
-        raise InvalidInputError(
-            f"without --sparse, measure takes one full-field capture, got {len(captures)}; for "
-            f"interleaved sparse captures give --sparse S"
-        )
-    if not darks:
-        raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
+    check_counts(S, len(captures), len(darks))
     if not flats:
         raise InvalidInputError("no flat frames given; take at least two of a uniform source (--flat)")
     shape = tuple(camera_shape) if camera_shape is not None else None

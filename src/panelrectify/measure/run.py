@@ -217,22 +217,11 @@ def measure_files(
     """
     from ..calibration import Calibration
     from ..io import atomic_write_bytes, write_image
-    from .frames import load_frames
+    from .frames import check_counts, load_frames
 
     t0 = time.perf_counter()
     captures, darks, flats = [str(p) for p in captures], [str(p) for p in darks], [str(p) for p in flats]
-    if S is not None and len(captures) != S * S:
-        raise InvalidInputError(
-            f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
-            f"(sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1}), got {len(captures)}"
-        )
-    if S is None and len(captures) != 1:
-        raise InvalidInputError(
-            f"without --sparse, measure takes one full-field capture, got {len(captures)}; for "
-            f"interleaved sparse captures give --sparse S"
-        )
-    if not darks:
-        raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
+    check_counts(S, len(captures), len(darks))
     if len(flats) < 2:
         raise InvalidInputError(
             f"measure needs at least 2 flat frames (--flat; the gain comes from their difference), "

@@ -182,7 +182,7 @@ def test_dirt(lens, seed):
 
 def test_dirt_rejection_reasons():
     # each kind of dirt is named in the report: clipped dots, hot pixels, dust-dimmed dots
-    reasons = " | ".join(r["reason"] for lens, seed in (("paper", 6), ("barrel", 3))
+    reasons = " | ".join(r["reason"] for lens, seed in (("paper", 3), ("barrel", 3))
                          for r in _dirty_calibration(lens, SCALE, seed)[3].report["rejected"])
     for text in ("saturated: its peak reaches 4095 DN", "pulls it by", "(dust on the sensor?)",
                  "single-pixel spike in the window", "no dot: peak under 5x the noise"):

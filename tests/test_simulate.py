@@ -209,21 +209,33 @@ def test_rig_validation():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_dot_centroids_match_truth(name):
+    from panelrectify.uncertainty import dot_shape_offset
+
     rig = preset_rig(name, scale=SCALE)
     spec = small_spec(rig)
     # vignetting off: its intensity gradient across a dot moves the centroid physically (up to
     # ~0.003 px at this scale in the corners, ~0.001 px full size) and is tested below at full size
     cap = render_dot_capture(spec, rig, noise=False, photometry=Photometry(vignetting=0.0))
-    truth = cap.dot_truth()[~spec.fiducial_mask().ravel()]
+    ordinary = ~spec.fiducial_mask().ravel()
+    truth = cap.dot_truth()[ordinary]
+    # a dot's image is uniformly bright (light per image area = its radiance), so its light
+    # centre is the area centroid of its image: the image of its centre plus a second-order
+    # offset of the curved map, here predicted from the exact rig
+    light = truth + dot_shape_offset(spec, rig).reshape(-1, 2)[ordinary]
     # non-integer true centres, spread over the pixel phase
     frac = truth - np.round(truth)
     assert np.std(frac) > 0.2
     # requirement: max over the 308 ordinary dots <= 0.002 camera px, on the 12-bit image
     # (ADC rounding contributes ~0.0005 px; the float signal alone is within 0.001 px)
-    err = np.hypot(*(centroids(cap.image, truth) - truth).T)
+    err = np.hypot(*(centroids(cap.image, truth) - light).T)
     assert err.max() <= 0.002, f"{name}: max {err.max():.5f} px, RMS {np.sqrt((err**2).mean()):.5f}"
-    err_f = np.hypot(*(centroids(cap.expected, truth) - truth).T)
+    err_f = np.hypot(*(centroids(cap.expected, truth) - light).T)
     assert err_f.max() <= 0.001
+    # on the strong lenses the offset is there to be seen (0.001-0.003 px at this scale): a
+    # renderer that weighted the sub-apertures by panel area instead would fail above
+    off = np.hypot(*(light - truth).T).max()
+    if name in ("barrel", "fisheye"):
+        assert off > 0.001, off
 
 
 @pytest.mark.slow
@@ -239,25 +251,58 @@ def test_dot_centroids_full_size(name):
 
 
 def test_flux_conservation():
-    rig = preset_rig("paper", scale=SCALE)
+    rig = preset_rig("barrel", scale=SCALE)
     ph = Photometry(vignetting=0.0)
     img = np.zeros(rig.panel_shape, np.uint8)
     img[100:103, 200:203] = 255
     img[300:305, 600:605] = 128
+    img[20:23, 30:33] = 255
     cap = simulate_capture(img, rig, noise=False, photometry=ph)
-    area0 = abs(np.linalg.det(rig.jacobian([[479.5, 269.5]])[0]))
-    per_px = ph.gain * ph.exposure * ph.full_well * area0  # DN per full-drive panel pixel
-    for (x0, y0), n, v in (((201, 101), 9, 1.0), ((602, 302), 25, 128 / 255)):
+    per_px = ph.gain * ph.exposure * ph.full_well  # DN per camera px² of a full-drive image
+    for (x0, y0), n, v in (((201, 101), 9, 1.0), ((602, 302), 25, 128 / 255), ((31, 21), 9, 1.0)):
         cx, cy = rig([[x0, y0]])[0].round().astype(int)
+        area = abs(np.linalg.det(rig.jacobian([[x0, y0]])[0]))
         win = cap.expected[cy - 12 : cy + 13, cx - 12 : cx + 13].astype(np.float64) - ph.black_level
-        # every panel pixel emits the same flux, whatever the local magnification: the total
-        # matches to 1e-4 relative (float32 signal, kernel tails beyond 4 px dropped at ~1e-8)
-        assert win.sum() == pytest.approx(n * v * per_px, rel=1e-4)
-    # a flat full-drive region reads exposure * full well at the centre (before vignetting)
+        # a panel pixel's light in the camera is its radiance times the area of its image
+        # (|det J|, 16 % smaller in the barrel's corner than at the centre): the total matches to
+        # 1e-4 relative (float32 signal, |det J| varying across the block at 1e-5)
+        assert win.sum() == pytest.approx(n * v * per_px * area, rel=1e-4)
+    # a flat full-drive region reads exposure * full well wherever it is imaged
     flat = simulate_capture(np.ones(rig.panel_shape), rig, noise=False, photometry=ph)
-    cx, cy = rig([[479.5, 269.5]])[0].round().astype(int)
-    level = flat.expected[cy - 20 : cy + 20, cx - 20 : cx + 20].mean() - ph.black_level
-    assert level == pytest.approx(ph.gain * ph.exposure * ph.full_well, rel=2e-3)
+    for u, v in ((479.5, 269.5), (40.0, 30.0), (900.0, 500.0)):
+        cx, cy = rig([[u, v]])[0].round().astype(int)
+        level = flat.expected[cy - 10 : cy + 10, cx - 10 : cx + 10].mean() - ph.black_level
+        assert level == pytest.approx(ph.gain * ph.exposure * ph.full_well, rel=2e-3)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_uniform_panel_images_like_the_flat(name):
+    """One radiometric model: a uniformly lit, defect-free panel rendered noise-free equals the
+    flat's image up to one scale, to <= 0.05 % at every camera pixel inside the panel's image."""
+    from panelrectify.simulate.frames import measurement_photometry, render_flat
+
+    rig = preset_rig(name, scale=SCALE)
+    ph = measurement_photometry(rig)  # vignetting, PRNU, dust, dark signal: the same in both
+    panel = simulate_capture(np.ones(rig.panel_shape), rig, noise=False, photometry=ph)
+    flat = render_flat(rig, photometry=ph, noise=False)
+    dark = render_dark_expected(rig, ph)
+    h, w = rig.panel_shape
+    H, W = rig.camera_shape
+    yy, xx = np.mgrid[0:H, 0:W]
+    uv = rig.inverse(np.stack([xx.ravel(), yy.ravel()], 1).astype(np.float64)).reshape(H, W, 2)
+    with np.errstate(invalid="ignore"):
+        inside = (uv[..., 0] > 4) & (uv[..., 0] < w - 5) & (uv[..., 1] > 4) & (uv[..., 1] < h - 5)
+    ratio = (panel.expected - dark)[inside] / (flat.expected - dark)[inside]
+    r = ratio / np.median(ratio)
+    # measured: within ±0.022 % (paper, ideal) to ±0.047 % (mustache); the rest is the moiré of
+    # the emitters (fill factor 0.8) against the camera pixels
+    assert np.abs(r - 1).max() <= 5e-4, (name, float(np.abs(r - 1).max()))
+
+
+def render_dark_expected(rig, ph):
+    from panelrectify.simulate.frames import render_dark
+
+    return render_dark(rig, photometry=ph, noise=False).expected.astype(np.float64)
 
 
 def test_vignetting_default_falloff():
@@ -288,7 +333,8 @@ def test_noise_statistics(level):
     model = ph.gain * (exp - ph.black_level) + ph.read_noise**2 + 1 / 12  # shot + read + rounding
     # 320 000 pixels: the variance estimate's relative standard error is ~0.25 %; allow 3 %
     assert res.var() == pytest.approx(model.mean(), rel=0.03)
-    assert abs(res.mean()) < 0.05
+    # the mean of 320 000 residuals has a standard error of sqrt(var / n): 4 of them
+    assert abs(res.mean()) < 4 * np.sqrt(model.mean() / res.size)
     # shot noise in electrons is Poisson: the variance grows with the mean at the gain's slope
     assert exp.mean() - ph.black_level == pytest.approx(
         level * ph.exposure * ph.full_well * ph.gain, rel=5e-3
@@ -405,14 +451,12 @@ def test_dense_image_and_truth_map_agree():
     yy, xx = np.mgrid[0 : rig.panel_height, 0 : rig.panel_width]
     panel = 0.5 + 0.3 * np.sin(xx / 41.0) * np.cos(yy / 29.0)
     cap = simulate_capture(panel, rig, noise=False, photometry=ph)
-    assert cap.subsamples == 1
+    assert cap.subsamples == 2
     mx, my = cap.truth_map()
     back = cv2.remap(cap.expected, mx.astype(np.float32), my.astype(np.float32), cv2.INTER_LINEAR)
-    J = rig.jacobian(np.stack([xx.ravel(), yy.ravel()], 1).astype(np.float64))
-    area = np.abs(np.linalg.det(J)).reshape(panel.shape)
-    area0 = abs(np.linalg.det(rig.jacobian([[479.5, 269.5]])[0]))
-    # a camera pixel collects the flux of 1/area panel pixels, each emitting value * area0
-    want = ph.black_level + ph.gain * ph.exposure * ph.full_well * panel * area0 / area
+    # light per unit image area is the radiance: the image of a smooth panel is its drive, with
+    # no trace of the lens's area distortion (16 % between centre and corners here)
+    want = ph.black_level + ph.gain * ph.exposure * ph.full_well * panel
     inner = (slice(20, -20), slice(20, -20))
     rel = np.abs(back[inner] - want[inner]) / want[inner]
     # blur (σ 0.7 px) and bilinear resampling of a pattern with 160 px periods: < 0.5 % (p99)

@@ -21,7 +21,8 @@ import numpy as np
 from .pattern import DotGridSpec
 
 __all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
-           "log_flux_gradient_panel", "panel_to_camera_gradient",
+           "log_flux_gradient_panel", "log_area_gradient_panel", "dot_shape_offset",
+           "panel_to_camera_gradient",
            "phase_curve", "difference_noise", "model_gap", "sigma_summary"]
 
 #: relative amplitude of the synthetic illumination ramp (0.2: the capture is scaled by 0.9 at
@@ -167,6 +168,61 @@ def log_flux_gradient_panel(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray
     e = 0.25 * min(spec.pitch_x, spec.pitch_y)
     return np.stack([(gs.points(p + [e, 0.0]) - gs.points(p - [e, 0.0]))[:, 0],
                      (gs.points(p + [0.0, e]) - gs.points(p - [0.0, e]))[:, 0]], axis=1) / (2 * e)
+
+
+def log_area_gradient_panel(spec: DotGridSpec, model: Any) -> np.ndarray:
+    """``∇ ln|det J|`` at every dot per panel px ``(N, 2)`` (dots row-major), ``J`` the map's
+    Jacobian: the part of the dots' log-flux gradient that is the size of their images, not light.
+
+    A dot's flux in the camera is its luminance × the transmission × the area of its image
+    (``|det J|`` per panel px²); only the first two make an irradiance gradient across the dot
+    that moves its centre. Central differences at ±¼ pitch, the scale of
+    :func:`log_flux_gradient_panel`.
+    """
+    p = spec.dot_centers()
+    e = 0.25 * min(spec.pitch_x, spec.pitch_y)
+
+    def la(q: np.ndarray) -> np.ndarray:
+        return np.log(np.abs(np.linalg.det(model.jacobian(q))))
+
+    return np.stack([la(p + [e, 0.0]) - la(p - [e, 0.0]),
+                     la(p + [0.0, e]) - la(p - [0.0, e])], axis=1) / (2 * e)
+
+
+def dot_shape_offset(spec: DotGridSpec, model: Any, *, sub: int = 2) -> np.ndarray:
+    """The light centre of each dot's image minus the image of its centre, camera px
+    ``(rows, cols, 2)`` ((x, y), not numpy axis order), predicted by ``model`` (panel → camera).
+
+    A dot is a uniformly lit square (``dot_size`` or ``fiducial_size`` panel px); its image is
+    uniformly bright (light per unit image area is the luminance), so its light centre is the
+    area centroid of its image, which a curved map moves off the image of its centre by a
+    second-order term (``(s²/24) ∇²p + (s²/12) J ∇ln|det J|``: up to ~1e-3 camera px for a 3 px
+    dot on a strong lens at a quarter of full size, a sixteenth of that at full size). Computed
+    by splitting each dot into ``(sub·s)²`` cells, each weighted by the area of its mapped
+    quadrilateral and placed at the image of its centre.
+    """
+    ctr = spec.dot_centers()
+    fid = spec.fiducial_mask().ravel()
+    out = np.zeros((len(ctr), 2))
+    for size, sel in ((int(spec.dot_size), ~fid), (int(spec.fiducial_size), fid)):
+        if not sel.any():
+            continue
+        n = max(1, sub * size)
+        t = (np.arange(n + 1) / n - 0.5) * size  # cell corners, panel px from the centre
+        c = 0.5 * (t[1:] + t[:-1])
+        c0 = ctr[sel]
+        gx, gy = np.meshgrid(t, t)
+        corners = model((c0[:, None, :] + np.stack([gx.ravel(), gy.ravel()], 1)[None]).reshape(-1, 2))
+        corners = corners.reshape(len(c0), n + 1, n + 1, 2)
+        hx, hy = np.meshgrid(c, c)
+        cells = model((c0[:, None, :] + np.stack([hx.ravel(), hy.ravel()], 1)[None]).reshape(-1, 2))
+        cells = cells.reshape(len(c0), n, n, 2)
+        d1 = corners[:, 1:, 1:] - corners[:, :-1, :-1]
+        d2 = corners[:, 1:, :-1] - corners[:, :-1, 1:]
+        area = 0.5 * np.abs(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
+        light = (cells * area[..., None]).sum(axis=(1, 2)) / area.sum(axis=(1, 2))[:, None]
+        out[sel] = light - model(c0)
+    return out.reshape(spec.rows, spec.cols, 2)
 
 
 def panel_to_camera_gradient(spec: DotGridSpec, gp: np.ndarray,
@@ -375,18 +431,19 @@ def measure_systematics(
     grad_ok = False
     with_gradient = flux is not None and np.asarray(image).ndim == 2
     with ThreadPoolExecutor(max_workers=2) as pool:
-        # the gradient response and the log-flux field need no map: computed in two more threads
-        # while the first fit runs (their kernels and solvers release the GIL; BLAS runs on one
-        # thread during a fit). Measured: 0.25 s less at full size on 2 cores (docs/results.md)
-        response = field = None
+        # the gradient response needs no map: computed in another thread while the first fit
+        # runs (its kernels release the GIL; BLAS runs on one thread during a fit)
+        response = None
         if with_gradient:
             response = pool.submit(gradient_response, image, measure, camera_xy)
-            field = pool.submit(log_flux_gradient_panel, spec,
-                                np.asarray(flux, dtype=np.float64).reshape(rows, cols), found)
         model = fit(camera_xy, None)
-        for fut in (response, field):
-            if fut is not None:
-                fut.exception()  # wait; raised below
+        if with_gradient:
+            # the irradiance field: the dots' fluxes over the area of their images (|det J| of
+            # the first fit), smoother than the flux itself on a strongly distorting lens
+            area = np.abs(np.linalg.det(model.jacobian(spec.dot_centers()))).reshape(rows, cols)
+            field = log_flux_gradient_panel(
+                spec, np.asarray(flux, dtype=np.float64).reshape(rows, cols) / area, found)
+            response.exception()  # wait; raised below
     if not with_gradient:
         notes.append("illumination-gradient bias not estimated: the detection has no per-dot "
                      "flux (printed target or colour capture)")
@@ -404,7 +461,8 @@ def measure_systematics(
                              "found in the perturbed capture")
             else:
                 b_med = np.median(beta[bok], axis=0)
-                g = panel_to_camera_gradient(spec, field.result(), model.jacobian)
+                # the irradiance gradient: the flux gradient less that of the images' area
+                g = panel_to_camera_gradient(spec, field, model.jacobian)
                 fid = spec.fiducial_mask()
                 fok = fid & np.isfinite(beta).all(axis=2)
                 # the enlarged fiducial dots are measured with a wider estimator: their own β
@@ -421,8 +479,12 @@ def measure_systematics(
                     "correction_max_px": float(np.abs(correction[found]).max()),
                     "corrected": bool(correct),
                 }
-    used_xy = camera_xy - correction if (correct and grad_ok) else camera_xy
-    if correct and grad_ok:
+    shape = np.where(found[:, :, None], dot_shape_offset(spec, getattr(model, "lens", model)), 0.0)
+    summary["dot_shape"] = {"offset_rms_px": float(np.sqrt(np.mean(shape[found] ** 2))),
+                            "offset_max_px": float(np.abs(shape[found]).max()) if found.any() else 0.0,
+                            "corrected": bool(correct)}
+    used_xy = camera_xy - correction - shape if correct else camera_xy
+    if correct:
         model = fit(used_xy, model)
     use = model.measured
     src = spec.dot_centers().reshape(rows, cols, 2)

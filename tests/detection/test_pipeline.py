@@ -382,9 +382,12 @@ def test_too_dark():
 
 def test_dim_fiducial_not_confused():
     # very dim, strongly vignetted: an ordinary dot next to the L once passed for an enlarged one
-    # and the grid came out turned by 180 deg; now the match requires alike enlarged dots
+    # and the grid came out turned by 180 deg; now the match requires alike enlarged dots. (The
+    # fisheye's compressed edge images its dots 2.5x smaller than the centre's, and as much
+    # dimmer: below exposure 0.008 the spec's extent check refuses the capture, see
+    # docs/detection.md)
     spec, cap, truth = capture("fisheye", seed=1,
-                               photometry=Photometry(exposure=0.005, vignetting=0.95))
+                               photometry=Photometry(exposure=0.008, vignetting=0.95))
     det = detect_grid(cap.image, spec, centroid="weighted")
     assert abs(det.orientation_deg - 0.2) < 1
     assert det.stats["n_found"] > 200  # the bright middle; the vignetted rest is too faint

@@ -160,10 +160,18 @@ def dim_dots(
                                     f"flux {ratio_text(float(ratio[q]))} its neighbours' (dust on "
                                     f"the sensor?)"))
     out = list((jj[bad] * cols + ii[bad]).astype(np.int64))
-    # the enlarged dots, against each other (they sit within a few pitches: no gradient to speak of)
+    # the enlarged dots, against each other, each over the median of the ordinary found dots
+    # around it: the fiducials can sit far enough apart for vignetting and the size of their images
+    # (|det J|, 0.84-1.1 of the centre's on the strong barrel) to differ by more than the 5 % test
     fj, fi = np.nonzero(found & fidmask)
     if len(fj) >= 3:
-        ff = flux[fj, fi]
+        local = np.full(len(fj), np.nan)
+        for q, (j, i) in enumerate(zip(fj, fi)):
+            win = (slice(max(j - 2, 0), j + 3), slice(max(i - 2, 0), i + 3))
+            if ordinary[win].any():
+                local[q] = np.median(flux[win][ordinary[win]])
+        # a fiducial without ordinary neighbours (or a non-positive one): the raw fluxes
+        ff = flux[fj, fi] / local if (np.isfinite(local).all() and (local > 0).all()) else flux[fj, fi]
         for q in range(len(fj)):
             ref = float(np.median(np.delete(ff, q)))
             if ref > 0 and ff[q] / ref < 0.95:

@@ -296,26 +296,59 @@ def splat_gaussian(buf, ch, y0, x, y, f, inv_s, R, H, W, bx, by, tab):  # pragma
             buf[ch, lr, col] += wy * (bx[tx + 1] - bx[tx])
 
 
+@nb.njit(cache=True, inline="always")
+def subapertures(u, v, side, m, P, cx, cy, xs, ys, area):  # pragma: no cover - compiled
+    """The ``m × m`` sub-apertures of the square of ``side`` panel px centred at panel ``(u, v)``:
+    ``xs, ys`` (``m²``) the exact camera images of their centres, ``area`` the camera area
+    (px²) of each one's image, the quadrilateral of its four mapped corners (``cx, cy``:
+    scratch of ``(m + 1)²``). NaN where a corner or the centre does not map. Row-major in (a, b)."""
+    step = side / m
+    u0 = u - 0.5 * side
+    v0 = v - 0.5 * side
+    n1 = m + 1
+    for a in range(n1):
+        for b in range(n1):
+            x, y = fwd(u0 + b * step, v0 + a * step, P)
+            cx[a * n1 + b] = x
+            cy[a * n1 + b] = y
+    for a in range(m):
+        for b in range(m):
+            i0 = a * n1 + b
+            i1 = i0 + 1
+            i2 = i0 + n1 + 1
+            i3 = i0 + n1
+            # half the cross product of the diagonals: the quadrilateral's area
+            ar = 0.5 * abs((cx[i2] - cx[i0]) * (cy[i3] - cy[i1]) - (cy[i2] - cy[i0]) * (cx[i3] - cx[i1]))
+            x, y = fwd(u0 + (b + 0.5) * step, v0 + (a + 0.5) * step, P)
+            k = a * m + b
+            xs[k] = x
+            ys[k] = y
+            area[k] = ar
+
+
 @nb.njit(cache=True, parallel=True)
-def _splat_chunks(su, sv, flux, side, m, P, sigma, R, starts, rows0, buf, H, W, tab):
+def _splat_chunks(su, sv, radiance, side, m, P, sigma, R, starts, rows0, buf, H, W, tab):
     nch = starts.shape[0] - 1
     nb_ = 2 * R + 2
     for ch in nb.prange(nch):
         y0 = rows0[ch]
         bx = np.empty(nb_)
         by = np.empty(nb_)
+        cx = np.empty((m + 1) * (m + 1))
+        cy = np.empty((m + 1) * (m + 1))
+        xs = np.empty(m * m)
+        ys = np.empty(m * m)
+        area = np.empty(m * m)
         inv_s = 1.0 / sigma
         for k in range(starts[ch], starts[ch + 1]):
-            step = side[k] / m
-            u0 = su[k] - 0.5 * side[k] + 0.5 * step
-            v0 = sv[k] - 0.5 * side[k] + 0.5 * step
-            f = flux[k] / (m * m)
-            for a in range(m):
-                for b in range(m):
-                    x, y = fwd(u0 + b * step, v0 + a * step, P)
-                    if not (np.isfinite(x) and np.isfinite(y)):
-                        continue
-                    splat_gaussian(buf, ch, y0, x, y, f, inv_s, R, H, W, bx, by, tab)
+            subapertures(su[k], sv[k], side[k], m, P, cx, cy, xs, ys, area)
+            for q in range(m * m):
+                x = xs[q]
+                y = ys[q]
+                f = radiance[k] * area[q]
+                if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(f)):
+                    continue
+                splat_gaussian(buf, ch, y0, x, y, f, inv_s, R, H, W, bx, by, tab)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -350,13 +383,15 @@ def chunk_buffers(su, sv, side, m, P, R, n_chunks, shape):
     return starts, lo.astype(np.int64), np.zeros((n_chunks, nrows, W))
 
 
-def splat(su, sv, flux, side, m, P, sigma, shape, n_chunks, *, tail=5.0):
-    """Render point-sampled square apertures into a float64 image of ``shape``.
+def splat(su, sv, radiance, side, m, P, sigma, shape, n_chunks, *, tail=5.0):
+    """Render square apertures of uniform radiance into a float64 image of ``shape``.
 
     Source ``k`` is a uniformly emitting square of side ``side[k]`` (panel px) centred at panel
-    ``(su[k], sv[k])`` carrying ``flux[k]``; it is split into ``m × m`` sub-apertures whose centres
-    are mapped exactly by :func:`fwd` and splatted with the pixel-integrated Gaussian
-    ``K(d) = Φ((d + ½)/σ) − Φ((d − ½)/σ)`` per axis, over ``2R + 1`` pixels per axis with
+    ``(su[k], sv[k])`` with radiance ``radiance[k]``; it is split into ``m × m`` sub-apertures,
+    each of which carries ``radiance[k]`` × the camera area of its image (the quadrilateral of its
+    exactly mapped corners: light per unit image area is the radiance, as a lens images a
+    Lambertian source) and is splatted at the exact image of its centre with the pixel-integrated
+    Gaussian ``K(d) = Φ((d + ½)/σ) − Φ((d − ½)/σ)`` per axis, over ``2R + 1`` pixels per axis with
     ``R = ceil(tail σ + ½)`` (the light beyond, at least ``tail σ + ½`` px away, is dropped).
     """
     H, W = shape
@@ -366,6 +401,6 @@ def splat(su, sv, flux, side, m, P, sigma, shape, n_chunks, *, tail=5.0):
         return out
     R = int(math.ceil(tail * sigma + 0.5))
     starts, rows0, buf = chunk_buffers(su, sv, side, m, P, R, n_chunks, shape)
-    _splat_chunks(su, sv, flux, side, m, P, float(sigma), R, starts, rows0, buf, H, W, get_phi_table())
+    _splat_chunks(su, sv, radiance, side, m, P, float(sigma), R, starts, rows0, buf, H, W, get_phi_table())
     _gather(buf, rows0, out)
     return out

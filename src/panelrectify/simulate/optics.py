@@ -77,7 +77,7 @@ def coma_components(psf: ComaPSF, sigma: float, rho: float) -> tuple[np.ndarray,
 
 
 @nb.njit(cache=True, parallel=True)
-def _coma_chunks(su, sv, flux, side, m, P, sig_core, sig_tail, f, split, power, pp, half_diag,
+def _coma_chunks(su, sv, radiance, side, m, P, sig_core, sig_tail, f, split, power, pp, half_diag,
                  R, starts, rows0, buf, H, W, tab):  # pragma: no cover - compiled
     nch = starts.shape[0] - 1
     nb_ = 2 * R + 2
@@ -85,40 +85,43 @@ def _coma_chunks(su, sv, flux, side, m, P, sig_core, sig_tail, f, split, power, 
         y0 = rows0[ch]
         bx = np.empty(nb_)
         by = np.empty(nb_)
+        cx = np.empty((m + 1) * (m + 1))
+        cy = np.empty((m + 1) * (m + 1))
+        xs = np.empty(m * m)
+        ys = np.empty(m * m)
+        area = np.empty(m * m)
         for k in range(starts[ch], starts[ch + 1]):
-            step = side[k] / m
-            u0 = su[k] - 0.5 * side[k] + 0.5 * step
-            v0 = sv[k] - 0.5 * side[k] + 0.5 * step
-            fk = flux[k] / (m * m)
-            for a in range(m):
-                for b in range(m):
-                    x, y = K.fwd(u0 + b * step, v0 + a * step, P)
-                    if not (np.isfinite(x) and np.isfinite(y)):
-                        continue
-                    rx = x - pp[0]
-                    ry = y - pp[1]
-                    r = math.sqrt(rx * rx + ry * ry)
-                    if r > 0.0:
-                        ux = rx / r
-                        uy = ry / r
+            K.subapertures(su[k], sv[k], side[k], m, P, cx, cy, xs, ys, area)
+            for q in range(m * m):
+                x = xs[q]
+                y = ys[q]
+                fk = radiance[k] * area[q]
+                if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(fk)):
+                    continue
+                rx = x - pp[0]
+                ry = y - pp[1]
+                r = math.sqrt(rx * rx + ry * ry)
+                if r > 0.0:
+                    ux = rx / r
+                    uy = ry / r
+                else:
+                    ux = 0.0
+                    uy = 0.0
+                s = split * (r / half_diag) ** power
+                for comp in range(2):
+                    if comp == 0:
+                        wgt = 1.0 - f
+                        off = -f * s
+                        inv_s = 1.0 / sig_core
                     else:
-                        ux = 0.0
-                        uy = 0.0
-                    s = split * (r / half_diag) ** power
-                    for comp in range(2):
-                        if comp == 0:
-                            wgt = 1.0 - f
-                            off = -f * s
-                            inv_s = 1.0 / sig_core
-                        else:
-                            wgt = f
-                            off = (1.0 - f) * s
-                            inv_s = 1.0 / sig_tail
-                        K.splat_gaussian(buf, ch, y0, x + off * ux, y + off * uy, fk * wgt, inv_s,
-                                         R, H, W, bx, by, tab)
+                        wgt = f
+                        off = (1.0 - f) * s
+                        inv_s = 1.0 / sig_tail
+                    K.splat_gaussian(buf, ch, y0, x + off * ux, y + off * uy, fk * wgt, inv_s,
+                                     R, H, W, bx, by, tab)
 
 
-def splat_coma(su, sv, flux, side, m, P, sigma_core, sigma_tail, shape, n_chunks, psf: ComaPSF,
+def splat_coma(su, sv, radiance, side, m, P, sigma_core, sigma_tail, shape, n_chunks, psf: ComaPSF,
                principal_point: tuple[float, float], *, tail: float = 5.0) -> np.ndarray:
     """:func:`~panelrectify.simulate._kernels.splat` with the :class:`ComaPSF` instead of one
     Gaussian: each sub-aperture's exact image gets the core (width ``sigma_core``) and the tail
@@ -137,7 +140,7 @@ def splat_coma(su, sv, flux, side, m, P, sigma_core, sigma_tail, shape, n_chunks
     R = int(math.ceil(tail * max(sigma, sig_tail) + smax + 0.5))
     starts, rows0, buf = K.chunk_buffers(su, sv, side, m, P, R, n_chunks, shape)
     pp = np.array(principal_point, dtype=np.float64)
-    _coma_chunks(su, sv, flux, side, int(m), P, float(sigma), float(sig_tail),
+    _coma_chunks(su, sv, radiance, side, int(m), P, float(sigma), float(sig_tail),
                  float(psf.tail_fraction), float(psf.split), float(psf.power), pp, half_diag, R,
                  starts, rows0, buf, H, W, K.get_phi_table())
     K._gather(buf, rows0, out)

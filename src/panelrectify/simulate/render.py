@@ -8,23 +8,26 @@ each sub-aperture centre is mapped exactly by the rig, and its light is spread b
 blur of ``blur_sigma`` camera px and integrated analytically over the camera pixels, separably:
 ``K(d) = Φ((d + ½)/σ) − Φ((d − ½)/σ)`` per axis (``Φ`` the normal CDF, ``d`` the offset of a pixel
 centre from the sub-aperture's image). The sub-aperture's own extent is added to ``σ`` in
-quadrature (``σ² + (s·M/m)²/12``, ``s`` the aperture side, ``M`` the magnification). Because the
-pixel-integrated Gaussian has almost no aliasing at σ ≈ 0.7 px, each splat's intensity centroid is
-its centre to ~1e-5 px, so a dot's centroid is the flux-weighted mean of the images of its
-sub-apertures: the image of the dot centre up to the lens' curvature over the dot (~1e-4 px for a
-3 px dot). Sparse images (≤ 10 % lit pixels, the dot patterns) use ``m = 4``; dense images
-``m = 1``.
+quadrature (``σ² + (s·M/m)²/12``, ``s`` the aperture side, ``M`` the magnification at the panel
+centre). Sparse images (≤ 10 % lit pixels, the dot patterns) use ``m = 4``; dense images ``m = 2``
+(``m = 1`` leaves a ±0.1 % moiré of the Gaussian stand-in for the aperture; from 2 on what is left,
+±0.02–0.05 %, is the real moiré of the emitters against the camera pixels).
 
 Radiometry
 ----------
-Every full-drive panel pixel emits the same flux; a flat full-drive region yields ``exposure ×
-full_well`` electrons per camera pixel at the panel centre before vignetting. Vignetting is
-``V(ρ) = (1 + c ρ²)^-2`` (a cos⁴ law), ``ρ`` the distance from the principal point over the frame's
-half-diagonal, ``c`` chosen so that ``V(1) = 1 − vignetting``. Then sensor dust (multiplicative),
-the camera's fixed pattern (:func:`sensor_pattern`: PRNU, fixed dust, dark current and hot pixels,
-the same in every capture of one ``camera_seed``), shot noise (Poisson in electrons), the full-well
-clip, gain (DN/e⁻), black level, Gaussian read noise, hot pixels, rounding and the 12-bit ADC clip
-to 0..4095.
+One model for every source: light per unit image area is the source's radiance (a lens images a
+Lambertian source so). Each sub-aperture carries its radiance × the camera area of its image (the
+quadrilateral of its four exactly mapped corners), so a panel pixel's light in the camera is its
+drive × ``|det J|`` (the area of its image) and a uniformly driven panel images exactly as a flat
+of the same radiance does. The unit: a flat full-drive region yields ``exposure × full_well``
+electrons per camera pixel before the camera's transmission, wherever it is imaged. The
+transmission is vignetting ``V(ρ) = (1 + c ρ²)^-2`` (a cos⁴ law), ``ρ`` the distance from the
+principal point over the frame's half-diagonal, ``c`` chosen so that ``V(1) = 1 − vignetting``,
+then sensor dust (multiplicative) and the camera's fixed pattern (:func:`sensor_pattern`: PRNU,
+fixed dust, dark current and hot pixels, the same in every capture of one ``camera_seed``); the
+flat (:func:`~panelrectify.simulate.frames.render_flat`) goes through the same. Then shot noise
+(Poisson in electrons), the full-well clip, gain (DN/e⁻), black level, Gaussian read noise, hot
+pixels, rounding and the 12-bit ADC clip to 0..4095.
 """
 
 from __future__ import annotations
@@ -82,8 +85,9 @@ class Photometry:
     full_well : float
         Full-well capacity, electrons.
     exposure : float
-        Electrons per camera pixel of a flat full-drive panel region at the panel centre (before
-        vignetting), as a fraction of ``full_well``. The default 0.66 puts the peak of a 3×3 dot
+        Electrons per camera pixel of a flat full-drive panel region (before the camera's
+        transmission: vignetting, dust, PRNU), as a fraction of ``full_well``, wherever it is
+        imaged. The default 0.66 puts the peak of a 3×3 dot
         at ~65 % of the ADC range at the centre.
     black_level : float
         ADC offset, DN.
@@ -101,7 +105,7 @@ class Photometry:
     fill_factor : float
         Emitting fraction of each panel pixel's area (0 < f <= 1).
     subsamples : int or None
-        Sub-apertures per panel pixel per axis; None: 4 for sparse images (≤ 10 % lit), 1 for
+        Sub-apertures per panel pixel per axis; None: 4 for sparse images (≤ 10 % lit), 2 for
         dense ones.
     prnu : float
         Photo-response non-uniformity of the camera: RMS of the per-pixel gain about 1 (0.005 =
@@ -321,11 +325,11 @@ def sensor_pattern(shape: tuple[int, int], photometry: Photometry) -> tuple[
     return resp, dark, hot_xy
 
 
-def _centre_area(rig: Rig) -> float:
-    """Camera area (px²) of one panel pixel at the panel centre, ``|det J|``."""
+def _centre_scale(rig: Rig) -> float:
+    """Camera px per panel px at the panel centre, ``sqrt|det J|`` (the sub-apertures' blur term)."""
     h, w = rig.panel_shape
     J = rig.jacobian([[(w - 1) / 2, (h - 1) / 2]])[0]
-    return abs(float(np.linalg.det(J)))
+    return math.sqrt(abs(float(np.linalg.det(J))))
 
 
 def _panel_values(panel_image: object, rig: Rig) -> np.ndarray:
@@ -354,7 +358,7 @@ def render_irradiance(
     subsamples: int | None = None,
     psf: "ComaPSF | None" = None,
 ) -> tuple[np.ndarray, int]:
-    """Noise-free irradiance on the camera grid, in units of a flat full-drive region at the centre.
+    """Noise-free irradiance on the camera grid, in units of a flat full-drive region (radiance 1).
 
     Parameters
     ----------
@@ -377,27 +381,29 @@ def render_irradiance(
     rows, cols = np.nonzero(values)
     lit_fraction = len(rows) / max(values.size, 1)
     sparse = lit_fraction <= _SPARSE_FRACTION
-    m = subsamples or ph.subsamples or (4 if sparse else 1)
-    area = _centre_area(rig)
+    m = subsamples or ph.subsamples or (4 if sparse else 2)
     side0 = math.sqrt(ph.fill_factor)
     su = cols.astype(np.float64)
     sv = rows.astype(np.float64)
-    flux = values[rows, cols] * area
+    # radiance: a pixel cell at drive 1 emits 1 per unit of its area through its aperture of
+    # fill_factor, so its light in the camera is drive × |det J| (a uniformly driven panel images
+    # like a flat of radiance 1)
+    radiance = values[rows, cols] / ph.fill_factor
     side = np.full(len(su), side0)
     if extra_sources is not None and len(extra_sources[0]):
         eu, ev, elev, eside = (np.asarray(a, dtype=np.float64) for a in extra_sources)
         su = np.concatenate([su, eu])
         sv = np.concatenate([sv, ev])
-        flux = np.concatenate([flux, elev * eside**2 * area])
+        radiance = np.concatenate([radiance, elev])
         side = np.concatenate([side, eside])
-    mag = math.sqrt(area)
+    mag = _centre_scale(rig)
     sigma = math.sqrt(ph.blur_sigma**2 + (side0 * mag / m) ** 2 / 12.0)
     if psf is not None:
         from .optics import splat_coma
 
         tail_sigma = 1.6 * ph.blur_sigma if psf.tail_sigma is None else psf.tail_sigma
         irr = splat_coma(
-            *(np.ascontiguousarray(a) for a in (su, sv, flux, side)), int(m), rig.params, sigma,
+            *(np.ascontiguousarray(a) for a in (su, sv, radiance, side)), int(m), rig.params, sigma,
             math.sqrt(tail_sigma**2 + (side0 * mag / m) ** 2 / 12.0), rig.camera_shape,
             min(numba.get_num_threads(), 16), psf, rig.principal_point,
             tail=5.0 if sparse else 3.5)
@@ -405,7 +411,7 @@ def render_irradiance(
     irr = K.splat(
         np.ascontiguousarray(su),
         np.ascontiguousarray(sv),
-        np.ascontiguousarray(flux),
+        np.ascontiguousarray(radiance),
         np.ascontiguousarray(side),
         int(m),
         rig.params,

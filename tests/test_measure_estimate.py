@@ -62,11 +62,15 @@ def _result(lens: str, S: int) -> FluxResult:
     return measure_sparse(calib, frames, S, nm)
 
 
-def _rel(res: FluxResult, truth: np.ndarray):
-    ratio = res.flux / truth
+def _rel(res: FluxResult, truth: np.ndarray, calib: Calibration):
+    """Relative error of the luminance (flux over the area of each pixel's image: the simulator
+    renders by radiance) and the relative 1-σ: ``(rel, measured, median ratio, rel_sigma)``."""
+    area = calib.compact_map().area_map()
+    ratio = res.flux / area / truth
     m = np.isfinite(ratio)
     med = np.median(ratio[m])
-    return np.where(m, ratio / med - 1, 0.0), m, med
+    rsig = res.sigma / area / (med * truth)
+    return np.where(m, ratio / med - 1, 0.0), m, med, rsig
 
 
 def _rms(x: np.ndarray) -> float:
@@ -77,7 +81,7 @@ def _rms(x: np.ndarray) -> float:
 def test_sparse_s3_reaches_the_floor(lens):
     rig, calib, frames, nm, truth, floor, _ = _set(lens, 3)
     res = _result(lens, 3)
-    rel, m, med = _rel(res, truth)
+    rel, m, med, rsig = _rel(res, truth, calib)
     # per-pixel relative error RMS over every measured pixel against the RMS of the Cramér–Rao
     # floor (exact footprints) over a 1-in-144 sample: the issue's target is 1.15x; an estimator
     # with a wrong footprint width (0.1 px) or a 5x5 box sum lands well above it
@@ -95,7 +99,7 @@ def test_sparse_s3_reaches_the_floor(lens):
     assert (m & view).sum() / view.sum() >= 0.99
     assert res.info["coverage"] >= 0.99
     # σ calibration: RMS of error / σ
-    pull = rel[m] / (res.sigma[m] / (med * truth[m]))
+    pull = rel[m] / rsig[m]
     assert 0.9 <= _rms(pull) <= 1.15
     assert np.isnan(res.sigma[~m]).all()
     assert res.flux.dtype == np.float32 and res.sigma.dtype == np.float32
@@ -108,13 +112,15 @@ def test_sparse_s4_with_a_given_psf():
     psf = _result("paper", 3).psf  # the PSF estimated at S = 3 serves the S = 4 frames
     res = measure_sparse(calib, frames, 4, nm, psf=psf)
     assert res.psf is psf and "psf" not in res.info["timings_s"]
-    rel, m, _ = _rel(res, truth)
+    rel, m, _, _ = _rel(res, truth, calib)
     assert _rms(rel[m]) / _rms(floor) <= 1.10
 
 
 def test_psf_estimate_matches_the_simulated_footprint():
     rig, calib, frames, nm, truth, floor, m = _set("paper", 3)
-    assert m == 1  # S = 3 lights 1/9 of the panel: the simulator renders one Gaussian per pixel
+    # S = 3 lights 1/9 of the panel: the simulator renders it as a dense image, 2x2 sub-apertures
+    # per pixel, whose second moment is the whole aperture's (s²M²/48 + (sM/4)² = s²M²/12)
+    assert m == 2
     ph = Photometry()
     J = calib.compact_map().jacobian([[383.5, 215.5]])[0]
     mag = math.sqrt(abs(np.linalg.det(J)))
@@ -201,7 +207,7 @@ def test_full_field_deconvolution():
     cap = simulate_capture(truth, rig, seed=300, photometry=ph)
     frame = ((cap.image.astype(np.float32) - ph.black_level) / nm.flat).astype(np.float32)
     res = measure_full(calib, frame, nm, psf=psf)
-    rel, m, med = _rel(res, truth)
+    rel, m, med, rsig = _rel(res, truth, calib)
     assert res.info["coverage"] >= 0.99 and res.info["mode"] == "full"
     # per-pixel: the deconvolution amplifies noise near the panel's Nyquist frequency and the
     # smoothness term trades it for resolution; measured 2.7 % RMS against a 3 % RMS per-pixel
@@ -212,7 +218,7 @@ def test_full_field_deconvolution():
     lf = uniform_filter(rel, 31, mode="constant") / np.maximum(cnt, 1e-12)
     assert _rms(lf[cnt > 1 - 1e-9]) < 0.001
     # σ from the Fisher diagonal scaled by one noise-only solve: within 25 % of the real error
-    pull = rel[m] / (res.sigma[m] / (med * truth[m]))
+    pull = rel[m] / rsig[m]
     assert 0.8 <= _rms(pull) <= 1.25
     with pytest.raises(InvalidInputError, match="frame is 979x549 px"):
         measure_full(calib, frame[:-1], nm, psf=psf)

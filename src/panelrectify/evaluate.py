@@ -377,7 +377,7 @@ def format_tables(results: dict[str, Any]) -> str:
 
 # ---------------------------------------------------------------------- CLI
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "ideal"))
+    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"))
     p.add_argument("--scale", type=float, default=1.0, help="shrink the rig (camera and panel) by this factor")
     p.add_argument("--methods", default=",".join(ALL_METHODS), help="comma-separated methods to compare")
     p.add_argument("--seed", type=int, default=0)
@@ -414,7 +414,7 @@ run = _run
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "ideal"))
+    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"))
     p.add_argument("--scale", type=float, default=1.0)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plot", type=Path, default=None, metavar="DIR")

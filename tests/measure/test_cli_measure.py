@@ -54,6 +54,7 @@ def test_measure_writes_every_output(rigset, tmp_path, capsys):
     assert (sig[ok] > 0).all()
     rep = json.loads((tmp_path / "measure.json").read_text())
     assert rep["mode"] == "sparse" and rep["S"] == 3
+    assert rep["unit"] == "luminance relative to the flat source"
     assert rep["noise"]["gain_dn_per_e"] == pytest.approx(ms.photometry.gain, rel=0.03)
     assert rep["coverage"]["fraction"] > 0.99
     for key in ("psf", "mura", "defects", "frames", "timings", "estimator"):
@@ -157,8 +158,8 @@ def test_simulate_measure_set_command(tmp_path, capsys):
     assert main(["simulate", "--measure-set", str(tmp_path / "m"), "--scale", "0.1", "--full",
                  "--darks", "1", "--flats", "2"]) == 0
     names = sorted(p.name for p in (tmp_path / "m").iterdir())
-    assert names == ["dark-0.tiff", "dots.tiff", "flat-0.tiff", "flat-1.tiff", "full.tiff",
-                     "pattern.json", "truth.npz"]
+    assert names == ["dark-0.tiff", "dots.tiff", "flat-0.tiff", "flat-1.tiff", "flat-dark-0.tiff",
+                     "full.tiff", "measure-set.json", "pattern.json", "truth.npz"]
     assert "1 full-field capture" in capsys.readouterr().out
 
 

@@ -24,9 +24,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flat", nargs="+", required=True, metavar="F",
                    help="flat frames (a uniform source filling the view, not the panel), averaged; "
                         "at least 2")
+    p.add_argument("--flat-dark", nargs="+", default=None, metavar="D",
+                   help="dark frames at the flats' exposure (default: the --dark frames)")
     p.add_argument("-o", "--output", required=True, metavar="lum.tiff",
-                   help="float32 (H_panel, W_panel) flux per panel pixel, NaN where not measured")
-    p.add_argument("--sigma", metavar="sigma.tiff", help="float32 1-sigma of the flux")
+                   help="float32 (H_panel, W_panel) luminance per panel pixel (its light over the "
+                        "area of its image), relative to the flat source or in cd/m^2 with "
+                        "--flat-luminance; NaN where not measured")
+    ph = p.add_argument_group("photometric scale (one scale for maps taken at other exposures)")
+    ph.add_argument("--exposure", type=float, default=None, metavar="T",
+                    help="the captures' exposure time (any unit, the same as --flat-exposure); "
+                         "default: the flats'")
+    ph.add_argument("--flat-exposure", type=float, default=None, metavar="T",
+                    help="the flats' exposure time; default: the same as --exposure")
+    ph.add_argument("--flat-luminance", type=float, default=None, metavar="CD",
+                    help="luminance of the flat source, cd/m^2: the map is then in cd/m^2 "
+                         "(default: relative to the flat source)")
+    p.add_argument("--sigma", metavar="sigma.tiff", help="float32 1-sigma of the luminance")
     p.add_argument("--mura", metavar="mura.tiff", help="float32 low-frequency map / panel mean")
     p.add_argument("--defects", metavar="defects.json", help="dead, dim and bright pixels (JSON list)")
     p.add_argument("--report", metavar="measure.json",
@@ -43,20 +56,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .defects import DefectThresholds
+    from .photometry import Exposures
     from .run import measure_files
 
     th = DefectThresholds(dead=args.dead_below, dim=args.dim_below, bright=args.bright_above)
+    ex = Exposures(exposure=args.exposure, flat_exposure=args.flat_exposure,
+                   flat_luminance=args.flat_luminance)
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     rep = measure_files(args.calibration, args.captures, darks=args.dark, flats=args.flat,
                         output=args.output, S=args.sparse, sigma=args.sigma, mura=args.mura,
                         defects=args.defects, report=args.report, thresholds=th, psf=args.psf,
-                        log=log)
+                        log=log, exposures=ex, flat_darks=args.flat_dark)
     cov = rep["coverage"]
     c = rep["defects"]["counts"]
     print(
         f"wrote {args.output} ({rep['panel_shape'][1]}x{rep['panel_shape'][0]} float32, "
         f"{cov['measured']} of {cov['in_view']} pixels in view measured, "
-        f"median rel. 1-sigma {100 * (rep['flux']['median_rel_sigma'] or float('nan')):.2f} %); "
+        f"median {rep['luminance']['median'] or float('nan'):.6g} {rep['unit']}, "
+        f"rel. 1-sigma {100 * (rep['luminance']['median_rel_sigma'] or float('nan')):.2f} %); "
         f"defects: {c['dead']} dead, {c['dim']} dim, {c['bright']} bright; mura uniformity "
         f"{rep['mura'].get('uniformity', float('nan')):.4f} ({rep['timings']['total_s']:.1f} s)"
     )

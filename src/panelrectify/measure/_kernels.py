@@ -1,5 +1,6 @@
-"""numba kernels of the estimator: footprints from the PSF tables, splat, weights, Jacobi update,
-the oversampled footprint (ePSF) accumulation, and the full-field normal-equation matvec.
+"""numba kernels of the estimator: footprints from the PSF tables, splat, weights, the weighted
+gathers (the normal equations' matvec and diagonal), and the oversampled footprint (ePSF)
+accumulation.
 
 Footprints are ``(N, K, K)`` float32 values with integer camera origins ``(N, 2)`` (x0, y0): value
 ``[i, l, k]`` is the fraction of source ``i``'s light in camera pixel ``(x0 + k, y0 + l)``.
@@ -116,40 +117,6 @@ def weights(model, flat, gain, read2, out):  # pragma: no cover
             out[y, x] = f * f / v if v > 0 else 0.0
 
 
-@njit(cache=True, parallel=True, fastmath=_FM)
-def jacobi(vals, org, flux, frame, model, flat, gain, read2, use, new_flux, diag):  # pragma: no cover
-    """One weighted Jacobi step: ``new = flux + Σ F w (c − M) / Σ F² w`` per source, the weights
-    ``w = flat² / (gain · max(M, 0) · flat + read²)`` from the model ``M`` (pass ``M = c`` for the
-    data's); ``diag = Σ F² w`` (the Fisher information of the flux, neighbours known)."""
-    H, W = frame.shape
-    N = vals.shape[0]
-    K = vals.shape[1]
-    for i in prange(N):
-        if not use[i]:
-            new_flux[i] = np.nan
-            diag[i] = 0.0
-            continue
-        x0 = org[i, 0]
-        y0 = org[i, 1]
-        num = 0.0
-        den = 0.0
-        for l in range(K):
-            yy = y0 + l
-            if yy < 0 or yy >= H:
-                continue
-            for k in range(K):
-                xx = x0 + k
-                if 0 <= xx < W:
-                    F = vals[i, l, k]
-                    m = model[yy, xx]
-                    fl = flat[yy, xx]
-                    ww = F * fl * fl / (gain * max(m, 0.0) * fl + read2)
-                    num += ww * (frame[yy, xx] - m)
-                    den += ww * F
-        diag[i] = den
-        new_flux[i] = flux[i] + num / den if den > 0 else np.nan
-
-
 @njit(cache=True, parallel=True)
 def chi2(frame, model, flat, gain, read2):  # pragma: no cover
     """``(Σ w (c − M)², count)`` over the pixels where the model is positive (covered)."""
@@ -189,6 +156,28 @@ def gather(vals, org, img, w, out):  # pragma: no cover
                 xx = x0 + k
                 if 0 <= xx < W:
                     s += vals[i, l, k] * w[yy, xx] * img[yy, xx]
+        out[i] = s
+
+
+@njit(cache=True, parallel=True)
+def gather_sq(vals, org, w, out):  # pragma: no cover
+    """``out[i] = Σ F_i² w``: the Fisher information of each flux, its neighbours known."""
+    H, W = w.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    f = vals[i, l, k]
+                    s += f * f * w[yy, xx]
         out[i] = s
 
 

@@ -3,7 +3,7 @@
 A reduced rig (``scale`` 0.25 by default, a few seconds): the S = 3 sparse captures, darks and
 flats of a panel with mura and defects; the calibration from its dot capture; the measurement;
 its per-pixel and low-frequency error against the truth, the defects found, and the panel's
-non-uniformity before and after the per-pixel de-Mura gains ``median / flux``.
+non-uniformity before and after the per-pixel de-Mura gains ``median / luminance``.
 """
 
 from __future__ import annotations
@@ -43,10 +43,10 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     _, noise = prepare(caps, darks, flats, S=S, camera_shape=calib.camera_shape)
     in_view = calib.compact_map().spans.mask()
     floor = signal_floor(out["flux"], calib, noise)
-    res = score(out["flux"], ms.truth, out["defects"], in_view=in_view, floor=floor)
-    flux = out["flux"].astype(np.float64)
-    ok = np.isfinite(flux)
-    gain = np.where(ok, np.median(flux[ok]) / np.where(ok, flux, 1.0), np.nan)
+    res = score(out["luminance"], ms.truth, out["defects"], in_view=in_view, floor=floor)
+    meas = out["luminance"].astype(np.float64)
+    ok = np.isfinite(meas)
+    gain = np.where(ok, np.median(meas[ok]) / np.where(ok, meas, 1.0), np.nan)
     lum = ms.truth.luminance
     bad = np.zeros(lum.shape, bool)
     bad[ms.truth.defect_xy[:, 1], ms.truth.defect_xy[:, 0]] = True

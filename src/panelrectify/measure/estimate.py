@@ -182,6 +182,51 @@ def _lit(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> _Lit:
 # --------------------------------------------------------------------------------- the solve
 
 
+def _pcg(apply_A: Any, b: np.ndarray, x: np.ndarray, P: np.ndarray, n_iter: int,
+         tol: float) -> tuple[np.ndarray, int, float]:
+    """Preconditioned conjugate gradients for ``A x = b`` (``A`` symmetric positive definite,
+    ``apply_A(v) -> A v``, ``P`` the inverse of its diagonal, 0 for unknowns held at ``x``), from
+    ``x`` until the residual is ``tol`` of ``|b|``: ``(x, iterations, relative residual)``."""
+    x = x.copy()
+    r = b - apply_A(x)
+    r[P == 0] = 0.0
+    z = P * r
+    p = z.copy()
+    rz = float(r @ z)
+    bn = float(np.sqrt(b @ b)) or 1.0
+    it = 0
+    res = float(np.sqrt(r @ r)) / bn
+    while it < n_iter and res > tol:
+        Ap = apply_A(p)
+        pAp = float(p @ Ap)
+        if not pAp > 0:
+            break
+        alpha = rz / pAp
+        x += alpha * p
+        r -= alpha * Ap
+        z = P * r
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+        it += 1
+        res = float(np.sqrt(r @ r)) / bn
+    return x, it, res
+
+
+def _normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int]) -> Any:
+    """``v -> Fᵀ W F v``: a splat into one reused image, then the weighted gather."""
+    img = np.zeros(shape, np.float32)
+
+    def A(v: np.ndarray) -> np.ndarray:
+        img.fill(0.0)
+        fp.splat(v, out=img)
+        out = np.empty(fp.n)
+        K.gather(fp.values, fp.origin, img, w, out)
+        return out
+
+    return A
+
+
 @dataclass
 class _Solution:
     flux: np.ndarray
@@ -191,39 +236,58 @@ class _Solution:
     use: np.ndarray
     chi2_dof: float
     change: float
+    cg_iterations: int = 0
+    residual: float = 0.0
+
+
+#: relative residual of the conjugate-gradient solves of a sparse frame, and their limit
+SOLVE_TOL = 1e-5
+SOLVE_MAX_ITER = 200
 
 
 def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarray, *,
            iterations: int, want_weights: bool = False) -> _Solution:
-    """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``: Jacobi sweeps, weights
-    from the variance of the current model (the first sweep's from the data)."""
+    """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``, solved jointly by
+    preconditioned conjugate gradients: first unweighted (weights from the noisy data would bias
+    it low, phase by phase), then ``iterations`` times re-weighted with the variance of the
+    current model. Where a wide lens compresses the field, lit neighbours sit 2 camera px apart
+    and their footprints overlap: a solve that did not converge there (per-source sweeps) lost
+    up to a fifth of their light, so each solve runs to a relative residual of ``SOLVE_TOL``."""
     H, W = frame.shape
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
     model = np.zeros((H, W), np.float32)
     use = fp.inside >= MIN_SOLVE
+    w = np.empty((H, W), np.float32)
+    K.weights(model, flat, 0.0, 1.0, w)  # flat²: unweighted in the raw frame's units
     flux = np.zeros(fp.n)
-    new = np.empty(fp.n)
-    diag = np.empty(fp.n)
-    # first sweep unweighted (weights from the noisy data would bias it low, phase by phase)
-    K.jacobi(fp.values, fp.origin, flux, frame, model, flat, 0.0, 1.0, use, new, diag)
     change = math.inf
-    for _ in range(iterations):
-        flux, new = new, flux
-        model.fill(0.0)
-        fp.splat(flux, out=model)
-        K.jacobi(fp.values, fp.origin, flux, frame, model, flat, gain, read2, use, new, diag)
+    its, res = 0, 0.0
+    for k in range(int(iterations) + 1):
+        if k:
+            model.fill(0.0)
+            fp.splat(flux, out=model)
+            K.weights(model, flat, gain, read2, w)
+        diag = _fisher_diag(fp, w)
+        P = np.where(use & (diag > 0), 1.0 / np.where(diag > 0, diag, 1.0), 0.0)
+        b = np.empty(fp.n)
+        K.gather(fp.values, fp.origin, frame, w, b)
+        b[P == 0] = 0.0
+        x0 = flux if k else b * P
+        new, it, res = _pcg(_normal_operator(fp, w, (H, W)), b, x0, P, SOLVE_MAX_ITER, SOLVE_TOL)
+        its += it
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
-        change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if ok.any() else 0.0
-    if want_weights or iterations == 0:  # the model of the final fluxes (else: of the last sweep's
-        model.fill(0.0)                  # input, a relative change of ~1e-4 away; χ² only)
-        fp.splat(new, out=model)
+        change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if (k and ok.any()) else math.inf
+        flux = new
+    model.fill(0.0)
+    fp.splat(flux, out=model)
     s, cnt = K.chi2(frame, model, flat, gain, read2)
     chi2 = float(s) / max(cnt - int(use.sum()), 1)
-    w = None
+    out_w = None
     if want_weights:
-        w = np.empty((H, W), np.float32)
-        K.weights(model, flat, gain, read2, w)
-    return _Solution(new, diag, model, w, use, chi2, change)
+        out_w = np.empty((H, W), np.float32)
+        K.weights(model, flat, gain, read2, out_w)
+    flux = np.where(use & (diag > 0), flux, np.nan)
+    return _Solution(flux, diag, model, out_w, use, chi2, change, its, res)
 
 
 # --------------------------------------------------------------------------------- the PSF
@@ -455,9 +519,7 @@ def _fisher_diag(fp: Footprints, w: np.ndarray) -> np.ndarray:
     """``diag(Fᵀ W F)`` per source: ``Σ F² w`` over its footprint (the flux's Fisher information
     with the neighbours known)."""
     diag = np.empty(fp.n)
-    sq = np.empty((fp.n, fp.values.shape[1], fp.values.shape[2]), np.float32)
-    np.multiply(fp.values, fp.values, out=sq)
-    K.gather(sq, fp.origin, np.ones(w.shape, np.float32), w, diag)
+    K.gather_sq(fp.values, fp.origin, w, diag)
     return diag
 
 
@@ -484,39 +546,17 @@ def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, w: np.nda
 
     deg = from_grid(_degree(mask))
     P = 1.0 / np.maximum(diag + lam * deg, 1e-30)
-    img = np.zeros((H, W), np.float32)
+    normal = _normal_operator(fp, w, (H, W))
 
     def A(v: np.ndarray) -> np.ndarray:
-        img.fill(0.0)
-        fp.splat(v, out=img)
-        out = np.empty(n)
-        K.gather(fp.values, fp.origin, img, w, out)
+        out = normal(v)
         if lam:
             out += lam * from_grid(_laplacian(to_grid(v), mask))
         return out
 
     b = np.empty(n)
     K.gather(fp.values, fp.origin, rhs_img, w, b)
-    x = b * P
-    r = b - A(x)
-    z = P * r
-    p = z.copy()
-    rz = float(r @ z)
-    bn = float(np.sqrt(b @ b)) or 1.0
-    it = 0
-    res = float(np.sqrt(r @ r)) / bn
-    while it < n_iter and res > tol:
-        Ap = A(p)
-        alpha = rz / float(p @ Ap)
-        x += alpha * p
-        r -= alpha * Ap
-        z = P * r
-        rz_new = float(r @ z)
-        p = z + (rz_new / rz) * p
-        rz = rz_new
-        it += 1
-        res = float(np.sqrt(r @ r)) / bn
-    return x, it, res
+    return _pcg(A, b, b * P, P, n_iter, tol)
 
 
 def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,

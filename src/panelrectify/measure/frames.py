@@ -203,12 +203,15 @@ def prepare_frames(
     camera_shape: tuple[int, int] | None = None,
     view: np.ndarray | None = None,
     names: dict[str, Sequence[str]] | None = None,
+    flat_darks: Sequence[np.ndarray] | None = None,
 ) -> tuple[list[np.ndarray], NoiseModel, dict[str, Any]]:
     """Check and correct a measurement's frames: ``(corrected, noise, info)``.
 
     ``corrected[k] = (captures[k] − mean(darks)) / flat`` float32, ``flat`` the normalised flat
-    (mean 1 over ``view``, default the whole frame); ``noise`` carries that ``flat``; ``info``
-    the counts (hot pixels, saturation level, levels in DN) for the report.
+    (``mean(flats) − mean(flat_darks)``, default ``darks``, over its mean over ``view``, default
+    the whole frame); ``noise`` carries that ``flat``; ``info`` the counts (hot pixels,
+    saturation level, levels in DN: ``flat_mean_dn`` is the level the flat was normalised by) for
+    the report.
 
     Parameters
     ----------
@@ -235,12 +238,14 @@ def prepare_frames(
         return repr(str(lst[k])) if lst is not None and k < len(lst) else f"{role[:-1]} {k}"
 
     captures, darks, flats = list(captures), list(darks), list(flats)
+    fdarks = None if flat_darks is None else list(flat_darks)
     check_counts(S, len(captures), len(darks))
     if not flats:
         raise InvalidInputError("no flat frames given; take at least two of a uniform source (--flat)")
     shape = tuple(camera_shape) if camera_shape is not None else None
     ref_dtype = None
-    for role, lst in (("captures", captures), ("darks", darks), ("flats", flats)):
+    for role, lst in (("captures", captures), ("darks", darks), ("flats", flats),
+                      ("flat_darks", fdarks or [])):
         for k, a in enumerate(lst):
             if not isinstance(a, np.ndarray) or a.ndim != 2:
                 raise InvalidInputError(f"{nm(role, k)} must be a mono (H, W) image")
@@ -301,15 +306,16 @@ def prepare_frames(
                 f"the exposure or the pattern's --level"
             )
     flat_avg = average(flats)
-    flat = normalised_flat(flat_avg, dark, view=sel, name="the mean of the flats")
-    nm0 = estimate_noise(darks, flats, dark=dark, hot=hot)
+    fdark = dark if fdarks is None else average(fdarks)
+    flat = normalised_flat(flat_avg, fdark, view=sel, name="the mean of the flats")
+    nm0 = estimate_noise(darks, flats, dark=fdark, hot=hot)
     noise = NoiseModel(gain=nm0.gain, read_dn=nm0.read_dn, flat=flat)
     inv = (np.float32(1.0) / flat).astype(np.float32)
     corrected = [((c.astype(np.float32) - dark) * inv).astype(np.float32) for c in captures]
     info = {
         "n_captures": len(captures), "n_darks": len(darks), "n_flats": len(flats),
         "saturation_dn": sat, "dark_mean_dn": dark_mean, "hot_pixels": int(hot.sum()),
-        "flat_mean_dn": float((flat_avg - dark)[sel].mean()),
+        "flat_mean_dn": float((flat_avg - fdark)[sel].mean()), "n_flat_darks": len(fdarks or []),
         "flat_min_rel": float(flat[sel].min()), "flat_max_rel": float(flat[sel].max()),
     }
     return corrected, noise, info

@@ -22,10 +22,12 @@ from ..errors import InvalidInputError
 from .defects import DefectThresholds, find_defects
 from .mura import mura_map, mura_stats
 
-__all__ = ["measure_files", "measure_arrays", "REPORT_SCHEMA_VERSION", "UNIT"]
+__all__ = ["measure_files", "measure_arrays", "REPORT_SCHEMA_VERSION"]
 
-REPORT_SCHEMA_VERSION = 1
-UNIT = "DN of the dark-subtracted, flat-divided capture, summed over the panel pixel's footprint"
+REPORT_SCHEMA_VERSION = 2
+MODEL = ("luminance = footprint flux of the (capture - dark) / normalised flat, over |det J| (the "
+         "area of the pixel's image), over the flat's level, x flat exposure / exposure "
+         "(x the flat source's cd/m^2 when given)")
 
 
 def _view_mask(calib: Any, camera_shape: tuple[int, int]) -> np.ndarray:
@@ -60,23 +62,31 @@ def measure_arrays(
     names: dict[str, Sequence[str]] | None = None,
     psf: Any = None,
     log: Callable[[str], None] | None = None,
+    exposures: Any = None,
+    flat_darks: Sequence[np.ndarray] | None = None,
 ) -> dict[str, Any]:
-    """The measurement on arrays: ``{"flux", "sigma", "mura", "defects", "report", "psf"}``.
+    """The measurement on arrays: ``{"luminance", "sigma", "flux", "mura", "defects", "report", "psf"}``.
 
-    ``flux``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured;
-    ``defects`` the list of ``defects.json``; ``report`` the JSON-able report.
+    ``luminance``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured:
+    the luminance relative to the flat source, or cd/m² with ``exposures.flat_luminance``
+    (:mod:`.photometry`); ``flux`` the estimator's footprint flux it came from (DN of the
+    flat-divided captures); ``defects`` the list of ``defects.json``; ``report`` the JSON-able
+    report. ``exposures``: a :class:`~.photometry.Exposures`; ``flat_darks``: darks at the flats'
+    exposure (default ``darks``).
     """
     from .estimate import measure_full, measure_sparse
     from .frames import prepare_frames
+    from .photometry import Exposures, area_summary, to_luminance
 
     th = DefectThresholds() if thresholds is None else thresholds
+    ex = Exposures() if exposures is None else exposures
     say = log or (lambda s: None)
     t: dict[str, float] = {}
     t0 = time.perf_counter()
     cam_shape = tuple(calib.camera_shape)
     view = _view_mask(calib, cam_shape)
     corrected, noise, finfo = prepare_frames(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
-                                      names=names)
+                                             names=names, flat_darks=flat_darks)
     t["prepare_s"] = time.perf_counter() - t0
     say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "
         f"{finfo['hot_pixels']} hot pixels")
@@ -89,16 +99,19 @@ def measure_arrays(
         est_name = ("regularised deconvolution over footprints (measure/estimate.py "
                     f"measure_full; PSF {'given' if psf is not None else 'generic guess'})")
     t["estimate_s"] = time.perf_counter() - t1
-    flux = np.asarray(res.flux, np.float32)
-    sigma = np.asarray(res.sigma, np.float32)
-    sigma = np.where(np.isfinite(flux), sigma, np.nan).astype(np.float32)
     t2 = time.perf_counter()
-    defects = find_defects(flux, thresholds=th, sigma=sigma)
-    mura = mura_map(flux, defects=defects, window=th.window)
-    mstats = mura_stats(flux, mura, defects=defects, window=th.window)
+    flux = np.asarray(res.flux, np.float32)
+    area = calib.compact_map().area_map()
+    lum, sigma, scale = to_luminance(flux, np.where(np.isfinite(flux), res.sigma, np.nan), area,
+                                     finfo["flat_mean_dn"], ex)
+    t["luminance_s"] = time.perf_counter() - t2
+    t2 = time.perf_counter()
+    defects = find_defects(lum, thresholds=th, sigma=sigma)
+    mura = mura_map(lum, defects=defects, window=th.window)
+    mstats = mura_stats(lum, mura, defects=defects, window=th.window)
     t["defects_mura_s"] = time.perf_counter() - t2
     in_view = calib.compact_map().spans.mask()
-    measured = np.isfinite(flux)
+    measured = np.isfinite(lum)
     counts = {k: sum(1 for d in defects if d["kind"] == k) for k in ("dead", "dim", "bright")}
     psf = res.psf.to_dict()
     ok = measured & in_view
@@ -106,7 +119,15 @@ def measure_arrays(
         "schema_version": REPORT_SCHEMA_VERSION,
         "mode": "sparse" if S is not None else "full",
         "S": S,
-        "unit": UNIT,
+        "unit": ex.unit,
+        "photometry": {
+            "model": MODEL,
+            **ex.to_dict(),
+            "exposure_ratio_flat_over_captures": ex.ratio,
+            "flat_level_dn": finfo["flat_mean_dn"],
+            "scale_per_dn": scale,
+            "area_px2_per_panel_px": area_summary(area, ok),
+        },
         "estimator": est_name,
         "panel_shape": list(flux.shape),
         "camera_shape": list(cam_shape),
@@ -120,20 +141,21 @@ def measure_arrays(
             "fraction": float(ok.sum() / max(int(in_view.sum()), 1)),
             "panel_pixels": int(flux.size),
         },
-        "flux": {
-            "median": float(np.median(flux[measured])) if measured.any() else None,
-            "median_rel_sigma": float(np.median(sigma[measured] / flux[measured])) if measured.any() else None,
+        "luminance": {
+            "median": float(np.median(lum[measured])) if measured.any() else None,
+            "median_rel_sigma": float(np.median(sigma[measured] / lum[measured])) if measured.any() else None,
         },
+        "flux": {"median_dn": float(np.median(flux[measured])) if measured.any() else None},
         "defects": {"thresholds": th.to_dict(), "counts": counts, "total": len(defects),
                     "reference": f"median of the {th.window}x{th.window} measured neighbours"},
-        "mura": {**mstats, "map": "low-frequency flux / panel mean, Gaussian sigma 8 panel px"},
+        "mura": {**mstats, "map": "low-frequency luminance / panel mean, Gaussian sigma 8 panel px"},
         "timings": t,
     }
     say(f"measured {ok.sum()} of {int(in_view.sum())} panel pixels in view "
         f"({100 * report['coverage']['fraction']:.2f} %), defects {counts}, "
         f"uniformity {mstats.get('uniformity', float('nan')):.4f}")
-    return {"flux": flux, "sigma": sigma, "mura": mura, "defects": defects, "report": report,
-            "psf": res.psf}
+    return {"luminance": lum, "sigma": sigma, "flux": flux, "mura": mura, "defects": defects,
+            "report": report, "psf": res.psf}
 
 
 def _check_outputs(outputs: dict[str, str | os.PathLike[str] | None], inputs: Sequence[str]) -> None:
@@ -199,8 +221,14 @@ def measure_files(
     psf: str | os.PathLike[str] | None = None,
     log: Callable[[str], None] | None = None,
     loaded: Any = None,
+    exposures: Any = None,
+    flat_darks: Sequence[str | os.PathLike[str]] | None = None,
 ) -> dict[str, Any]:
     """``panelrectify measure``: read, check, measure, write. Returns the report.
+
+    ``output`` gets the luminance (:mod:`.photometry`; ``exposures`` an
+    :class:`~.photometry.Exposures`: the captures' and flats' exposure, the flat source's cd/m²);
+    ``flat_darks``: dark frames at the flats' exposure (default ``darks``).
 
     ``psf``: a JSON file holding a pixel PSF — the report of an earlier (sparse) measurement of
     this rig, or a ``PixelPSF.to_dict()`` — used instead of estimating one (the full-field mode
@@ -221,14 +249,19 @@ def measure_files(
 
     t0 = time.perf_counter()
     captures, darks, flats = [str(p) for p in captures], [str(p) for p in darks], [str(p) for p in flats]
+    fdarks = None if flat_darks is None else [str(p) for p in flat_darks]
     check_counts(S, len(captures), len(darks))
+    if fdarks is not None and not fdarks:
+        raise InvalidInputError("--flat-dark was given without files; give the darks taken at the "
+                                "flats' exposure, or leave it out to use --dark")
     if len(flats) < 2:
         raise InvalidInputError(
             f"measure needs at least 2 flat frames (--flat; the gain comes from their difference), "
             f"got {len(flats)}"
         )
     _check_outputs({"output": output, "sigma": sigma, "mura": mura, "defects": defects, "report": report},
-                   [*captures, *darks, *flats, str(calib_path), *([str(psf)] if psf else [])])
+                   [*captures, *darks, *flats, *(fdarks or []), str(calib_path),
+                    *([str(psf)] if psf else [])])
     psf_obj = _load_psf(psf) if psf is not None else None
     calib = loaded if isinstance(loaded, Calibration) else Calibration.load(calib_path)
     if calib.spec.unit != "px":
@@ -239,16 +272,19 @@ def measure_files(
     cap_a = load_frames(captures, camera_shape=cam, what="capture")
     dark_a = load_frames(darks, camera_shape=cam, what="dark")
     flat_a = load_frames(flats, camera_shape=cam, what="flat")
+    fdark_a = None if fdarks is None else load_frames(fdarks, camera_shape=cam, what="flat dark")
     t_read = time.perf_counter() - t0
     out = measure_arrays(calib, cap_a, dark_a, flat_a, S=S, thresholds=thresholds,
-                         names={"captures": captures, "darks": darks, "flats": flats}, psf=psf_obj,
-                         log=log)
+                         names={"captures": captures, "darks": darks, "flats": flats,
+                                "flat_darks": fdarks or []}, psf=psf_obj,
+                         log=log, exposures=exposures, flat_darks=fdark_a)
     rep = out["report"]
-    rep["inputs"] = {"calibration": str(calib_path), "captures": captures, "darks": darks, "flats": flats}
+    rep["inputs"] = {"calibration": str(calib_path), "captures": captures, "darks": darks, "flats": flats,
+                     "flat_darks": fdarks}
     rep["outputs"] = {k: (str(v) if v is not None else None) for k, v in
                       dict(lum=output, sigma=sigma, mura=mura, defects=defects, report=report).items()}
     t1 = time.perf_counter()
-    write_image(output, out["flux"])
+    write_image(output, out["luminance"])
     if sigma is not None:
         write_image(sigma, out["sigma"])
     if mura is not None:

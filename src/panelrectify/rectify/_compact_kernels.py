@@ -315,3 +315,37 @@ def inside_runs(rcoef, ox, oy, colx, col_start, col_cell, row_cell, ptr, spans, 
                     n += 1
                     start = -1
         counts[r] = n if n <= room else -1
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def area_rows(coef, ox, oy, col_cell, row_cell, ptr, spans, out):  # pragma: no cover - compiled
+    """``|det J|`` of the patches (camera px² per panel px²) at every pixel of the spans, NaN
+    elsewhere; ``coef`` ``(ncy, ncx, 2, 4, 4)``, ``coef[.., c, p, q]`` multiplying ``tx^p ty^q``."""
+    hp, wp = out.shape
+    for r in prange(hp):
+        orow = out[r]
+        orow[:] = np.nan
+        j = row_cell[r]
+        ty = np.float64(r) - oy[j]
+        py0, py1, py2, py3 = 1.0, ty, ty * ty, ty * ty * ty
+        dy1, dy2, dy3 = 1.0, 2.0 * ty, 3.0 * ty * ty
+        for s in range(ptr[r], ptr[r + 1]):
+            for k in range(spans[s, 0], spans[s, 1]):
+                i = col_cell[k]
+                tx = np.float64(k) - ox[i]
+                px1, px2, px3 = tx, tx * tx, tx * tx * tx
+                dx1, dx2, dx3 = 1.0, 2.0 * tx, 3.0 * tx * tx
+                jj = np.zeros(4)  # d x/d u, d x/d v, d y/d u, d y/d v
+                for c in range(2):
+                    a = coef[j, i, c]
+                    # d/du: sum over p >= 1 of p tx^(p-1) * sum_q a[p, q] ty^q
+                    q1 = a[1, 0] * py0 + a[1, 1] * py1 + a[1, 2] * py2 + a[1, 3] * py3
+                    q2 = a[2, 0] * py0 + a[2, 1] * py1 + a[2, 2] * py2 + a[2, 3] * py3
+                    q3 = a[3, 0] * py0 + a[3, 1] * py1 + a[3, 2] * py2 + a[3, 3] * py3
+                    jj[2 * c] = dx1 * q1 + dx2 * q2 + dx3 * q3
+                    # d/dv: sum over q >= 1 of q ty^(q-1) * sum_p a[p, q] tx^p
+                    r1 = a[0, 1] + a[1, 1] * px1 + a[2, 1] * px2 + a[3, 1] * px3
+                    r2 = a[0, 2] + a[1, 2] * px1 + a[2, 2] * px2 + a[3, 2] * px3
+                    r3 = a[0, 3] + a[1, 3] * px1 + a[2, 3] * px2 + a[3, 3] * px3
+                    jj[2 * c + 1] = dy1 * r1 + dy2 * r2 + dy3 * r3
+                orow[k] = abs(jj[0] * jj[3] - jj[1] * jj[2])

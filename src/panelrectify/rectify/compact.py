@@ -239,6 +239,20 @@ class CompactMap:
         J[~ok] = np.nan
         return J
 
+    def area_map(self) -> np.ndarray:
+        """``|det J|`` on the panel grid ``(H, W)`` float64: the camera area (px²) of each panel
+        pixel's image, from the patches (analytic, as :meth:`jacobian`); NaN outside the support.
+
+        What a luminance measurement divides a pixel's light in the camera by (``docs/measure.md``).
+        """
+        from ._compact_kernels import area_rows
+
+        hp, wp = self.panel_shape
+        out = np.empty((hp, wp))
+        area_rows(self.coef, self.ox, self.oy, self.col_cell, self.row_cell, self.support.ptr,
+                  self.support.spans, out)
+        return out
+
     def valid_points(self, points: Any) -> np.ndarray:
         """``(N,)`` bool: the points' nearest panel pixels have model support."""
         p = as_points(points)

@@ -20,7 +20,7 @@ __all__ = ["add_arguments", "run", "save_truth", "TRUTH_SCHEMA_VERSION"]
 
 TRUTH_SCHEMA_VERSION = 1
 
-_LENSES = ("paper", "barrel", "mustache", "fisheye", "ideal")
+_LENSES = ("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal")  # simulate.PRESETS
 # CLI flag → Rig field
 _RIG_FLAGS = {
     "k1": "k1",
@@ -190,10 +190,13 @@ def _run_measure_set(args: argparse.Namespace) -> int:
     paths = write_measurement_set(args.measure_set, ms)
     h, w = rig.camera_shape
     what = "1 full-field capture" if args.full else f"{len(paths['captures'])} sparse captures (S={args.sparse})"
+    fd = f", {len(paths['flat_darks'])} flat darks" if paths["flat_darks"] else ""
     print(
         f"wrote {args.measure_set}: dots.tiff + pattern.json, {what}, {args.darks} darks, "
-        f"{args.flats} flats ({w}x{h} uint16, rig {rig.name!r}, peak {ms.info['peak_dn']} DN) and "
-        f"truth.npz ({len(ms.truth.defect_xy)} defects)"
+        f"{args.flats} flats{fd} ({w}x{h} uint16, rig {rig.name!r}, peak {ms.info['peak_dn']} DN), "
+        f"measure-set.json (captures {ms.info['exposure_ms']:.4g} ms, flats {ms.info['flat_exposure_ms']:.4g} ms "
+        f"of a {ms.info['flat_luminance_cd_m2']:g} cd/m^2 source) and truth.npz "
+        f"({len(ms.truth.defect_xy)} defects, full drive {ms.info['panel_luminance_cd_m2']:g} cd/m^2)"
     )
     return 0
 

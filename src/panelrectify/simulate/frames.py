@@ -36,13 +36,19 @@ __all__ = [
     "MEASURE_SET_SCHEMA_VERSION",
 ]
 
-MEASURE_SET_SCHEMA_VERSION = 1
+MEASURE_SET_SCHEMA_VERSION = 2
 
 #: brightest camera pixel of a sparse / full-field capture, as a fraction of the full well: well
 #: exposed, with room for PRNU (3σ 1.5 %), shot noise and the dark signal below the 12-bit clip
 PEAK_FRACTION = 0.80
 #: a flat frame's level at the principal point, fraction of the full well
 FLAT_LEVEL = 0.70
+#: the simulated photometric scale: the panel's full-drive luminance, the flat source's, and the
+#: camera's response (electrons per camera px per cd/m² per ms before its transmission), so that
+#: every capture has an exposure time and the flats another (docs/measure.md)
+PANEL_LUMINANCE = 250.0
+FLAT_LUMINANCE = 1000.0
+RESPONSIVITY = 1.0
 
 
 def measurement_photometry(rig: Rig, **overrides: Any) -> Photometry:
@@ -68,8 +74,11 @@ def _seed(seed: int) -> int:
     return int(seed)
 
 
-def render_dark(rig: Rig, *, photometry: Photometry, seed: int = 0, noise: bool = True) -> SimCapture:
+def render_dark(rig: Rig, *, photometry: Photometry, seed: int = 0, noise: bool = True,
+                dark_scale: float = 1.0) -> SimCapture:
     """A dark frame (lens capped): black level + dark current + hot pixels + read noise.
+
+    ``dark_scale``: the exposure over the captures' (the dark signal scales with it).
 
     >>> from panelrectify.simulate import preset_rig
     >>> rig = preset_rig("paper", scale=0.1)
@@ -77,15 +86,25 @@ def render_dark(rig: Rig, *, photometry: Photometry, seed: int = 0, noise: bool 
     >>> round(float(np.median(d.image))), d.image.dtype.name
     (66, 'uint16')
     """
-    return simulate_capture(np.zeros(rig.panel_shape, np.float32), rig, seed=_seed(seed),
-                            photometry=photometry, noise=noise)
+    if dark_scale == 1.0:
+        return simulate_capture(np.zeros(rig.panel_shape, np.float32), rig, seed=_seed(seed),
+                                photometry=photometry, noise=noise)
+    g = np.random.default_rng(np.random.SeedSequence([_seed(seed), 0xDA7C]))
+    image, expected = expose(np.zeros(rig.camera_shape), photometry, g, noise=noise,
+                             dark_scale=dark_scale)
+    from .defects import Defects, empty_report
+
+    return SimCapture(image=image, rig=rig, photometry=photometry, defects=Defects(),
+                      defects_applied=empty_report(), expected=expected, seed=int(seed),
+                      noise=bool(noise))
 
 
 def render_flat(rig: Rig, *, photometry: Photometry, level: float = FLAT_LEVEL, seed: int = 0,
-                noise: bool = True) -> SimCapture:
-    """A flat frame: a uniform source filling the view, ``level`` × full well at the principal point.
+                noise: bool = True, dark_scale: float = 1.0) -> SimCapture:
+    """A flat frame: a uniform source filling the view, ``level`` × full well before the camera's
+    transmission (vignetting, dust, PRNU: 1 at the principal point).
 
-    Vignetting, the camera's fixed pattern (PRNU, dust, dark signal), shot and read noise; the
+    The camera's fixed pattern (PRNU, dust, dark signal × ``dark_scale``), shot and read noise; the
     panel plays no part. ``expected`` is the noise-free frame in DN.
     """
     if not (isinstance(level, (int, float)) and 0 < level <= 1):
@@ -95,7 +114,7 @@ def render_flat(rig: Rig, *, photometry: Photometry, level: float = FLAT_LEVEL, 
     if ph.vignetting:
         e *= vignetting_map(rig, ph)
     g = np.random.default_rng(np.random.SeedSequence([_seed(seed), 0xF1A7]))
-    image, expected = expose(e, ph, g, noise=noise)
+    image, expected = expose(e, ph, g, noise=noise, dark_scale=dark_scale)
     from .defects import Defects, empty_report
 
     return SimCapture(image=image, rig=rig, photometry=ph, defects=Defects(),
@@ -138,7 +157,10 @@ class MeasurementSet:
 
     ``captures`` holds the ``S²`` sparse captures in row-major (dy, dx) order (or one full-field
     capture when ``S`` is None); ``photometry`` is the captures' (their exposure); ``dots`` the
-    dot-pattern capture the calibration is made from.
+    dot-pattern capture the calibration is made from; ``flat_darks`` darks at the flats' exposure
+    (empty where it is the captures'). ``info`` holds the photometric scale a user would know:
+    ``exposure_ms`` (captures and darks), ``flat_exposure_ms``, ``flat_luminance_cd_m2`` (the
+    flat source), and the truth's ``panel_luminance_cd_m2`` (full drive, ``truth.luminance`` 1).
     """
 
     rig: Rig
@@ -152,6 +174,11 @@ class MeasurementSet:
     photometry: Photometry
     flat_level: float = FLAT_LEVEL
     info: dict[str, Any] = field(default_factory=dict)
+    flat_darks: list[SimCapture] = field(default_factory=list)
+
+    def luminance_cd_m2(self) -> np.ndarray:
+        """The truth in cd/m²: ``truth.luminance × panel_luminance_cd_m2``."""
+        return self.truth.luminance * float(self.info["panel_luminance_cd_m2"])
 
 
 def simulate_measurement_set(
@@ -164,6 +191,10 @@ def simulate_measurement_set(
     truth: PanelTruth | None = None,
     photometry: Photometry | None = None,
     pitch: int | None = None,
+    exposure_ms: float | None = None,
+    flat_exposure_ms: float | None = None,
+    flat_luminance: float = FLAT_LUMINANCE,
+    panel_luminance: float = PANEL_LUMINANCE,
 ) -> MeasurementSet:
     """Simulate a whole measurement of ``truth`` on ``rig``: dots, sparse (or full) captures, darks, flats.
 
@@ -181,6 +212,16 @@ def simulate_measurement_set(
         :func:`sparse_exposure` / :func:`full_exposure`.
     pitch : int, optional
         Dot pitch of the calibration pattern (default 40 panel px, at least 16 at small scales).
+    exposure_ms : float, optional
+        The captures' exposure time (ms); default: the one at which the brightest lit camera pixel
+        is at 80 % of the full well. The darks are taken at it.
+    flat_exposure_ms : float, optional
+        The flats' exposure time (ms); default: the one at which the flat source fills the well
+        to 70 % at the principal point. Where it is not the captures', the set also holds darks at
+        it (``flat_darks``).
+    flat_luminance, panel_luminance : float
+        cd/m² of the flat source and of the panel at full drive; the camera converts
+        ``RESPONSIVITY`` e⁻ per camera px per cd/m² per ms (before its transmission).
     """
     from ..pattern import DotGridSpec
 
@@ -205,32 +246,59 @@ def simulate_measurement_set(
     from ..pattern import render_pattern
 
     dots = simulate_capture(render_pattern(spec), rig, seed=int(next(seeds)), photometry=base, spec=spec)
+    for name, v in (("exposure_ms", exposure_ms), ("flat_exposure_ms", flat_exposure_ms),
+                    ("flat_luminance", flat_luminance), ("panel_luminance", panel_luminance)):
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < 1e6):
+            raise InvalidInputError(f"{name} must be a positive number, got {v!r}")
+    # electrons per camera px per ms of a full-drive panel region (and of the flat source)
+    rate = RESPONSIVITY * float(panel_luminance) / base.full_well
+    if exposure_ms is not None:
+        frac = rate * float(exposure_ms)
+    else:
+        frac = full_exposure(tr, base) if S is None else sparse_exposure(rig, tr, S, base)
+    ph = dataclasses.replace(base, exposure=frac)
+    t_cap = frac / rate
+    flat_rate = RESPONSIVITY * float(flat_luminance) / base.full_well
+    t_flat = FLAT_LEVEL / flat_rate if flat_exposure_ms is None else float(flat_exposure_ms)
+    level = flat_rate * t_flat
+    if not 0 < level <= 1:
+        raise InvalidInputError(
+            f"a flat of {flat_luminance:g} cd/m^2 at {t_flat:g} ms fills {100 * level:.0f} % of the "
+            f"well; choose a flat exposure that keeps it below the full well")
     if S is None:
-        ph = dataclasses.replace(base, exposure=full_exposure(tr, base))
         caps = [simulate_capture(tr.full_drive(), rig, seed=int(next(seeds)), photometry=ph)]
     else:
-        ph = dataclasses.replace(base, exposure=sparse_exposure(rig, tr, S, base))
         caps = [simulate_capture(tr.sparse_drive(S, dy, dx), rig, seed=int(next(seeds)), photometry=ph)
                 for dy in range(S) for dx in range(S)]
     darks = [render_dark(rig, photometry=ph, seed=int(next(seeds))) for _ in range(n_dark)]
-    flats = [render_flat(rig, photometry=ph, seed=int(next(seeds))) for _ in range(n_flat)]
+    scale = t_flat / t_cap  # the dark signal grows with the exposure
+    flats = [render_flat(rig, photometry=ph, level=level, seed=int(next(seeds)), dark_scale=scale)
+             for _ in range(n_flat)]
+    fdark_seeds = np.random.SeedSequence([seed, 0xFDA]).generate_state(n_dark)
+    flat_darks = [] if abs(scale - 1.0) < 1e-12 else [
+        render_dark(rig, photometry=ph, seed=int(s_), dark_scale=scale) for s_ in fdark_seeds]
     peak = max(int(c.image.max()) for c in caps)
-    info = {"exposure": ph.exposure, "peak_dn": peak, "flat_level": FLAT_LEVEL, "pitch": p}
+    info = {"exposure": ph.exposure, "peak_dn": peak, "flat_level": level, "pitch": p,
+            "exposure_ms": t_cap, "flat_exposure_ms": t_flat, "flat_luminance_cd_m2": float(flat_luminance),
+            "panel_luminance_cd_m2": float(panel_luminance), "responsivity_e_per_cd_m2_ms": RESPONSIVITY}
     return MeasurementSet(rig=rig, truth=tr, S=S, dots=dots, spec=spec, captures=caps, darks=darks,
-                          flats=flats, photometry=ph, info=info)
+                          flats=flats, photometry=ph, flat_level=level, info=info, flat_darks=flat_darks)
 
 
 def write_measurement_set(folder: str | Path, ms: MeasurementSet) -> dict[str, Any]:
     """Write ``ms`` to ``folder`` (created): the files a user would have, and ``truth.npz``.
 
     ``pattern.json`` + ``dots.tiff`` (calibrate from these), ``sparse.json`` + ``sparse-S-DY-DX.tiff``
-    (or ``full.tiff``), ``dark-K.tiff``, ``flat-K.tiff``, and ``truth.npz``: ``luminance``, ``mura``
+    (or ``full.tiff``), ``dark-K.tiff``, ``flat-K.tiff``, ``flat-dark-K.tiff`` (darks at the flats'
+    exposure, where it differs), ``measure-set.json`` (the files and the exposures: ``exposure_ms``,
+    ``flat_exposure_ms``, ``flat_luminance_cd_m2``, what ``measure --exposure --flat-exposure
+    --flat-luminance`` takes), and ``truth.npz``: ``luminance``, ``mura``
     float64 ``(H_panel, W_panel)``, ``defect_xy`` ``(K, 2)`` int, ``defect_kind`` ``(K,)`` str,
     ``defect_relative`` ``(K,)``, ``map_x``/``map_y`` float64 (camera (x, y) of every panel pixel
     centre), ``rig``, ``photometry``, ``info`` (JSON strings), ``schema_version``. Loads with
     ``allow_pickle=False``. Returns ``{"captures": [...], "darks": [...], "flats": [...], ...}`` paths.
     """
-    from ..io import atomic_path, write_image
+    from ..io import atomic_path, atomic_write_bytes, write_image
     from ..pattern import SparseSpec
 
     out = Path(folder)
@@ -250,7 +318,8 @@ def write_measurement_set(folder: str | Path, ms: MeasurementSet) -> dict[str, A
             write_image(caps[-1], c.image)
     darks = [str(out / f"dark-{k}.tiff") for k in range(len(ms.darks))]
     flats = [str(out / f"flat-{k}.tiff") for k in range(len(ms.flats))]
-    for p, c in zip(darks + flats, ms.darks + ms.flats):
+    fdarks = [str(out / f"flat-dark-{k}.tiff") for k in range(len(ms.flat_darks))]
+    for p, c in zip(darks + flats + fdarks, ms.darks + ms.flats + ms.flat_darks):
         write_image(p, c.image)
     map_x, map_y = ms.rig.truth_map()
     tr = ms.truth
@@ -271,5 +340,12 @@ def write_measurement_set(folder: str | Path, ms: MeasurementSet) -> dict[str, A
     }
     with atomic_path(out / "truth.npz") as tmp, open(tmp, "wb") as f:
         np.savez(f, **arrays)
+    keys = ("exposure_ms", "flat_exposure_ms", "flat_luminance_cd_m2")
+    desc = {"schema_version": MEASURE_SET_SCHEMA_VERSION, "S": ms.S,
+            "captures": [Path(c).name for c in caps], "darks": [Path(d).name for d in darks],
+            "flats": [Path(f).name for f in flats], "flat_darks": [Path(f).name for f in fdarks],
+            **{k: ms.info[k] for k in keys}}
+    atomic_write_bytes(out / "measure-set.json", (json.dumps(desc, indent=1) + "\n").encode())
     return {"pattern": str(out / "pattern.json"), "dots": str(out / "dots.tiff"), "captures": caps,
-            "darks": darks, "flats": flats, "truth": str(out / "truth.npz")}
+            "darks": darks, "flats": flats, "flat_darks": fdarks, "truth": str(out / "truth.npz"),
+            "set": str(out / "measure-set.json"), **{k: ms.info[k] for k in keys}}

@@ -377,13 +377,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     # equidistant fisheye (~14.5 mm), closer to the panel so that it still nearly fills the frame
     "fisheye": dict(_POSE, projection="equidistant", fx=4200.0, fy=4200.0, magnification=1.295,
                     rotation_deg=0.2, tilt_deg=0.5),
+    # a wider equidistant fisheye (~9 mm) further away: the panel's image shrinks from 1.19 camera
+    # px per panel px at the centre to 0.75 (sqrt|det J|; 0.60 along the radius) at its corners,
+    # which reach 2280 px from the frame centre
+    "fisheye-wide": dict(_POSE, projection="equidistant", fx=2650.0, fy=2650.0, magnification=1.19,
+                         rotation_deg=0.2, tilt_deg=0.5),
 }
 
 _SCALED = ("fx", "fy", "cx_offset", "cy_offset", "shift_x", "shift_y", "ripple_period")
 
 
 def preset_rig(
-    name: Literal["paper", "barrel", "mustache", "fisheye", "ideal"] = "paper",
+    name: Literal["paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"] = "paper",
     scale: float = 1.0,
     **overrides: Any,
 ) -> Rig:
@@ -397,12 +402,14 @@ def preset_rig(
 
     Parameters
     ----------
-    name : {"paper", "barrel", "mustache", "fisheye", "ideal"}
+    name : {"paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"}
         ``"paper"``: mild barrel, ~6 camera px at the panel corners (6.5 px at the frame corners)
         against the ideal pinhole of the same pose. ``"barrel"``: strong barrel, ~175 px at the
         panel corners, ~235 px at the frame corners. ``"mustache"``: k1 < 0, k2 > 0 (−15 px at
         mid-radius, +12 px at the panel corners) plus a 0.3 px ripple. ``"fisheye"``: equidistant
-        projection (f = 4200 px), left/right edges compressed by ~240 px. ``"ideal"``: no
+        projection (f = 4200 px), left/right edges compressed by ~240 px. ``"fisheye-wide"``: f =
+        2650 px, the panel's image 1.19 camera px per panel px at the centre and 0.75
+        (``sqrt|det J|``) at its corners (0.60 along the radius). ``"ideal"``: no
         distortion (a homography). All share a small pose (1.25 camera px per panel px — 1.24 for
         mustache, 1.295 at the centre for the fisheye — 0.15° rotation, 0.3° tilt, a few px of
         shift, principal point offset by (9, −6) px) and keep the whole panel > 17 px inside the

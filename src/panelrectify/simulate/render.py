@@ -538,18 +538,19 @@ def simulate_capture(
 
 def expose(e: np.ndarray, ph: Photometry, g: np.random.Generator, *, noise: bool = True,
            hot_idx: np.ndarray | None = None, hot_dn: np.ndarray | None = None,
-           ) -> tuple[np.ndarray, np.ndarray]:
+           dark_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The sensor: mean electrons ``e`` (float64, overwritten) → ``(image uint16, expected float32)``.
 
-    Applies the camera's fixed pattern (:func:`sensor_pattern`), shot noise, the full-well clip,
-    gain, black level, read noise, the per-capture hot pixels ``hot_idx``/``hot_dn`` (flat indices,
-    DN), rounding and the ADC clip.
+    Applies the camera's fixed pattern (:func:`sensor_pattern`; its dark signal times
+    ``dark_scale``, the exposure over the one ``ph.dark_current`` is given for), shot noise, the
+    full-well clip, gain, black level, read noise, the per-capture hot pixels ``hot_idx``/``hot_dn``
+    (flat indices, DN), rounding and the ADC clip.
     """
     resp, dark_e, _ = sensor_pattern(e.shape, ph)
     if resp is not None:
         e *= resp
     if dark_e is not None:
-        e += dark_e
+        e += dark_e if dark_scale == 1.0 else dark_e * float(dark_scale)
     gain = ph.gain
     expected = (e * gain + ph.black_level).astype(np.float32)
     if hot_idx is not None and len(hot_idx):

@@ -1,4 +1,4 @@
-"""Luminance measurement (issue #10) on full-size simulated rigs: every lens, S = 3 and 4, full field.
+"""Luminance measurement on full-size simulated rigs: every lens, S = 3 and 4, full field.
 
 Per lens (seeded): one panel truth (mura, scatter, dead/dim/bright pixels), a calibration from its
 dot capture, and for each mode a simulated measurement set (S² sparse captures or one full-field
@@ -6,14 +6,17 @@ capture, 2 darks, 4 flats), measured by ``measure.run.measure_arrays`` and score
 per-pixel relative error RMS (non-defect pixels), the floor (the estimator's Cramér–Rao
 ``measure/floor.py`` where it exists, else the photon + read noise of each pixel's total signal,
 ``measure.truth.signal_floor``; the table says which), their ratio, the LF error (RMS of the 31×31
-mean of the relative error), defects found / right kind / false, coverage of the pixels in view.
+mean of the relative error), defects found / right kind / false, coverage of the pixels in view,
+the absolute scale (median measured / true cd/m², the set's exposures and flat luminance given);
+then per ring of camera radius (fraction of the frame's half-diagonal) the median measured / true
+luminance, the ratio to the floor, the LF RMS and ``sqrt|det J|`` (camera px per panel px) there.
 Then the wall time of ``panelrectify measure`` as a process, 9 captures, 2 darks, 4 flats, I/O
 included (paper lens, S = 3), with the machine's load.
 
 Usage: ``.venv/bin/python bench/bench_measure.py [--scale 1] [--lenses paper,barrel,...]
 [--modes 3,4,full] [--no-process] [--json out.json]``. Targets (issue #10, S = 3, full size):
-ratio ≤ 1.15 on paper and barrel, LF ≤ 0.05 % RMS (full field ≤ 0.2 %), all defects found with
-the right kind and ≤ 5 false, coverage ≥ 99 %, process ≤ 15 s.
+ratio ≤ 1.15, LF ≤ 0.05 % RMS (full field ≤ 0.2 %) on every lens, all defects found with the right
+kind and ≤ 5 false, coverage ≥ 99 %, absolute cd/m² within 0.5 %, process ≤ 15 s.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-LENSES = ("paper", "barrel", "mustache", "fisheye", "ideal")
+LENSES = ("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal")
+RINGS = ((0.0, 0.3), (0.3, 0.5), (0.5, 0.6), (0.6, 0.7), (0.7, 0.8), (0.8, 1.0))
 TARGETS = {"ratio": 1.15, "lf_rms": 5e-4, "lf_rms_full": 2e-3, "false": 5, "coverage": 0.99, "process_s": 15.0}
 
 
@@ -75,8 +79,43 @@ def _floor(calib: Any, ms: Any, out: dict[str, Any], S: int | None) -> tuple[np.
     return floor, "Cramér–Rao, exact footprints (measure/floor.py), pixels x % 12 == y % 12 == 0"
 
 
+def _absolute(ms: Any, lum: np.ndarray) -> float:
+    """Median measured / true cd/m² over the non-defect measured pixels."""
+    r = lum / ms.luminance_cd_m2()
+    r[ms.truth.defect_xy[:, 1], ms.truth.defect_xy[:, 0]] = np.nan
+    return float(np.nanmedian(r))
+
+
+def _rings(ms: Any, calib: Any, lum: np.ndarray, floor: np.ndarray) -> list[dict[str, Any]]:
+    """Per ring of camera radius: median measured / true (over the whole panel's median), the
+    per-pixel relative RMS over the floor's RMS there, the LF RMS, sqrt|det J| and the count."""
+    from panelrectify.measure.truth import low_frequency, relative_error
+
+    H, W = calib.camera_shape
+    mx, my = ms.rig.truth_map()
+    rad = np.hypot(mx - (W - 1) / 2, my - (H - 1) / 2) / np.hypot(W / 2, H / 2)
+    rel = relative_error(lum, ms.truth.luminance)
+    rel[ms.truth.defect_xy[:, 1], ms.truth.defect_xy[:, 0]] = np.nan
+    lf = low_frequency(rel)
+    area = calib.compact_map().area_map()
+    out = []
+    for lo, hi in RINGS:
+        sel = np.isfinite(rel) & (rad >= lo) & (rad < hi)
+        if sel.sum() < 1000:
+            continue
+        fl = floor[sel]
+        fl = fl[np.isfinite(fl)]
+        out.append({"ring": [lo, hi], "n": int(sel.sum()), "median": float(np.median(1 + rel[sel])),
+                    "rel_rms": float(np.sqrt(np.mean(rel[sel] ** 2))),
+                    "ratio": float(np.sqrt(np.mean(rel[sel] ** 2)) / np.sqrt(np.mean(fl**2))) if len(fl) else None,
+                    "lf_rms": float(np.sqrt(np.nanmean(lf[sel] ** 2))),
+                    "sqrt_area": float(np.sqrt(np.nanmedian(area[sel])))})
+    return out
+
+
 def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> list[dict[str, Any]]:
     from panelrectify.calibration import Calibration
+    from panelrectify.measure.photometry import Exposures
     from panelrectify.measure.run import measure_arrays
     from panelrectify.measure.truth import score
     from panelrectify.simulate import preset_rig
@@ -98,17 +137,21 @@ def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> 
             calib = Calibration.from_capture(ms.dots.image, ms.spec)
             log(f"  {lens}: calibrated in {time.perf_counter() - t1:.1f} s")
         t2 = time.perf_counter()
+        ex = Exposures(exposure=ms.info["exposure_ms"], flat_exposure=ms.info["flat_exposure_ms"],
+                       flat_luminance=ms.info["flat_luminance_cd_m2"])
         out = measure_arrays(calib, [c.image for c in ms.captures], [d.image for d in ms.darks],
-                             [f.image for f in ms.flats], S=S, psf=psf if S is None else None)
+                             [f.image for f in ms.flats], S=S, psf=psf if S is None else None,
+                             exposures=ex, flat_darks=[d.image for d in ms.flat_darks] or None)
         if S is not None and psf is None and hasattr(out["psf"], "to_dict"):
             psf = out["psf"]
         t_meas = time.perf_counter() - t2
         floor, floor_name = _floor(calib, ms, out, S)
         in_view = calib.compact_map().spans.mask()
-        r = score(out["flux"], truth, out["defects"], in_view=in_view, floor=floor)
+        r = score(out["luminance"], truth, out["defects"], in_view=in_view, floor=floor)
         r.update(lens=lens, mode=mode, floor_kind=floor_name, estimator=out["report"]["estimator"],
                  t_simulate_s=t_sim, t_measure_s=t_meas, load=_load(),
-                 peak_dn=ms.info["peak_dn"])
+                 peak_dn=ms.info["peak_dn"], rings=_rings(ms, calib, out["luminance"], floor),
+                 absolute=_absolute(ms, out["luminance"]))
         log(f"  {lens} {mode}: rel RMS {100 * r['rel_rms']:.3f} %, ratio {r.get('ratio', float('nan')):.3f}, "
             f"LF {100 * r['lf_rms']:.4f} %, defects {r['defects']}, measure {t_meas:.1f} s (load {_load()})")
         rows.append(r)
@@ -128,7 +171,9 @@ def process_timing(scale: float, seed: int, log: Any) -> dict[str, Any]:
         Calibration.from_capture(ms.dots.image, ms.spec).save(Path(d) / "calib.npz")
         exe = str(Path(sys.executable).with_name("panelrectify"))
         argv = [exe, "measure", str(Path(d) / "calib.npz"), *paths["captures"], "--sparse", "3",
-                "--dark", *paths["darks"], "--flat", *paths["flats"], "-o", str(Path(d) / "lum.tiff"),
+                "--dark", *paths["darks"], "--flat", *paths["flats"], "--flat-dark", *paths["flat_darks"],
+                "--exposure", str(paths["exposure_ms"]), "--flat-exposure", str(paths["flat_exposure_ms"]),
+                "--flat-luminance", str(paths["flat_luminance_cd_m2"]), "-o", str(Path(d) / "lum.tiff"),
                 "--sigma", str(Path(d) / "sigma.tiff"), "--mura", str(Path(d) / "mura.tiff"),
                 "--defects", str(Path(d) / "defects.json"), "--report", str(Path(d) / "measure.json"), "-q"]
         times = []
@@ -145,7 +190,7 @@ def process_timing(scale: float, seed: int, log: Any) -> dict[str, Any]:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     hdr = ("lens", "mode", "rel RMS %", "floor %", "ratio", "LF RMS %", "defects found/right/true",
-           "false", "coverage %", "measure s")
+           "false", "coverage %", "cd/m² measured / true", "measure s")
     out = ["| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
     for r in rows:
         d = r["defects"]
@@ -153,8 +198,21 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             r["lens"], r["mode"], f"{100 * r['rel_rms']:.3f}", f"{100 * r.get('floor_rms', float('nan')):.3f}",
             f"{r.get('ratio', float('nan')):.3f}", f"{100 * r['lf_rms']:.4f}",
             f"{d['found']}/{d['right_kind']}/{d['true']}", str(d["false"]), f"{100 * r['coverage']:.2f}",
-            f"{r['t_measure_s']:.1f}",
+            f"{r['absolute']:.4f}", f"{r['t_measure_s']:.1f}",
         ]) + " |")
+    return "\n".join(out)
+
+
+def format_rings(rows: list[dict[str, Any]]) -> str:
+    """Per lens and mode, per ring of camera radius: median measured / true, ratio to the floor,
+    LF RMS, camera px per panel px."""
+    out = ["| lens | mode | ring (of the half-diagonal) | camera px / panel px | measured / true "
+           "| ratio to floor | LF RMS % |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        for g in r["rings"]:
+            ratio = "–" if g["ratio"] is None else f"{g['ratio']:.3f}"
+            out.append(f"| {r['lens']} | {r['mode']} | {g['ring'][0]:.1f}–{g['ring'][1]:.1f} | "
+                       f"{g['sqrt_area']:.3f} | {g['median']:.4f} | {ratio} | {100 * g['lf_rms']:.4f} |")
     return "\n".join(out)
 
 
@@ -183,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Luminance measurement, scale {a.scale:g} (estimator: {rows[0]['estimator'] if rows else '-'}; "
           f"floor: {rows[0]['floor_kind'] if rows else '-'})")
     print(format_table(rows))
+    print("\nPer ring of camera radius:\n")
+    print(format_rings(rows))
     if "process" in res:
         p = res["process"]
         print(f"\n`panelrectify measure`, 9 captures + 2 darks + 4 flats, as a process: best {p['best_s']:.1f} s "

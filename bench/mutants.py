@@ -189,6 +189,41 @@ def _luminance_off() -> str:
     return "measure_sparse/measure_full: flux x 1.01 on the left half of the panel"
 
 
+def _area_kept() -> str:
+    """``measure`` does not divide the footprint flux by |det J|: the map is the lens's image
+    area times the luminance (the fault a simulator of constant per-pixel flux hid)."""
+    from panelrectify.measure import photometry
+
+    orig = photometry.to_luminance
+
+    def to_luminance(flux: Any, sigma: Any, area: Any, *a: Any, **kw: Any) -> Any:
+        return orig(flux, sigma, np.ones_like(np.asarray(area, np.float64)), *a, **kw)
+
+    photometry.to_luminance = to_luminance
+    return "measure.photometry.to_luminance: |det J| taken as 1"
+
+
+def _exposure_ignored() -> str:
+    """The exposure ratio is dropped from the luminance scale (maps of other exposures disagree)."""
+    from panelrectify.measure.photometry import Exposures
+
+    Exposures.ratio = property(lambda self: 1.0)  # type: ignore[assignment]
+    return "measure.photometry.Exposures.ratio: always 1"
+
+
+def _solve_jacobi() -> str:
+    """The sparse solve as one per-source Jacobi sweep per weighting (``x += D⁻¹ (b − A x)``: four
+    in all, the solver the conjugate gradients replaced): where footprints overlap, at a wide
+    lens's compressed edge, it does not converge and loses light."""
+    from panelrectify.measure import estimate
+
+    def jacobi(apply_A: Any, b: Any, x: Any, P: Any, n_iter: int, tol: float) -> Any:
+        return x + P * (b - apply_A(x)), 1, 0.0
+
+    estimate._pcg = jacobi
+    return "measure.estimate._pcg: one Jacobi sweep"
+
+
 MUTANTS: dict[str, Callable[[], str]] = {
     "dot-shift": _dot_shift,
     "rectify-bright": _rectify_bright,
@@ -196,8 +231,12 @@ MUTANTS: dict[str, Callable[[], str]] = {
     "remap-bright": _remap_bright,
     "batch": _batch_differs,
     "luminance": _luminance_off,
+    "area-kept": _area_kept,
+    "exposure-ignored": _exposure_ignored,
+    "solve-jacobi": _solve_jacobi,
 }
-DEFAULT = ("dot-shift", "rectify-bright", "smooth-shift", "remap-bright", "batch", "luminance")
+DEFAULT = ("dot-shift", "rectify-bright", "smooth-shift", "remap-bright", "batch", "luminance",
+           "area-kept", "exposure-ignored", "solve-jacobi")
 
 
 def plant(name_or_target: str) -> str:

@@ -503,22 +503,27 @@ def test_batch_measure_is_measure(measure_set, client, tmp_path, capsys):
     (nthreads,) = {i["numba_threads"] for i in client.run(worker_info).values()}
     before_threads = numba.get_num_threads()
     numba.set_num_threads(min(nthreads, numba.config.NUMBA_NUM_THREADS))
+    # the set's photometric scale, as measure-set.json gives it: the luminance in cd/m²
+    scale = ["--flat-dark", *p["flat_darks"], "--exposure", str(p["exposure_ms"]),
+             "--flat-exposure", str(p["flat_exposure_ms"]), "--flat-luminance", str(p["flat_luminance_cd_m2"])]
     try:
         assert main(["measure", p["calib"], *p["captures"], "--sparse", "3", "--dark", *p["darks"],
                      "--flat", *p["flats"], "-o", str(ref / "lum.tiff"), "--sigma", str(ref / "sigma.tiff"),
                      "--mura", str(ref / "mura.tiff"), "--defects", str(ref / "defects.json"),
-                     "--report", str(ref / "measure.json"), "-q"]) == 0
+                     "--report", str(ref / "measure.json"), "-q", *scale]) == 0
     finally:
         numba.set_num_threads(before_threads)
+    assert json.loads((ref / "measure.json").read_text())["unit"] == "cd/m^2"
     addr = client.scheduler.address
     out = tmp_path / "out"
     argv = ["batch", p["calib"], *p["captures"], "-o", str(out), "--measure", "--sparse", "3",
-            "--dark", *p["darks"], "--flat", *p["flats"], "--scheduler", addr]
+            "--dark", *p["darks"], "--flat", *p["flats"], "--scheduler", addr, *scale]
     assert main(argv) == 0
     assert "batch: 1 done, 0 failed, 0 already done" in capsys.readouterr().out
     assert _measure_outputs(out) == _measure_outputs(ref)
     (rec,) = _lines(out / "manifest.jsonl")
     assert rec["kind"] == "measure" and rec["status"] == "ok" and rec["sparse"] == 3
+    assert rec["exposure"] == p["exposure_ms"] and rec["flat_dark"] == p["flat_darks"]
     assert rec["input"] == p["captures"] and rec["dark"] == p["darks"] and rec["flat"] == p["flats"]
     assert rec["output"] == str(out / "lum.tiff") and rec["bytes"] == (out / "lum.tiff").stat().st_size
     before = _identity(out.iterdir())
@@ -528,9 +533,11 @@ def test_batch_measure_is_measure(measure_set, client, tmp_path, capsys):
         {k: v for k, v in before.items() if k != "manifest.jsonl"}
     # a jobs file: one good set and one with 8 captures for S = 3 (refused by measure, recorded)
     jobs = tmp_path / "jobs.json"
+    photometry = {"flat_dark": p["flat_darks"], "exposure": p["exposure_ms"],
+                  "flat_exposure": p["flat_exposure_ms"], "flat_luminance": p["flat_luminance_cd_m2"]}
     jobs.write_text(json.dumps([
         {"calibration": p["calib"], "images": p["captures"], "out": str(tmp_path / "j1"),
-         "dark": p["darks"], "flat": p["flats"], "sparse": 3},
+         "dark": p["darks"], "flat": p["flats"], "sparse": 3, **photometry},
         {"calibration": p["calib"], "images": p["captures"][:8], "out": str(tmp_path / "j2"),
          "dark": p["darks"], "flat": p["flats"], "sparse": 3},
     ]))
@@ -551,6 +558,9 @@ def test_batch_measure_usage_errors(measure_set, tmp_path, capsys):
         (base + ["--measure", "--flat", *p["flats"]], "needs --dark"),
         (base + ["--measure", "--sparse", "1", "--dark", *p["darks"], "--flat", *p["flats"]],
          "sparse must be an integer >= 2"),
+        (base + ["--exposure", "3"], "add --measure"),
+        (base + ["--measure", "--dark", *p["darks"], "--flat", *p["flats"], "--flat-exposure", "2"],
+         "--flat-exposure needs --exposure"),
     ):
         assert main(argv) == 2, argv
         assert msg in capsys.readouterr().err

@@ -20,7 +20,8 @@ atomically; OUTDIR/manifest.jsonl gets one line per finished image, and a rerun 
 --measure: each job is one luminance measurement, as `panelrectify measure` makes it: its images
 are the S^2 sparse captures in sparse.json order (--sparse S) or one full-field capture, and it
 writes OUTDIR/lum.tiff, sigma.tiff, mura.tiff, defects.json and measure.json; in a jobs file each
-entry then also has "dark": [paths], "flat": [paths] and optionally "sparse": S.
+entry then also has "dark": [paths], "flat": [paths] and optionally "sparse": S, "flat_dark":
+[paths], "exposure", "flat_exposure" and "flat_luminance" (numbers, as `measure` takes them).
 exit codes: 0 every image done, 1 some images failed (the manifest says which and why),
 2 usage or user error (bad calibration, bad jobs file, unreachable scheduler): nothing was run.
 """
@@ -48,6 +49,14 @@ def add_batch(p: argparse.ArgumentParser) -> None:
                    help="dark frames (CALIB IMAGE... form)")
     m.add_argument("--flat", type=Path, nargs="+", default=None, metavar="F",
                    help="flat frames, at least 2 (CALIB IMAGE... form)")
+    m.add_argument("--flat-dark", type=Path, nargs="+", default=None, metavar="D",
+                   help="darks at the flats' exposure (default: the --dark frames)")
+    m.add_argument("--exposure", type=float, default=None, metavar="T",
+                   help="the captures' exposure time, as in `measure` (default: the flats')")
+    m.add_argument("--flat-exposure", type=float, default=None, metavar="T",
+                   help="the flats' exposure time (default: the captures')")
+    m.add_argument("--flat-luminance", type=float, default=None, metavar="CD",
+                   help="the flat source's luminance, cd/m^2 (default: the map is relative to it)")
     add_output_options(p)
 
 
@@ -60,15 +69,17 @@ def run_batch_command(args: argparse.Namespace) -> int:
 
     logging.getLogger("distributed").setLevel(logging.ERROR)  # Dask's own info and warning lines
 
-    frame_flags = [f for f, v in (("--sparse", args.sparse), ("--dark", args.dark), ("--flat", args.flat))
-                   if v is not None]
+    frame_flags = [f for f, v in (("--sparse", args.sparse), ("--dark", args.dark), ("--flat", args.flat),
+                                  ("--flat-dark", args.flat_dark), ("--exposure", args.exposure),
+                                  ("--flat-exposure", args.flat_exposure),
+                                  ("--flat-luminance", args.flat_luminance)) if v is not None]
     if frame_flags and not args.measure:
         raise InvalidInputError(f"{', '.join(frame_flags)} belong to a luminance batch: add --measure")
     if args.jobs is not None:
         if args.calibration is not None or args.images or args.out is not None:
             raise InvalidInputError("give either --jobs JOBS.json or CALIB IMAGE... -o OUTDIR, not both")
         if frame_flags:
-            raise InvalidInputError(f"with --jobs each entry holds its own dark, flat and sparse; drop "
+            raise InvalidInputError(f"with --jobs each entry holds its own frames and exposures; drop "
                                     f"{', '.join(frame_flags)}")
         jobs = load_jobs(args.jobs, measure=args.measure)
     else:
@@ -80,7 +91,9 @@ def run_batch_command(args: argparse.Namespace) -> int:
         if args.measure:
             if not args.dark or not args.flat:
                 raise InvalidInputError("batch --measure needs --dark D... and --flat F... (or --jobs)")
-            mset = MeasureSet(args.dark, args.flat, args.sparse)
+            mset = MeasureSet(args.dark, args.flat, args.sparse, flat_darks=args.flat_dark or (),
+                              exposure=args.exposure, flat_exposure=args.flat_exposure,
+                              flat_luminance=args.flat_luminance)
         jobs = [Job(args.calibration, args.images, args.out, mset)]
     res = run_batch(jobs, scheduler=args.scheduler, workers=args.workers, dtype=args.dtype,
                     fill=args.fill, progress=args.progress)

@@ -14,5 +14,7 @@ def test_demura_demo_at_scale_0_1():
     assert r["coverage"] > 0.99
     # de-Mura leaves only the measurement's own noise at low frequency
     assert r["lf_nonuniformity_after"] < 0.2 * r["lf_nonuniformity_before"]
+    # the luminance in cd/m² from the simulated set's exposures and flat source: within 0.5 %
+    assert r["unit"] == "cd/m^2" and abs(r["absolute_ratio"] - 1) < 5e-3
     text = format_demura(r)
-    assert "per-pixel relative error" in text and "defects:" in text
+    assert "per-pixel relative error" in text and "defects:" in text and "cd/m^2" in text

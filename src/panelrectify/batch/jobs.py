@@ -13,6 +13,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ..errors import InvalidInputError
 from ..rectify import output_paths
@@ -20,7 +21,8 @@ from ..rectify import output_paths
 __all__ = ["MEASURE_OUTPUTS", "Job", "MeasureSet", "load_jobs", "plan_outputs"]
 
 _KEYS = ("calibration", "images", "out")
-_MEASURE_KEYS = ("dark", "flat", "sparse")  # with --measure: required, required, optional
+# with --measure: "dark" and "flat" required, the others optional (what `measure` takes)
+_MEASURE_KEYS = ("dark", "flat", "sparse", "flat_dark", "exposure", "flat_exposure", "flat_luminance")
 # what a measurement job writes into its folder (the first is the manifest's output)
 MEASURE_OUTPUTS = {"output": "lum.tiff", "sigma": "sigma.tiff", "mura": "mura.tiff",
                    "defects": "defects.json", "report": "measure.json"}
@@ -33,31 +35,55 @@ def _absolute(p: str | os.PathLike[str]) -> Path:
 
 @dataclass(frozen=True, init=False)
 class MeasureSet:
-    """The frames of one luminance measurement besides its captures: dark and flat frames, and
-    ``sparse`` (S, for S² interleaved sparse captures; ``None``: one full-field capture)."""
+    """The frames of one luminance measurement besides its captures: dark and flat frames,
+    ``sparse`` (S, for S² interleaved sparse captures; ``None``: one full-field capture), and the
+    photometric scale of ``panelrectify measure``: darks at the flats' exposure (``flat_darks``,
+    empty: the darks), the captures' and flats' exposures and the flat source's cd/m² (None: not
+    given)."""
 
     darks: tuple[Path, ...]
     flats: tuple[Path, ...]
     sparse: int | None
+    flat_darks: tuple[Path, ...]
+    exposure: float | None
+    flat_exposure: float | None
+    flat_luminance: float | None
 
     def __init__(self, darks: Sequence[str | os.PathLike[str]], flats: Sequence[str | os.PathLike[str]],
-                 sparse: int | None = None) -> None:
-        for name, seq in (("darks", darks), ("flats", flats)):
+                 sparse: int | None = None, *, flat_darks: Sequence[str | os.PathLike[str]] = (),
+                 exposure: float | None = None, flat_exposure: float | None = None,
+                 flat_luminance: float | None = None) -> None:
+        from ..measure.photometry import Exposures
+
+        for name, seq in (("darks", darks), ("flats", flats), ("flat_darks", flat_darks)):
             if isinstance(seq, (str, os.PathLike)):
                 raise InvalidInputError(f"{name} must be a list of paths, got one path {os.fspath(seq)!r}")
         if sparse is not None and (isinstance(sparse, bool) or not isinstance(sparse, int) or sparse < 2):
             raise InvalidInputError(f"sparse must be an integer >= 2 (S of the sparse patterns), got {sparse!r}")
+        ex = Exposures(exposure=exposure, flat_exposure=flat_exposure, flat_luminance=flat_luminance)
         object.__setattr__(self, "darks", tuple(_absolute(p) for p in darks))
         object.__setattr__(self, "flats", tuple(_absolute(p) for p in flats))
         object.__setattr__(self, "sparse", sparse)
+        object.__setattr__(self, "flat_darks", tuple(_absolute(p) for p in flat_darks))
+        for name in ("exposure", "flat_exposure", "flat_luminance"):
+            object.__setattr__(self, name, getattr(ex, name))
         if not self.darks or not self.flats:
             raise InvalidInputError("a measurement needs dark frames and flat frames (at least one dark, "
                                     "two flats); give --dark and --flat")
 
+    def exposures(self) -> Any:
+        """The :class:`~panelrectify.measure.photometry.Exposures` that ``measure`` takes."""
+        from ..measure.photometry import Exposures
+
+        return Exposures(exposure=self.exposure, flat_exposure=self.flat_exposure,
+                         flat_luminance=self.flat_luminance)
+
     def settings(self) -> dict[str, object]:
         """What the manifest records of it (compared on a rerun)."""
         return {"sparse": self.sparse, "dark": [str(p) for p in self.darks],
-                "flat": [str(p) for p in self.flats]}
+                "flat": [str(p) for p in self.flats],
+                "flat_dark": [str(p) for p in self.flat_darks] or None, "exposure": self.exposure,
+                "flat_exposure": self.flat_exposure, "flat_luminance": self.flat_luminance}
 
 
 @dataclass(frozen=True, init=False)
@@ -137,7 +163,7 @@ def load_jobs(path: str | os.PathLike[str], *, measure: bool = False) -> list[Jo
             what = "; ".join(([f"missing {', '.join(map(repr, missing))}"] if missing else [])
                              + ([f"unknown {', '.join(map(repr, unknown))}"] if unknown else []))
             hint = ("" if measure or not set(unknown) & set(_MEASURE_KEYS)
-                    else " ('dark', 'flat' and 'sparse' belong to luminance jobs: pass --measure)")
+                    else f" ({', '.join(map(repr, _MEASURE_KEYS))} belong to luminance jobs: pass --measure)")
             raise InvalidInputError(f"{where}: {what}; the keys are {', '.join(map(repr, keys))}{hint}")
         images = entry["images"]
         if not isinstance(images, list) or not all(isinstance(i, str) and i for i in images):
@@ -153,14 +179,18 @@ def load_jobs(path: str | os.PathLike[str], *, measure: bool = False) -> list[Jo
             raise InvalidInputError(f"{where}: 'images' is empty; list at least one capture")
         mset = None
         if measure:
-            for key in ("dark", "flat"):
+            for key in ("dark", "flat", "flat_dark"):
+                if key not in entry:
+                    continue
                 v = entry[key]
                 if not isinstance(v, list) or not v or not all(isinstance(i, str) and i for i in v):
                     raise InvalidInputError(f"{where}: {key!r} must be a non-empty list of path strings, "
                                             f"got {_describe(v)}")
             try:
                 mset = MeasureSet([base / d for d in entry["dark"]], [base / f for f in entry["flat"]],
-                                  entry.get("sparse"))
+                                  entry.get("sparse"),
+                                  flat_darks=[base / d for d in entry.get("flat_dark", [])],
+                                  **{k: entry.get(k) for k in ("exposure", "flat_exposure", "flat_luminance")})
             except InvalidInputError as exc:
                 raise InvalidInputError(f"{where}: {exc}") from None
         jobs.append(Job(base / entry["calibration"], [base / i for i in images], base / entry["out"], mset))

@@ -21,8 +21,10 @@ __all__ = ["MANIFEST_NAME", "SETTINGS", "Manifest", "recorded_input"]
 
 MANIFEST_NAME = "manifest.jsonl"
 # the fields of a record that must match for an output to count as done with this batch's settings
-# (a measurement's: its sparse S and its dark and flat frames; absent, i.e. None, for rectify)
-SETTINGS = ("kind", "calibration", "dtype", "fill", "sparse", "dark", "flat")
+# (a measurement's: its sparse S, its dark and flat frames and its photometric scale; absent,
+# i.e. None, for rectify)
+SETTINGS = ("kind", "calibration", "dtype", "fill", "sparse", "dark", "flat", "flat_dark", "exposure",
+            "flat_exposure", "flat_luminance")
 
 
 def recorded_input(inputs: list[str]) -> str | list[str]:

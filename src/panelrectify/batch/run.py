@@ -210,7 +210,9 @@ def _measure_tasks(job: Job, out: Path, m: Manifest, sizes: dict[Path, int],
         "calibration_bytes": sizes[job.calibration], "inputs": inputs, "output": str(out),
         "settings": settings,
         "options": {"calibration": str(job.calibration), "darks": settings["dark"],
-                    "flats": settings["flat"], "sparse": job.measure.sparse},
+                    "flats": settings["flat"], "sparse": job.measure.sparse,
+                    "flat_darks": settings["flat_dark"],
+                    **{k: settings[k] for k in ("exposure", "flat_exposure", "flat_luminance")}},
     }]
 
 

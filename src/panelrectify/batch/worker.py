@@ -44,10 +44,13 @@ def _rectify_task(calib: Any, inputs: Sequence[str], output: str, *, dtype: str,
 
 
 def _measure_task(calib: Any, inputs: Sequence[str], output: str, *, calibration: str,
-                  darks: Sequence[str], flats: Sequence[str], sparse: int | None) -> Path:
+                  darks: Sequence[str], flats: Sequence[str], sparse: int | None,
+                  flat_darks: Sequence[str] | None = None, exposure: float | None = None,
+                  flat_exposure: float | None = None, flat_luminance: float | None = None) -> Path:
     """One luminance measurement, exactly :func:`panelrectify.measure.run.measure_files` (what
     ``panelrectify measure`` runs): every output into ``output``'s folder (``MEASURE_OUTPUTS``),
     each written atomically, ``lum.tiff`` first and ``measure.json`` last."""
+    from ..measure.photometry import Exposures
     from ..measure.run import measure_files
     from .jobs import MEASURE_OUTPUTS
 
@@ -56,8 +59,10 @@ def _measure_task(calib: Any, inputs: Sequence[str], output: str, *, calibration
     if str(outs["output"]) != output:
         raise RuntimeError(f"the batch planned {output!r}, a measurement writes {str(outs['output'])!r}")
     # the worker's cached calibration of that file (measure_files checks it is a display one)
+    ex = Exposures(exposure=exposure, flat_exposure=flat_exposure, flat_luminance=flat_luminance)
     measure_files(calibration, list(inputs), darks=list(darks), flats=list(flats), S=sparse,
-                  loaded=calib, **outs)
+                  loaded=calib, exposures=ex, flat_darks=None if not flat_darks else list(flat_darks),
+                  **outs)
     return outs["output"]
 
 

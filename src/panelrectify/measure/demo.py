@@ -24,6 +24,7 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     from ..simulate import preset_rig
     from ..simulate.frames import simulate_measurement_set
     from .frames import prepare
+    from .photometry import Exposures
     from .run import measure_arrays
     from .truth import score, signal_floor
 
@@ -38,7 +39,10 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     darks = [d.image for d in ms.darks]
     flats = [f.image for f in ms.flats]
     t1 = time.perf_counter()
-    out = measure_arrays(calib, caps, darks, flats, S=S)
+    ex = Exposures(exposure=ms.info["exposure_ms"], flat_exposure=ms.info["flat_exposure_ms"],
+                   flat_luminance=ms.info["flat_luminance_cd_m2"])
+    out = measure_arrays(calib, caps, darks, flats, S=S, exposures=ex,
+                         flat_darks=[d.image for d in ms.flat_darks] or None)
     t_meas = time.perf_counter() - t1
     _, noise = prepare(caps, darks, flats, S=S, camera_shape=calib.camera_shape)
     in_view = calib.compact_map().spans.mask()
@@ -62,6 +66,8 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
         return float(np.sqrt(np.nanmean(low_frequency(m) ** 2)))
 
     res.update(lf_nonuniformity_before=lf_std(lum), lf_nonuniformity_after=lf_std(lum * gain))
+    res.update(absolute_ratio=float(np.median(meas[sel] / ms.luminance_cd_m2()[sel])),
+               unit=out["report"]["unit"], area=out["report"]["photometry"]["area_px2_per_panel_px"])
     res.update(lens=lens, scale=scale, S=S, panel_shape=list(lum.shape), estimator=out["report"]["estimator"],
                nonuniformity_before=before, nonuniformity_after=after, time_simulate_s=t_sim,
                time_measure_s=t_meas, time_total_s=time.perf_counter() - t0)
@@ -78,6 +84,8 @@ def format_demura(r: dict[str, Any]) -> str:
         f"(photon + read noise floor RMS {100 * r['floor_rms']:.2f} %, ratio {r['ratio']:.2f})",
         f"  low-frequency error (31x31 mean): RMS {100 * r['lf_rms']:.3f} %; coverage "
         f"{100 * r['coverage']:.2f} % of {r['in_view']} pixels in view",
+        f"  luminance in {r['unit']}: measured / true {r['absolute_ratio']:.4f} (median), the "
+        f"pixels' images {r['area']['min']:.3f}-{r['area']['max']:.3f} camera px^2 divided out",
         f"  defects: {d['found']} of {d['true']} found, {d['right_kind']} with the right kind, "
         f"{d['false']} false",
         f"  panel non-uniformity (std / mean): {100 * r['nonuniformity_before']:.2f} % before, "

@@ -193,8 +193,9 @@ def block_mean(values: np.ndarray, factor: int) -> np.ndarray:
 
 # the measurement report's entries the summary shows (the PSF tables, the estimator's internals and
 # per-stage timings stay in the JSON file)
-_SHOWN = ("schema_version", "mode", "S", "unit", "estimator", "noise.", "frames.n_", "frames.hot_pixels",
-          "coverage.", "flux.", "defects.counts.", "defects.thresholds.", "mura.", "timings.total_s")
+_SHOWN = ("schema_version", "mode", "S", "unit", "photometry.", "estimator", "noise.", "frames.n_",
+          "frames.hot_pixels", "coverage.", "luminance.", "flux.", "defects.counts.",
+          "defects.thresholds.", "mura.", "timings.total_s")
 _MAX_TEXT = 120  # longer strings (e.g. base64 tables) are not shown
 
 
@@ -260,8 +261,10 @@ def measurement_sections(m: Measurement) -> Sequence[tuple[str, str, str]]:
     ext = _extent((h // s * s, w // s * s))
     pts = np.array([[d["x"], d["y"]] for d in m.defects], dtype=np.float64).reshape(-1, 2)
     kinds = [d["kind"] for d in m.defects]
+    unit = m.summary.get("unit")
+    unit = unit if isinstance(unit, str) else "the measurement's scale"
     lum_png = F.field_figure(values=block_mean(m.luminance, s), extent=ext, unit="px",
-                             cmap="gray", label="luminance (the measurement's scale)",
+                             cmap="gray", label=f"luminance ({unit})",
                              title="luminance per panel pixel", points=pts if len(pts) else None,
                              point_labels=kinds)
     body = _summary_table(m) + figure(

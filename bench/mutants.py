@@ -217,8 +217,8 @@ def _solve_jacobi() -> str:
     lens's compressed edge, it does not converge and loses light."""
     from panelrectify.measure import estimate
 
-    def jacobi(apply_A: Any, b: Any, x: Any, P: Any, n_iter: int, tol: float) -> Any:
-        return x + P * (b - apply_A(x)), 1, 0.0
+    def jacobi(apply_A: Any, b: Any, x: Any, P: Any, n_iter: int, tol: float, *, r: Any = None) -> Any:
+        return x + P * ((b - apply_A(x)) if r is None else r), 1, 0.0
 
     estimate._pcg = jacobi
     return "measure.estimate._pcg: one Jacobi sweep"

@@ -160,6 +160,37 @@ def gather(vals, org, img, w, out):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
+def gather_normal(vals, org, frame, model, w, b, ax, diag):  # pragma: no cover
+    """In one pass over the footprints: ``b = Fᵀ W frame`` (a solve's right-hand side), ``ax =
+    Fᵀ W model`` (``A x`` for the fluxes the model was splatted from) and ``diag = Σ F² w`` (the
+    normal equations' diagonal)."""
+    H, W = frame.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        m = 0.0
+        d = 0.0
+        for l in range(K):
+            yy = y0 + l
+            if yy < 0 or yy >= H:
+                continue
+            for k in range(K):
+                xx = x0 + k
+                if 0 <= xx < W:
+                    f = vals[i, l, k]
+                    fw = f * w[yy, xx]
+                    s += fw * frame[yy, xx]
+                    m += fw * model[yy, xx]
+                    d += fw * f
+        b[i] = s
+        ax[i] = m
+        diag[i] = d
+
+
+@njit(cache=True, parallel=True)
 def gather_sq(vals, org, w, out):  # pragma: no cover
     """``out[i] = Σ F_i² w``: the Fisher information of each flux, its neighbours known."""
     H, W = w.shape

@@ -50,16 +50,31 @@ def _case(lens: str, exposure: str):
 
 
 # ------------------------------------------------------------------ predicted against the truth
+@functools.lru_cache(maxsize=8)
+def _seed_compare(lens: str, exposure: str, seed: int):
+    spec, cap = B.scene(lens, exposure, "small", seed)
+    xs, ys = B.grid_points(spec, 4)
+    return B.compare(Calibration.from_capture(cap.image, spec), cap.rig, xs, ys)
+
+
 @pytest.mark.parametrize("lens,exposure", [("paper", "bright"), ("barrel", "vignetted"),
                                            ("mustache", "dim")])
 def test_predicted_sigma_bounds_the_real_error(lens, exposure):
     spec, cap, new, old = _case(lens, exposure)
     xs, ys = B.grid_points(spec, 4)
     f = B.compare(new, cap.rig, xs, ys)
-    # issue 16's targets (RMS ratio 0.7-1.4; 12x8 blocks p10-p90 within 0.4-2.5); measured at
-    # this size: ratio 0.89-1.05, blocks 0.6-2.2 (bench --size small)
+    # issue 16's targets: RMS ratio 0.7-1.4 on one capture (measured at this size 0.93-1.03)
     assert 0.7 <= f["ratio"] <= 1.4, f
-    assert f["p10"] >= 0.4 and f["p90"] <= 2.5, f
+    # 12x8 blocks p10-p90 within 0.4-2.5, each block pooled over seeds 0-2 (σ² and error²
+    # averaged before the ratio, as bench_uncertainty.py --seeds): where the noise dominates, one
+    # capture's error is one smooth field with k ~ 2-4 degrees of freedom per block, whose ratio
+    # 1 / sqrt(χ²_k / k) has p90 2.2-3.1 even for an exact σ (paper bright, seeds 0-5 alone:
+    # 2.33-3.64, its noise-free error 0.00006 against 0.00045 px); three seeds give k ~ 6-12,
+    # p90 1.5-1.7 for an exact σ. Measured: paper bright 0.81-2.10, barrel vignetted 0.73-1.41
+    # (seed 1 alone 3.23), mustache dim 0.82-1.13
+    runs = [f] + [_seed_compare(lens, exposure, s) for s in (1, 2)]
+    p10, p90 = B.pooled_blocks(runs)
+    assert p10 >= 0.4 and p90 <= 2.5, (p10, p90)
 
 
 def test_noise_alone_understates_and_the_correction_cuts_the_error():

@@ -47,6 +47,7 @@ from .centroid import (
     ThresholdCentroid,
     WeightedCentroid,
     measure_windows,
+    window_stack,
 )
 from .background import flux_variance_factor
 from .epsf import EPSFCentroid
@@ -474,11 +475,18 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
             st.rejected.append(RejectedDot(i, j, float(xy0[q, 0]), float(xy0[q, 1]),
                                            f"centroid failed: {REASONS[int(code[kk])]}"))
     flat[k_flat[code[k_flat] != OK]] = np.nan
-    # the dust test's flux: the aperture flux where the estimator gives one; its noise from the
-    # window's background noise (pixels plus the fitted surface's error over the aperture)
+    # the dust test's flux: the aperture flux where the estimator gives one, else the window's
+    # sum above its border's mean (a thresholded flux keeps only the pixels over the threshold, a
+    # share of a small dot that swings with its sub-pixel phase: a clean fiducial read 0.94x the
+    # others against its neighbours); its noise from the window's background noise (pixels plus
+    # the fitted surface's error over the aperture)
     w_ = 2 * hw + 1
     has_ap = np.isfinite(fields["aperture_flux"])
-    dim_flux = np.where(has_ap, fields["aperture_flux"], fields["flux"])
+    dim_flux = np.where(has_ap, fields["aperture_flux"], np.nan)
+    for sel, half in ((~is_fid, hw), (is_fid, fid_hw)):
+        need = sel & ~has_ap[k_flat]
+        if need.any():
+            dim_flux[k_flat[need]] = _window_flux(cap.work, xy0[need], half)
     npx = np.where(has_ap, fields["aperture_px"], w_**2)
     fsig = fields["noise"] * np.sqrt(npx + (npx / w_**2) ** 2 * flux_variance_factor(w_))
     if cap.polarity == "dark":  # a dark dot's contrast follows the light on the paper (shadows)
@@ -495,6 +503,18 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
                           background=fields["background"], ok=ok.copy(),
                           code=np.where(ok, OK, np.where(code == OK, REJECTED, code)).astype(np.int8),
                           noise=fields["noise"])
+
+
+def _window_flux(work: np.ndarray, xy: np.ndarray, half: int) -> np.ndarray:
+    """The sum of each ``(2 half + 1)²`` window at ``xy`` ``(N, 2)`` above its border's mean,
+    float64; NaN where the window leaves the image. The mean, not the median: a median of a
+    quantised background (uint8) is off by up to half a DN, times every pixel of the window (a
+    clean dot of a uint8 capture read 0.90x its neighbours)."""
+    stack, _, inside = window_stack(work, xy, half)
+    s = stack.astype(np.float64)
+    ring = np.concatenate([s[:, 0, :], s[:, -1, :], s[:, 1:-1, 0], s[:, 1:-1, -1]], axis=1)
+    flux = (s - ring.mean(axis=1)[:, None, None]).sum(axis=(1, 2))
+    return np.where(inside, flux, np.nan)
 
 
 def _estimators(st: GrowthState, spec: DotGridSpec, centroid: Any, k: float,

@@ -70,6 +70,7 @@ bench: install
 	nice $(BIN)/python bench/bench_uncertainty.py --size full
 	nice $(BIN)/python bench/bench_lighting.py --size full --centroids weighted,epsf
 	nice $(BIN)/python bench/bench_epsf_default.py --size full
+	nice $(BIN)/python bench/bench_hard_optics.py --size full --process
 
 # this checkout against another one (REF=path of its repository root), interleaved in one process
 bench-ab: install

@@ -21,11 +21,12 @@ def add_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=METHODS, default="smooth",
                    help="smooth (default: lens model + C2 spline), parametric (lens model only), guided (the "
                         "paper's), local (paper's unguided), global (homography only)")
-    p.add_argument("--centroid", choices=("threshold", "weighted", "epsf"), default=None,
+    p.add_argument("--centroid", choices=("threshold", "weighted", "epsf", "auto"), default=None,
                    help="dot centre estimator: the paper's thresholded centroid (default of guided), "
-                        "the unbiased weighted centroid (default of smooth and parametric), or epsf: "
-                        "fitted with the dots' own effective PSF (for an asymmetric, field-dependent "
-                        "blur; the model is saved in the calibration)")
+                        "the unbiased weighted centroid, epsf: fitted with the dots' own effective "
+                        "PSF (for an asymmetric, field-dependent blur; the model is saved in the "
+                        "calibration), or auto (default of smooth and parametric): weighted, or "
+                        "epsf where the dots show an asymmetric PSF (the summary says which and why)")
     p.add_argument("--k", type=float, default=None, help="threshold factor k of the paper's centroid")
     p.add_argument("--window", type=int, default=None, help="half size of the centroid window, camera px")
     p.add_argument("--systematics", choices=("correct", "measure", "off"), default=None,

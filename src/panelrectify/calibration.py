@@ -135,7 +135,7 @@ class Calibration:
         spec: DotGridSpec,
         *,
         method: Method = "smooth",
-        centroid: Literal["threshold", "weighted", "epsf"] | None = None,
+        centroid: Literal["threshold", "weighted", "epsf", "auto"] | None = None,
         k: float | None = None,
         half_window: int | None = None,
         systematics: Literal["correct", "measure", "off"] | None = None,
@@ -154,12 +154,15 @@ class Calibration:
             its calibration maps target units → camera px (``to_camera`` / ``to_panel``) and has
             no dense map.
         method : {"smooth", "parametric", "guided", "local", "global"}
-        centroid : {"threshold", "weighted"}, optional
+        centroid : {"threshold", "weighted", "epsf", "auto"}, optional
             Dot centre estimator of the guided detection: the paper's thresholded centroid
             (default of ``guided``, ``global``), or the unbiased background-subtracted, iteratively
-            re-centred Gaussian-weighted centroid (default of ``smooth``), or ``"epsf"``: those
-            centres refitted with the dots' own effective PSF, unbiased for an asymmetric blur
-            (the model is kept as :attr:`epsf` and saved). ``local`` keeps the connected
+            re-centred Gaussian-weighted centroid, or ``"epsf"``: those centres refitted with the
+            dots' own effective PSF, unbiased for an asymmetric blur (the model is kept as
+            :attr:`epsf` and saved), or ``"auto"`` (default of ``smooth`` and ``parametric``):
+            the weighted centres, refitted with the ePSF where their offsets from the dots' light
+            centres form a field (an asymmetric PSF such as coma); ``report["centroid"]`` is the
+            estimator used, ``report["centroid_choice"]`` what was measured and why. ``local`` keeps the connected
             components' own centroids, a printed target its darkness-weighted ones.
         k : float, optional
             Threshold factor of the paper's centroid (th = μ + k·σ).
@@ -188,11 +191,11 @@ class Calibration:
             raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
         if not isinstance(spec, DotGridSpec):
             raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
-        if centroid not in (None, "threshold", "weighted", "epsf"):
+        if centroid not in (None, "threshold", "weighted", "epsf", "auto"):
             raise InvalidInputError(
-                f"centroid must be 'threshold', 'weighted' or 'epsf', got {centroid!r}")
+                f"centroid must be 'threshold', 'weighted', 'epsf' or 'auto', got {centroid!r}")
         if centroid is None:
-            centroid = "weighted" if method in ("smooth", "parametric") else "threshold"
+            centroid = "auto" if method in ("smooth", "parametric") else "threshold"
         if systematics not in (None, "correct", "measure", "off"):
             raise InvalidInputError(
                 f"systematics must be 'correct', 'measure' or 'off', got {systematics!r}")
@@ -237,8 +240,9 @@ class Calibration:
         cam = camera_xy.reshape(-1, 2)
         ok = np.isfinite(cam).all(axis=1)
         res = model.residuals(spec.dot_centers()[ok], cam[ok]) if ok.any() else np.zeros(0)
+        choice = det.stats.get("centroid_choice")
         report = {
-            "centroid": centroid,
+            "centroid": choice["chosen"] if choice else centroid,
             "n_expected": int(spec.n_dots),
             "n_detected": n_detected,
             "n_found": int(ok.sum()),
@@ -249,6 +253,8 @@ class Calibration:
             "time_detect_s": t1 - t0,
             "time_fit_s": t2 - t1,
         }
+        if choice:
+            report["centroid_choice"] = _jsonable(choice)
         if terms is not None:
             from .uncertainty import sigma_summary
 
@@ -511,6 +517,8 @@ class Calibration:
         lines = [
             f"method {self.method} (centroid {r.get('centroid', '?')}): {r.get('n_found', '?')} of "
             f"{r.get('n_expected', '?')} dots found and used, {len(r.get('rejected', []))} rejected",
+            *([f"centroid chosen from the data: {r['centroid_choice']['reason']}"]
+              if r.get("centroid_choice") else []),
             f"in-sample residual at the dots (camera px): RMS {res.get('rms', float('nan')):.4f}, "
             f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
             f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",

@@ -107,7 +107,7 @@ def test_epsf_round_trips_through_the_calibration_file(tmp_path, coma_capture):
     d = np.repeat(d, 2, axis=0)
     assert np.array_equal(back.epsf.evaluate(xy, d), calib.epsf.evaluate(xy, d))
     # a file without an ePSF (every file before issue 15) loads with epsf None
-    plain = Calibration.from_capture(cap.image, spec)
+    plain = Calibration.from_capture(cap.image, spec, centroid="weighted")
     plain.save(tmp_path / "p.npz")
     assert Calibration.load(tmp_path / "p.npz").epsf is None
     z = dict(np.load(p))
@@ -115,6 +115,31 @@ def test_epsf_round_trips_through_the_calibration_file(tmp_path, coma_capture):
     np.savez(tmp_path / "bad.npz", **z)
     with pytest.raises(ValueError, match="ePSF arrays"):
         Calibration.load(tmp_path / "bad.npz")
+
+
+def test_auto_fits_the_epsf_under_coma_and_keeps_the_weighted_centres_otherwise(coma_capture):
+    """``centroid="auto"`` (the smooth method's default) measures the weighted centres' offsets
+    from the dots' light centres over 4 x 6 blocks of the grid: under the coma (split 1.5 px)
+    measured 0.040 camera px RMS, 21 standard errors; on the symmetric default blur 0.0010 px,
+    0.9 standard errors (limits: 0.002 px and 4 standard errors)."""
+    spec, cap = coma_capture
+    a = detect_grid(cap.image, spec, centroid="auto")
+    ch = a.stats["centroid_choice"]
+    assert ch["chosen"] == "epsf" and ch["rms_px"] > 0.02 and ch["rms_px"] > 10 * ch["se_rms_px"]
+    assert "asymmetric PSF" in ch["reason"] and isinstance(a.epsf, EPSFModel)
+    np.testing.assert_array_equal(a.camera_xy, detect_grid(cap.image, spec, centroid="epsf").camera_xy)
+    rig = preset_rig("paper", scale=0.25)
+    plain = render_dot_capture(spec, rig, seed=0)
+    b = detect_grid(plain.image, spec, centroid="auto")
+    ch = b.stats["centroid_choice"]
+    assert ch["chosen"] == "weighted" and ch["rms_px"] < 2 * ch["se_rms_px"] and b.epsf is None
+    np.testing.assert_array_equal(b.camera_xy,
+                                  detect_grid(plain.image, spec, centroid="weighted").camera_xy)
+    # the calibration's default says what it chose and why
+    calib = Calibration.from_capture(cap.image, spec)
+    assert calib.report["centroid"] == "epsf" and calib.epsf is not None
+    assert "chosen from the data" in calib.summary()
+    assert Calibration.from_capture(plain.image, spec).report["centroid"] == "weighted"
 
 
 def test_build_epsf_refuses_bad_options():

@@ -171,15 +171,21 @@ def test_remeasure_repeats_the_final_stage(centroid, polarity):
         img, sp = (4095 - cap.image).astype(np.uint16), dataclasses.replace(spec, polarity="dark")
     det = detect_grid(img, sp, centroid=centroid)
     again = remeasure(det, img)
-    np.testing.assert_array_equal(again, det.camera_xy)
+    if centroid == "epsf":
+        # fitted with the detection's own ePSF from the weighted starts, where the detection's
+        # last round started from its previous round: the same minimum (measured 1.9e-8 px)
+        np.testing.assert_allclose(again, det.camera_xy, rtol=0, atol=1e-6)
+    else:
+        np.testing.assert_array_equal(again, det.camera_xy)
     _, cap2, _ = capture("paper", seed=1)
     img2 = cap2.image if polarity == "bright" else (4095 - cap2.image).astype(np.uint16)
     other = remeasure(det, img2)
     full = detect_grid(img2, sp, centroid=centroid).camera_xy
     assert np.isfinite(other).all() and np.isfinite(full).all()
     # measured: thresholded identical; weighted max 5.2e-4 px (35 of 1296 windows one px apart:
-    # the detection of img2 places them from its own growth); ePSF 2.3e-5 px
-    assert np.abs(other - full).max() < 2e-3
+    # the detection of img2 places them from its own growth); ePSF max 0.0056 px: the second
+    # capture is fitted with the first one's ePSF, whose noise is not the second one's
+    assert np.abs(other - full).max() < (1e-2 if centroid == "epsf" else 2e-3)
     # and the dots' own error (measured max 0.028 px, thresholded centroid 0.12)
     d = np.hypot(*(other - truth).transpose(2, 0, 1))
     assert d.max() < (0.15 if centroid == "threshold" else 0.04)

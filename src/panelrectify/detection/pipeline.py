@@ -50,7 +50,7 @@ from .centroid import (
     window_stack,
 )
 from .background import flux_variance_factor
-from .epsf import EPSFCentroid
+from .epsf import EPSFCentroid, psf_asymmetry
 from .dirt import dim_dots, saturated_dots, saturation_level, spike_pull
 from .fiducial import apply_affine, fit_affine, identify_fiducials
 from .lattice import GrowthState, check_spec_extent, grow_rings
@@ -110,15 +110,18 @@ def detect_grid(
     method : {"guided", "local"}
         ``"guided"``: fiducial → homography → guided growth → centroids. ``"local"``: the paper's
         unguided baseline (global threshold, connected components, lattice walking).
-    centroid : None, "threshold", "weighted", "epsf" or a centroider object
+    centroid : None, "threshold", "weighted", "epsf", "auto" or a centroider object
         Final centre estimator for ``method="guided"`` (ignored by ``"local"``, which keeps the
         components' thresholded centroids). None or "threshold": the paper's
         :class:`~panelrectify.detection.ThresholdCentroid` ``(k)``; "weighted":
         :class:`~panelrectify.detection.WeightedCentroid` with its width set from the dots'
         measured size; "epsf" (or an :class:`~panelrectify.detection.epsf.EPSFCentroid`): the
         weighted centres refined by a fit with the dots' own effective PSF (kept as
-        ``GridDetection.epsf``; the enlarged dots keep their weighted centres); or any object with ``measure(stack)`` (or a callable
-        ``patch -> (x, y)``). A ``WeightedCentroid`` passed in measures the enlarged dots with
+        ``GridDetection.epsf``; the enlarged dots keep their weighted centres); "auto": the
+        weighted centres, refitted with the ePSF only where their offsets from the dots' light
+        centres form a field (:func:`~panelrectify.detection.epsf.psf_asymmetry`; what was chosen
+        and why in ``stats["centroid_choice"]``); or any object with ``measure(stack)`` (or a
+        callable ``patch -> (x, y)``). A ``WeightedCentroid`` passed in measures the enlarged dots with
         its width scaled by ``fiducial_size / dot_size``.
     k : float
         Threshold of the thresholded centroid, paper eq. (3).
@@ -166,6 +169,8 @@ def detect_grid(
              "n_rejected": len(st.rejected), "n_outside": st.n_outside, "n_blobs": len(blobs),
              "n_rings": st.n_rings, "method": method, "fiducial": finfo,
              "warnings": _warnings(spec, pitch_cam, cap), "timings": timings}
+    if getattr(st, "centroid_choice", None) is not None:
+        stats["centroid_choice"] = st.centroid_choice
     return GridDetection(
         spec=spec,
         camera_xy=st.xy,
@@ -199,13 +204,19 @@ class FinalWindows:
     polarity: Literal["bright", "dark"]
     shape: tuple[int, int]
 
-    def measure(self, work: np.ndarray) -> tuple[list[tuple[np.ndarray, DotMeasurement]], Any]:
+    def measure(self, work: np.ndarray, *, first: DotMeasurement | None = None,
+                model: Any = None) -> tuple[list[tuple[np.ndarray, DotMeasurement]], Any]:
         """``([(selection of k_flat, measurement)], ePSF model or None)``: the ordinary dots, then
-        the enlarged ones (which keep their weighted centres under the ePSF)."""
+        the enlarged ones (which keep their weighted centres under the ePSF). ``first``: the
+        ordinary dots already measured in ``work`` with ``cen`` (``centroid="auto"``); ``model``:
+        the ePSF to fit them with (the detection's own, when its windows are measured again in
+        another capture) instead of building one from ``work``."""
         is_fid, xy0 = self.is_fid, self.xy0
-        model = None
         if self.epsf is not None:  # weighted starts, then the ePSF of the ordinary dots and refit
-            m_ord, model = self.epsf.measure_image(work, xy0[~is_fid], self.cen, self.hw)
+            m_ord, model = self.epsf.measure_image(work, xy0[~is_fid], self.cen, self.hw,
+                                                   first=first, model=model)
+        elif first is not None:
+            m_ord = first
         else:
             m_ord = measure_windows(work, xy0[~is_fid], half_window=self.hw, centroid=self.cen)
         parts = [(~is_fid, m_ord)]
@@ -254,7 +265,8 @@ def remeasure(det: GridDetection, image: np.ndarray) -> np.ndarray:
             f"is {w.shape[1]}x{w.shape[0]}"
         )
     flat = np.full((det.spec.n_dots, 2), np.nan)
-    for sel, m in w.measure(_work_image(img, w.polarity))[0]:
+    # the ePSF estimator fits the other image with the detection's ePSF (not one built anew)
+    for sel, m in w.measure(_work_image(img, w.polarity), model=getattr(det, "epsf", None))[0]:
         flat[w.k_flat[sel]] = m.xy  # NaN where the estimator failed
     flat[~det.found.ravel()] = np.nan
     return flat.reshape(det.spec.rows, det.spec.cols, 2)
@@ -274,10 +286,10 @@ def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
         )
     if method not in ("guided", "local"):
         raise InvalidInputError(f"method must be 'guided' or 'local', got {method!r}")
-    if isinstance(centroid, str) and centroid not in ("threshold", "weighted", "epsf"):
+    if isinstance(centroid, str) and centroid not in ("threshold", "weighted", "epsf", "auto"):
         raise InvalidInputError(
-            f"centroid must be 'threshold', 'weighted', 'epsf' or a centroider object, got "
-            f"{centroid!r}"
+            f"centroid must be 'threshold', 'weighted', 'epsf', 'auto' or a centroider object, "
+            f"got {centroid!r}"
         )
     pol = spec.polarity if polarity is None else polarity
     if pol not in ("bright", "dark"):
@@ -443,16 +455,20 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
                half_window: int | None, pitch_cam: float) -> DotMeasurement:
     """The final centre of every accepted dot (all windows at once), then the dirt checks."""
     fidmask = spec.fiducial_mask()
-    epsf = EPSFCentroid() if centroid == "epsf" else (
+    epsf = EPSFCentroid() if centroid in ("epsf", "auto") else (
         centroid if isinstance(centroid, EPSFCentroid) else None)
     cen, fid_cen, hw, fid_hw = _estimators(st, spec, "weighted" if epsf else centroid, k,
                                            half_window, pitch_cam)
     k_flat = np.flatnonzero(st.found.ravel())
     is_fid = fidmask.ravel()[k_flat]
     xy0 = st.xy.reshape(-1, 2)[k_flat]
+    first = None
+    if centroid == "auto":  # the weighted centres, then the ePSF only where the PSF is asymmetric
+        first, epsf, st.centroid_choice = _choose_centroid(cap, spec, k_flat[~is_fid],
+                                                           xy0[~is_fid], cen, hw, epsf)
     st.windows = FinalWindows(k_flat, xy0, is_fid, cen, fid_cen, hw, fid_hw, epsf, cap.polarity,
                               cap.shape)
-    parts, st.epsf = st.windows.measure(cap.work)  # the ePSF model, None without one
+    parts, st.epsf = st.windows.measure(cap.work, first=first)  # the ePSF model, or None
     n = spec.n_dots
     flat = np.full((n, 2), np.nan)
     fields = {name: np.zeros(n, np.int64) if name == "area" else np.full(n, np.nan)
@@ -503,6 +519,21 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
                           background=fields["background"], ok=ok.copy(),
                           code=np.where(ok, OK, np.where(code == OK, REJECTED, code)).astype(np.int8),
                           noise=fields["noise"])
+
+
+def _choose_centroid(cap: _Capture, spec: DotGridSpec, k_ord: np.ndarray, xy0: np.ndarray,
+                     cen: WeightedCentroid, hw: int, epsf: EPSFCentroid
+                     ) -> tuple[DotMeasurement, EPSFCentroid | None, dict[str, Any]]:
+    """``centroid="auto"``: the ordinary dots' weighted centres, and the ePSF where their offsets
+    from the dots' light centres are a field (:func:`~.epsf.psf_asymmetry`); returns ``(weighted
+    measurement, the ePSF estimator or None, what was chosen and why)``."""
+    first = measure_windows(cap.work, xy0, half_window=hw, centroid=cen)
+    grid = np.full((spec.n_dots, 2), np.nan)
+    grid[k_ord] = np.where(first.ok[:, None], first.xy, np.nan)
+    asym = psf_asymmetry(cap.work, grid.reshape(spec.rows, spec.cols, 2), hw)
+    chosen = "epsf" if asym.asymmetric else "weighted"
+    return first, (epsf if asym.asymmetric else None), {
+        "asked": "auto", "chosen": chosen, "reason": asym.reason(), **asym.to_dict()}
 
 
 def _window_flux(work: np.ndarray, xy: np.ndarray, half: int) -> np.ndarray:

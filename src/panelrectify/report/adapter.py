@@ -111,7 +111,8 @@ def _stored_xy(r: dict[str, Any]) -> tuple[float, float]:
 def calibration_facts(calib: "Calibration") -> dict[str, Any]:
     """Counts, settings and sizes of a calibration, JSON-able.
 
-    Keys: ``method``, ``centroid``, ``model`` (its repr), ``unit``, ``n_expected``,
+    Keys: ``method``, ``centroid`` (with ``centroid_reason``: why ``"auto"`` chose it, or
+    None), ``model`` (its repr), ``unit``, ``n_expected``,
     ``n_detected`` (found by detection), ``n_used`` (in the map), ``n_rejected`` (with
     ``n_rejected_detection``, ``n_rejected_model``), ``n_outside`` (predicted outside the capture,
     not looked for), ``orientation_deg``, ``camera_shape``, ``panel_shape`` (None for a printed
@@ -124,6 +125,7 @@ def calibration_facts(calib: "Calibration") -> dict[str, Any]:
     return {
         "method": calib.method,
         "centroid": r.get("centroid", "?"),
+        "centroid_reason": (r.get("centroid_choice") or {}).get("reason"),
         "model": repr(calib.model),
         "unit": spec.unit,
         "n_expected": int(r.get("n_expected", spec.n_dots)),

@@ -44,7 +44,9 @@ def _summary(f: CalibrationFindings, sources: dict[str, str], version: str) -> s
         ("calibration file", esc(sources.get("calibration", "(in memory)"))),
         ("capture", esc(sources.get("capture", "not given: the dots are drawn without the capture"))),
         ("method", f'<span data-key="method">{esc(fa["method"])}</span>'),
-        ("centre estimator", f'<span data-key="centroid">{esc(fa["centroid"])}</span>'),
+        ("centre estimator", f'<span data-key="centroid">{esc(fa["centroid"])}</span>'
+                             + (f' (chosen from the data: {esc(fa["centroid_reason"])})'
+                                if fa.get("centroid_reason") else "")),
         ("model", esc(fa["model"])),
         ("dot grid", f'{g["cols"]} × {g["rows"]} dots, pitch {fmt(g["pitch_x"])} × {fmt(g["pitch_y"])} '
                      f'{esc(unit)}, dot {fmt(g["dot_size"])} {esc(unit)}'),

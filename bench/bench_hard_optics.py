@@ -6,12 +6,14 @@ dense map compared with the truth inside the dot grid (panel px, as ``bench_accu
 table says which estimator ``auto`` chose, the asymmetry it measured (RMS over 4 x 6 blocks of
 the weighted centres' offsets from the dots' light centres, camera px, and in standard errors),
 and the coma scene's map error over the symmetric twin's (``base``: the same rig and seed with
-the symmetric default blur). ``--process`` also times ``panelrectify calibrate`` as a whole
+the symmetric default blur). A second table: the dots that are missing (rejected, e.g. clipped
+by the ``saturate`` scene's glare band) and filled by the model, the coverage of the grid
+without and with them, and the map error and σ inside the cells they touch. ``--process`` also times ``panelrectify calibrate`` as a whole
 process (the command line a user runs, default options) on the base and coma captures, ``--repeat``
 times each, interleaved.
 
 Usage: ``nice .venv/bin/python bench/bench_hard_optics.py [--size small|full] [--lens paper]
-[--scenes base,coma,wide,lit] [--process] [--repeat 3]``
+[--scenes base,coma,wide,lit,saturate] [--process] [--repeat 3]``
 """
 
 from __future__ import annotations
@@ -27,17 +29,60 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_lighting import scene_capture, truth_scene  # noqa: E402
+from bench_lighting import SIZES, scene_capture, truth_scene  # noqa: E402
 from bench_accuracy import map_figures  # noqa: E402
 
 #: the issue's targets for the coma lens against its symmetric twin (default options)
 COMA_RATIO, COMA_MAX = 1.5, 0.005
 
 
+def capture(name: str, lens: str, size: str):
+    """``(SimCapture, spec)``: ``bench_lighting.py``'s scenes, and ``saturate`` (the simulator's
+    ``LIGHTING_PRESETS["saturating-glare"]``: a glare band that clips the dots along it)."""
+    if name != "saturate":
+        return scene_capture(name, lens, size)
+    from panelrectify import DotGridSpec
+    from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
+
+    scale, pitch = SIZES[size]
+    rig = preset_rig(lens, scale=scale)
+    h, w = rig.panel_shape
+    spec = DotGridSpec.for_panel(width=w, height=h, pitch=pitch, dot=3)
+    return render_dot_capture(spec, rig, seed=0,
+                              lighting=LIGHTING_PRESETS["saturating-glare"]), spec
+
+
+def fill_figures(calib, scene) -> dict:
+    """The filled dots: how many, the coverage without them (fill limit 0), and inside the cells
+    with a filled corner the map error (Euclidean RMS, max) and σ over the real error per axis."""
+    from panelrectify.mapping import SmoothMap, _grid
+
+    m, spec = calib.model, calib.spec
+    fil = m.filled()
+    hole = SmoothMap.from_arrays(m.to_arrays(), {**m.params(), "fill_limit": 0.0}, spec)
+    mx, my, valid = hole.dense_map(spec.panel_shape)
+    out = {"filled": int(fil.sum()), "missing": int((~m.measured).sum()),
+           "coverage_unfilled": map_figures(scene, np.where(valid, mx, np.nan),
+                                            np.where(valid, my, np.nan))["map_coverage"]}
+    cell = fil[:-1, :-1] | fil[:-1, 1:] | fil[1:, :-1] | fil[1:, 1:]
+    d = calib.dense_map(with_uncertainty=True)
+    pix = _grid.pixel_valid(spec, cell, spec.panel_shape) & scene.in_grid & d.valid
+    if pix.any():
+        a, b, c, dd = scene.jac
+        dx, dy = d.map_x - scene.truth_x, d.map_y - scene.truth_y
+        det = a * dd - b * c
+        ex, ey = (dd * dx - b * dy) / det, (-c * dx + a * dy) / det
+        e2 = (ex**2 + ey**2)[pix]
+        out.update(fill_rms=float(np.sqrt(e2.mean())), fill_max=float(np.sqrt(e2.max())),
+                   fill_sigma_ratio=float(np.sqrt(np.mean(d.uncertainty[pix] ** 2))
+                                          / np.sqrt(0.5 * e2.mean())))
+    return out
+
+
 def run_scene(name: str, lens: str, size: str) -> tuple[dict, object, object]:
     from panelrectify import Calibration
 
-    cap, spec = scene_capture(name, lens, size)
+    cap, spec = capture(name, lens, size)
     scene = truth_scene(cap, spec, lens, size)
     t = time.perf_counter()
     calib = Calibration.from_capture(cap.image, spec)
@@ -47,6 +92,8 @@ def run_scene(name: str, lens: str, size: str) -> tuple[dict, object, object]:
     f["seconds"] = dt
     f["choice"] = calib.report.get("centroid_choice", {})
     f["centroid"] = calib.report["centroid"]
+    f["saturated"] = sum("saturated" in r["reason"] for r in calib.report["rejected"])
+    f.update(fill_figures(calib, scene))
     return f, cap, spec
 
 
@@ -76,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", choices=("small", "full"), default="small")
     ap.add_argument("--lens", default="paper")
-    ap.add_argument("--scenes", default="base,coma,wide,lit")
+    ap.add_argument("--scenes", default="base,coma,wide,lit,saturate")
     ap.add_argument("--process", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
@@ -94,6 +141,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{ch.get('rms_px', float('nan')) / ch.get('se_rms_px', float('nan')):.1f} | "
               f"{f['map_rms']:.5f} | {f['map_p99']:.5f} | {f['map_max']:.5f} | "
               f"{100 * f['map_coverage']:.2f} % | {f['seconds']:.2f} |", flush=True)
+    print("\n| scene | saturated dots | missing | filled by the model | coverage unfilled → filled | "
+          "filled region: map RMS / max | σ / real error there |\n|---|---:|---:|---:|---|---|---:|")
+    for s, f in res.items():
+        fr = (f"{f['fill_rms']:.5f} / {f['fill_max']:.5f} | {f['fill_sigma_ratio']:.2f}"
+              if "fill_rms" in f else "– | –")
+        print(f"| {s} | {f['saturated']} | {f['missing']} | {f['filled']} | "
+              f"{100 * f['coverage_unfilled']:.2f} % → {100 * f['map_coverage']:.2f} % | {fr} |")
     if "base" in res and "coma" in res:
         r = res["coma"]["map_rms"] / res["base"]["map_rms"]
         ok = r <= COMA_RATIO and res["coma"]["map_max"] <= COMA_MAX

@@ -255,6 +255,8 @@ class Calibration:
         }
         if choice:
             report["centroid_choice"] = _jsonable(choice)
+        if hasattr(model, "filled"):
+            report["filled"] = _fill_report(model)
         if terms is not None:
             from .uncertainty import sigma_summary
 
@@ -523,6 +525,12 @@ class Calibration:
             f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
             f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",
         ]
+        fill = r.get("filled") or {}
+        if fill.get("dots"):
+            lines.insert(-1, (
+                f"{fill['dots']} of {fill['missing']} missing dots filled by the model (valid where "
+                f"the predicted sigma <= {fill['limit_panel_px']:g} panel px; there sigma up to "
+                f"{fill['sigma_max_panel_px']:.2g})"))
         sy = r.get("systematics")
         if sy:
             sp = sy.get("sigma_panel_px", {})
@@ -559,6 +567,21 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, start: Any
     if not model:
         raise EstimationError(f"the {method} map could not be fitted: {model.reason}")
     return model
+
+
+def _fill_report(model: Any) -> dict[str, Any]:
+    """The missing dots whose map the smooth model fills (valid, with the larger σ): how many,
+    the limit, and the σ there (panel px per axis)."""
+    fil = model.filled()
+    out: dict[str, Any] = {"dots": int(fil.sum()), "limit_panel_px": float(model.fill_limit),
+                           "missing": int((~model.measured).sum())}
+    if fil.any():
+        jj, ii = np.nonzero(fil)
+        s = model.map_uncertainty(model.spec.dot_centers().reshape(model.spec.rows,
+                                                                    model.spec.cols, 2)[fil])
+        out.update(sigma_max_panel_px=float(s.max()), sigma_rms_panel_px=float(np.sqrt(np.mean(s**2))),
+                   index=np.stack([ii, jj], axis=1).tolist())
+    return out
 
 
 def _jsonable(obj: Any) -> Any:

@@ -26,6 +26,12 @@ from .smoother import GridSmoother, choose_smoothing, grid_smoother
 __all__ = ["SmoothMap"]
 
 _LAMBDAS = 10.0 ** np.arange(-3.0, 10.01, 0.25)
+#: a missing dot's map is kept valid (filled by the model) where its predicted σ, the fill term
+#: included, is at most this, panel px per axis (``SmoothMap(fill_limit=...)``)
+FILL_LIMIT = 0.01
+#: the fill term is computed for missing dots with a measured dot within this many grid steps on
+#: both sides along their row or column (a hole inside the grid); others stay invalid
+FILL_REACH = 8
 
 
 class SmoothMap(PanelToCamera):
@@ -78,8 +84,13 @@ class SmoothMap(PanelToCamera):
                  cv_score: float = float("nan"), sigma_given: bool = False,
                  sigma_systematic: np.ndarray | None = None,
                  sigma_model: np.ndarray | None = None,
-                 noise_rel: np.ndarray | None = None) -> None:
+                 noise_rel: np.ndarray | None = None, fill_limit: float = FILL_LIMIT) -> None:
         self.spec = _grid.check_spec(spec)
+        if not (isinstance(fill_limit, (int, float)) and fill_limit >= 0):
+            raise InvalidInputError(f"fill_limit must be a number >= 0 (panel px), got {fill_limit!r}")
+        self.fill_limit = float(fill_limit)
+        self._fill: np.ndarray | None = None
+        self._support: np.ndarray | None = None
         self.lens = lens
         self.z = np.array(z, dtype=np.float64)
         if self.z.shape != (spec.rows, spec.cols, 2) or not np.isfinite(self.z).all():
@@ -276,15 +287,74 @@ class SmoothMap(PanelToCamera):
             Camera x and y, NaN where ``valid`` is False.
         valid : (H, W) ndarray of bool
             False where the pixel's cell (outer cells extended to the border) has a corner dot
-            that is missing and not bracketed by measured dots (see
-            :func:`~panelrectify.mapping._grid.support_mask`), e.g. a border row out of view.
+            that is missing, not bracketed by measured dots (see
+            :func:`~panelrectify.mapping._grid.support_mask`) and not filled by the model
+            (:meth:`support`), e.g. a border row out of view.
         """
-        return _grid.dense_via_coarse(self, self.measured, panel_shape, dtype, step)
+        return _grid.dense_via_coarse(self, self.support(), panel_shape, dtype, step)
 
     def valid_points(self, points: object) -> np.ndarray:
         """``(N,)`` bool: the points lie where the measured grid supports the map."""
-        cell_ok = _grid.cell_ok_from_support(_grid.support_mask(self.measured))
+        cell_ok = _grid.cell_ok_from_support(_grid.support_mask(self.support()))
         return _grid.points_valid(self.spec, cell_ok, as_points(points))
+
+    def filled(self) -> np.ndarray:
+        """``(rows, cols)`` bool: missing dots (rejected, occluded) where the model's prediction is
+        kept: inside the grid (a measured dot within ``FILL_REACH`` steps on both sides along
+        their row or column; never beyond the last dots towards the frame edge) and with a
+        predicted σ (:meth:`map_uncertainty`, the fill term included) of at most
+        :attr:`fill_limit` panel px per axis."""
+        return self.support() & ~self.measured
+
+    def support(self) -> np.ndarray:
+        """``(rows, cols)`` bool: the measured dots and those :meth:`filled` (cached)."""
+        if self._support is None:
+            sup = self.measured.copy()
+            self._fill_var()
+            cand = self._fill_candidates
+            if cand.any():
+                pts = self.spec.dot_centers().reshape(self.spec.rows, self.spec.cols, 2)[cand]
+                sup[cand] = self.map_uncertainty(pts) <= self.fill_limit
+            self._support = sup
+        return self._support
+
+    def _fill_var(self) -> np.ndarray | None:
+        """``(rows, cols)``: the variance per axis (camera px²) that filling the missing dots adds
+        to the residual field there, 0 at the measured dots; None when no dot is missing near a
+        measured one or there is no residual field (λ = inf: the lens model alone, whose noise
+        part covers a hole). Sets ``_fill_candidates``, the missing dots bracketed within
+        ``FILL_REACH``.
+
+        The smoother is the posterior mean of a Gaussian field with prior precision ``λ P / σ̂²``
+        observed with noise σ̂ at the measured dots (Wahba's Bayesian reading of a penalised
+        smoother, with λ chosen by cross-validation); its posterior variance at dot k is
+        ``σ̂² [(W + λP)⁻¹]_kk``. The complete grid's, ``σ̂² h_kk``, is subtracted: what is left
+        is what the missing dots cost, which grows with the distance to the nearest measured one.
+        """
+        if self._fill is None:
+            from scipy.sparse.linalg import splu
+
+            import scipy.sparse as sp
+
+            miss = ~self.measured & _bracketed(self.measured, FILL_REACH)
+            fv = np.zeros(self.measured.shape)
+            self._fill_candidates = miss
+            if miss.any() and math.isfinite(self.lam):
+                spec = self.spec
+                sm = grid_smoother(spec.rows, spec.cols, spec.pitch_x, spec.pitch_y, self.order)
+                w = np.where(self.measured, 1.0 if self.weights is None else self.weights, 0.0)
+                A = sp.csc_array(sp.diags_array(w.ravel()) + self.lam * sm.penalty_matrix())
+                k = np.flatnonzero(miss.ravel())
+                E = np.zeros((A.shape[0], len(k)))
+                E[k, np.arange(len(k))] = 1.0
+                try:
+                    post = splu(A).solve(E)[k, np.arange(len(k))]
+                except RuntimeError:  # the measured dots do not pin the penalty's null space
+                    post = np.full(len(k), np.inf)
+                h = sm.leverage(self.lam).ravel()[k]
+                fv.ravel()[k] = np.clip(post - h, 0.0, None) * self.sigma_hat**2
+            self._fill = fv
+        return self._fill if self._fill.any() else None
 
     # ------------------------------------------------------------------ uncertainty
     def set_error_terms(self, sigma_systematic: object = None, sigma_model: object = None,
@@ -317,13 +387,15 @@ class SmoothMap(PanelToCamera):
             setattr(self, name, a)
         self._unc = None
         self._terms: dict[str, Any] | None = None
+        self._support = None  # the filled dots depend on the σ map
 
     @property
     def error_terms(self) -> tuple[str, ...]:
         """The parts of :meth:`map_uncertainty` this map carries: ``"noise"`` and, when measured
         at calibration, ``"systematic"`` and ``"model"``."""
         return ("noise",) + tuple(n for n, v in (("systematic", self.sigma_systematic),
-                                                ("model", self.sigma_model)) if v is not None)
+                                                ("model", self.sigma_model),
+                                                ("fill", self._fill_var())) if v is not None)
 
     def _terms_setup(self) -> dict[str, Any]:
         if self._terms is None:
@@ -333,6 +405,9 @@ class SmoothMap(PanelToCamera):
             if self.sigma_model is not None:
                 m2 = self.sigma_model[:, :, None] ** 2
                 t["model"] = _grid.GridSpline(self._xs, self._ys, np.concatenate([m2, m2], 2))
+            fv = self._fill_var()
+            if fv is not None:
+                t["fill"] = _grid.GridSpline(self._xs, self._ys, np.stack([fv, fv], axis=2))
             self._terms = t
         return self._terms
 
@@ -372,7 +447,7 @@ class SmoothMap(PanelToCamera):
 
     def map_uncertainty(self, where: object, *, units: Literal["panel", "camera"] = "panel",
                         per_axis: bool = False, step: int = 16,
-                        part: Literal["total", "noise", "systematic", "model"] = "total"
+                        part: Literal["total", "noise", "systematic", "model", "fill"] = "total"
                         ) -> np.ndarray:
         """Predicted 1-σ map error per axis: noise, systematic and model parts, or their total.
 
@@ -395,7 +470,9 @@ class SmoothMap(PanelToCamera):
             illumination-gradient bias), which a smooth fit passes on whole: the per-dot 1-σ
             (:attr:`sigma_systematic`) interpolated between the dots. ``"model"``: the model's
             own error (:attr:`sigma_model`, from the leave-one-out gap), interpolated likewise.
-            ``"total"``: the three added in quadrature (the parts not estimated count as 0).
+            ``"fill"``: what the missing dots cost where the model fills them (the smoother's
+            posterior variance beyond the complete grid's; :meth:`filled`), interpolated likewise.
+            ``"total"``: the parts added in quadrature (the parts not estimated count as 0).
             A part this map does not carry (see :attr:`error_terms`) is NaN.
 
         Returns
@@ -426,13 +503,15 @@ class SmoothMap(PanelToCamera):
         """
         if units not in ("panel", "camera"):
             raise InvalidInputError(f"units must be 'panel' or 'camera', got {units!r}")
-        if part not in ("total", "noise", "systematic", "model"):
+        if part not in ("total", "noise", "systematic", "model", "fill"):
             raise InvalidInputError(
-                f"part must be 'total', 'noise', 'systematic' or 'model', got {part!r}")
+                f"part must be 'total', 'noise', 'systematic', 'model' or 'fill', got {part!r}")
         if isinstance(where, tuple) and len(where) == 2 and all(
             isinstance(v, (int, np.integer)) for v in where
         ):
             h, w = _grid.check_panel_shape(where)
+            if part != "total" and part not in self.error_terms:  # a part this map does not carry
+                return np.full((h, w, 2) if per_axis else (h, w), np.nan)
             xs, ys = _grid.coarse_nodes(w, int(step)), _grid.coarse_nodes(h, int(step))
             X, Y = np.meshgrid(xs, ys)
             v = self._unc_points(np.stack([X.ravel(), Y.ravel()], axis=1), units, grid=(xs, ys),
@@ -468,7 +547,7 @@ class SmoothMap(PanelToCamera):
     def _part_vars(self, p: np.ndarray, grid: tuple[np.ndarray, np.ndarray] | None,
                    parts: tuple[str, ...]) -> dict[str, np.ndarray]:
         """Per-axis variance (camera px²) at points ``p`` of each of ``parts`` this map carries,
-        in the order noise, systematic, model; with ``grid = (xs, ys)``, ``p`` is their
+        in the order noise, systematic, model, fill; with ``grid = (xs, ys)``, ``p`` is their
         meshgrid."""
         out = {"noise": self._noise_var(p, grid)} if "noise" in parts else {}
         for name, gs in self._terms_setup().items():
@@ -482,7 +561,7 @@ class SmoothMap(PanelToCamera):
                     grid: tuple[np.ndarray, np.ndarray] | None = None,
                     part: str = "total") -> np.ndarray:
         """Per-axis σ at points ``p``; with ``grid = (xs, ys)``, ``p`` is their meshgrid."""
-        want = ("noise", "systematic", "model") if part == "total" else (part,)
+        want = ("noise", "systematic", "model", "fill") if part == "total" else (part,)
         var = self._part_vars(p, grid, want)
         if part != "total" and part not in var:  # a part this map does not carry
             out = np.full((len(p), 2), np.nan)
@@ -548,6 +627,7 @@ class SmoothMap(PanelToCamera):
         return {"model": "SmoothMap", "version": 1, "order": self.order,
                 "lam": self.lam if math.isfinite(self.lam) else None,
                 "sigma_hat": self.sigma_hat, "sigma_given": self.sigma_given,
+                "fill_limit": self.fill_limit,
                 "cv_score": self.cv_score if math.isfinite(self.cv_score) else None,
                 "lens": self.lens.params()}
 
@@ -570,7 +650,8 @@ class SmoothMap(PanelToCamera):
                        cv_score=params.get("cv_score") or float("nan"),
                        sigma_given=params.get("sigma_given", False),
                        sigma_systematic=arrays.get("sigma_systematic"),  # absent in older files
-                       sigma_model=arrays.get("sigma_model"), noise_rel=arrays.get("noise_rel"))
+                       sigma_model=arrays.get("sigma_model"), noise_rel=arrays.get("noise_rel"),
+                       fill_limit=params.get("fill_limit", FILL_LIMIT))
         except KeyError as exc:
             raise InvalidInputError(f"SmoothMap arrays/params lack {exc}") from None
 
@@ -672,6 +753,24 @@ def _fit_and_reject(spec: DotGridSpec, xy: np.ndarray, measured: np.ndarray,
             lens = refit
     return {"lens": lens, "use": use, "order": order, "lam": lam, "cv": cv, "Z": Z, "R": R,
             "w": w, "rejections": np.array(rejections, dtype=np.float64).reshape(-1, 7)}
+
+
+def _bracketed(measured: np.ndarray, reach: int) -> np.ndarray:
+    """``(rows, cols)`` bool: a measured dot lies within ``reach`` steps on both sides of the dot
+    along its row, or along its column (a hole inside the grid, not the grid's edge beyond the
+    last dots: that would be extrapolation)."""
+    m = np.asarray(measured, dtype=bool)
+    out = np.zeros_like(m)
+    for axis in (0, 1):
+        lo = np.zeros_like(m)
+        hi = np.zeros_like(m)
+        for k in range(1, reach + 1):
+            lo |= np.roll(m, k, axis=axis) & (np.arange(m.shape[axis]) >= k).reshape(
+                (-1, 1) if axis == 0 else (1, -1))
+            hi |= np.roll(m, -k, axis=axis) & (np.arange(m.shape[axis]) < m.shape[axis] - k).reshape(
+                (-1, 1) if axis == 0 else (1, -1))
+        out |= lo & hi
+    return out
 
 
 def _rejection_reason(residual: float, threshold: float) -> str:

@@ -115,7 +115,8 @@ def calibration_facts(calib: "Calibration") -> dict[str, Any]:
     None), ``model`` (its repr), ``unit``, ``n_expected``,
     ``n_detected`` (found by detection), ``n_used`` (in the map), ``n_rejected`` (with
     ``n_rejected_detection``, ``n_rejected_model``), ``n_outside`` (predicted outside the capture,
-    not looked for), ``orientation_deg``, ``camera_shape``, ``panel_shape`` (None for a printed
+    not looked for), ``n_filled`` (missing dots whose map the model fills, valid where its σ is at
+    most ``fill_limit`` panel px), ``orientation_deg``, ``camera_shape``, ``panel_shape`` (None for a printed
     target), ``in_sample_cam_px`` (the calibration's own statistics), ``grid`` (cols, rows, pitch, origin, dot size).
     """
     r = calib.report
@@ -135,6 +136,8 @@ def calibration_facts(calib: "Calibration") -> dict[str, Any]:
         "n_rejected_detection": sum(x.stage == "detection" for x in rej),
         "n_rejected_model": sum(x.stage == "model" for x in rej),
         "n_outside": int(det.get("n_outside", 0)),
+        "n_filled": int(calib.model.filled().sum()) if hasattr(calib.model, "filled") else 0,
+        "fill_limit": float(getattr(calib.model, "fill_limit", float("nan"))),
         "orientation_deg": float(r.get("orientation_deg", float("nan"))),
         "camera_shape": tuple(int(v) for v in calib.camera_shape),
         "panel_shape": spec.panel_shape if spec.unit == "px" else None,

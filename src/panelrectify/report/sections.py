@@ -62,6 +62,9 @@ def _summary(f: CalibrationFindings, sources: dict[str, str], version: str) -> s
         ("rejected", f'{num(fa["n_rejected"], key="n_rejected")} ({fa["n_rejected_detection"]} by '
                      f'detection, {fa["n_rejected_model"]} by the map\'s residual check)'),
         ("predicted outside the capture", num(fa["n_outside"], key="n_outside")),
+        ("missing, filled by the model", f'{num(fa["n_filled"], key="n_filled")} (their map kept '
+                                         f'valid where its σ ≤ {fmt(fa["fill_limit"])} panel px; '
+                                         f'the σ map carries the larger σ)'),
     ])
     res_rows = []
     for name, r in (("in-sample", f.in_sample), ("held-out", f.held_out)):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from .defects import DEFECT_KEYS, Defects
 from .geometry import PRESETS, Rig, preset_rig
-from .lighting import BacklightStep, GlareBand, Lighting, Shadow
+from .lighting import LIGHTING_PRESETS, BacklightStep, GlareBand, Lighting, Shadow
 from .optics import ComaPSF
 from .render import (
     Photometry,
@@ -34,6 +34,7 @@ __all__ = [
     "ComaPSF",
     "DEFECT_KEYS",
     "GlareBand",
+    "LIGHTING_PRESETS",
     "Lighting",
     "Shadow",
     "Defects",

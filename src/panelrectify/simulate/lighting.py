@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["BacklightStep", "GlareBand", "Lighting", "Shadow"]
+__all__ = ["BacklightStep", "GlareBand", "LIGHTING_PRESETS", "Lighting", "Shadow"]
 
 
 def _check(obj: Any, name: str, lo: float, hi: float, *, optional: bool = False) -> None:
@@ -190,3 +190,15 @@ class Lighting:
     def to_dict(self) -> dict[str, Any]:
         return {k: (None if v is None else dataclasses.asdict(v))
                 for k, v in (("glare", self.glare), ("backlight", self.backlight), ("shadow", self.shadow))}
+
+
+#: Named lighting scenes (fixed lines, so every seed sees the same light). ``"saturating-glare"``:
+#: a glare band bright enough to clip the dots along its centre line (level 1.2 of a flat
+#: full-drive region, 1-σ width 3 % of the diagonal) plus a backlight step; with the paper rig and
+#: the default photometry it clips 230-330 of the 5184 dots at full size (level 1.0: 135, 1.3:
+#: 324; scale 0.25, 1296 dots: about 50).
+LIGHTING_PRESETS: dict[str, Lighting] = {
+    "saturating-glare": Lighting(
+        glare=GlareBand(level=1.2, width=0.03, angle_deg=35.0, offset=0.1),
+        backlight=BacklightStep(depth=0.35, angle_deg=100.0, offset=-0.15)),
+}

@@ -44,7 +44,9 @@ def _summary(f: CalibrationFindings, sources: dict[str, str], version: str) -> s
         ("calibration file", esc(sources.get("calibration", "(in memory)"))),
         ("capture", esc(sources.get("capture", "not given: the dots are drawn without the capture"))),
         ("method", f'<span data-key="method">{esc(fa["method"])}</span>'),
-        ("centre estimator", f'<span data-key="centroid">{esc(fa["centroid"])}</span>'),
+        ("centre estimator", f'<span data-key="centroid">{esc(fa["centroid"])}</span>'
+                             + (f' (chosen from the data: {esc(fa["centroid_reason"])})'
+                                if fa.get("centroid_reason") else "")),
         ("model", esc(fa["model"])),
         ("dot grid", f'{g["cols"]} × {g["rows"]} dots, pitch {fmt(g["pitch_x"])} × {fmt(g["pitch_y"])} '
                      f'{esc(unit)}, dot {fmt(g["dot_size"])} {esc(unit)}'),
@@ -60,6 +62,9 @@ def _summary(f: CalibrationFindings, sources: dict[str, str], version: str) -> s
         ("rejected", f'{num(fa["n_rejected"], key="n_rejected")} ({fa["n_rejected_detection"]} by '
                      f'detection, {fa["n_rejected_model"]} by the map\'s residual check)'),
         ("predicted outside the capture", num(fa["n_outside"], key="n_outside")),
+        ("missing, filled by the model", f'{num(fa["n_filled"], key="n_filled")} (their map kept '
+                                         f'valid where its σ ≤ {fmt(fa["fill_limit"])} panel px; '
+                                         f'the σ map carries the larger σ)'),
     ])
     res_rows = []
     for name, r in (("in-sample", f.in_sample), ("held-out", f.held_out)):

@@ -31,7 +31,7 @@ from panelrectify.simulate import (
 )
 from panelrectify.simulate import _cli
 
-NAMES = ("ideal", "paper", "barrel", "mustache", "fisheye")
+NAMES = ("ideal", "paper", "barrel", "mustache", "fisheye", "fisheye-wide")
 SCALE = 0.25
 
 
@@ -111,9 +111,12 @@ def test_presets_keep_panel_in_frame(name, scale):
     if scale == 1.0:
         assert rig.frame_margin() > 10.0
         # "nearly fills the frame": the panel spans > 85 % of the frame width and > 90 % of its height
+        # (fisheye-wide trades that for its compression: 0.75 camera px per panel px at the corners
+        # leaves 77 % of the width; no pose of that lens fills 85 % below 0.81)
         o = rig.panel_outline()
-        assert np.ptp(o[:, 0]) > 0.85 * rig.camera_width
-        assert np.ptp(o[:, 1]) > 0.90 * rig.camera_height
+        fill = (0.75, 0.85) if name == "fisheye-wide" else (0.85, 0.90)
+        assert np.ptp(o[:, 0]) > fill[0] * rig.camera_width
+        assert np.ptp(o[:, 1]) > fill[1] * rig.camera_height
 
 
 def test_corner_displacements():
@@ -241,11 +244,15 @@ def test_dot_centroids_match_truth(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_dot_centroids_full_size(name):
+    from panelrectify.uncertainty import dot_shape_offset
+
     rig = preset_rig(name)
     spec = small_spec(rig)
     cap = render_dot_capture(spec, rig, noise=False)  # default photometry, vignetting on
-    truth = cap.dot_truth()[~spec.fiducial_mask().ravel()]
-    err = np.hypot(*(centroids(cap.image, truth) - truth).T)
+    ordinary = ~spec.fiducial_mask().ravel()
+    truth = cap.dot_truth()[ordinary]
+    light = truth + dot_shape_offset(spec, rig).reshape(-1, 2)[ordinary]  # see the test above
+    err = np.hypot(*(centroids(cap.image, truth) - light).T)
     # max over all 5180 ordinary dots, vignetting included
     assert err.max() <= 0.002, f"{name}: max {err.max():.5f} px, RMS {np.sqrt((err**2).mean()):.5f}"
 

@@ -27,7 +27,7 @@ from panelrectify.simulate import preset_rig
 from panelrectify.simulate.frames import simulate_measurement_set, write_measurement_set
 from panelrectify.simulate.panel import make_panel_truth
 
-SCALE = 0.25
+SCALE = 0.2
 
 
 @functools.lru_cache(maxsize=4)
@@ -70,9 +70,9 @@ def test_a_uniform_panel_measures_uniform(lens):
     truth = ms.luminance_cd_m2()
     rel = lum / truth / np.nanmedian(lum / truth) - 1.0
     lf = low_frequency(rel)
-    # the issue's target: LF <= 0.05 % RMS; the lens's area distortion is 16 % (barrel) and
-    # 2.5x (fisheye-wide) between centre and corners, so an estimator that does not divide it out
-    # misses by tens of percent. Measured: 0.02-0.03 % at this size
+    # the target: LF <= 0.05 % RMS; the lens's area distortion is 24 % (barrel) and 61 %
+    # (fisheye-wide) between centre and corners, so an estimator that does not divide it out
+    # misses by tens of percent
     assert np.sqrt(np.nanmean(lf**2)) <= 5e-4
     rings = _rings(ms, calib, lum)
     span = max(r for r, _ in rings) - min(r for r, _ in rings)
@@ -91,20 +91,25 @@ def test_a_uniform_panel_measures_uniform(lens):
     assert ph["flat_exposure"] == pytest.approx(ms.info["flat_exposure_ms"])
     a = ph["area_px2_per_panel_px"]
     assert a["min"] < a["median"] < a["max"]
+    if lens == "barrel":  # on the same set (a second one would cost a worker another calibration)
+        _check_the_scale_follows_the_exposure(ms, calib, out)
 
 
-def test_the_scale_follows_the_exposure():
+def _check_the_scale_follows_the_exposure(ms, calib, out):
     """The same panel at half the exposure, the flats as before: the same cd/m² when both
     exposures are given, half without them (relative to the flat source at the flats' exposure)."""
-    ms, calib, out = _uniform("barrel")
-    half = simulate_measurement_set(ms.rig, S=3, seed=4, truth=ms.truth,
-                                    exposure_ms=ms.info["exposure_ms"] / 2)
-    frames = dict(darks=[d.image for d in half.darks], flats=[f.image for f in ms.flats],
-                  flat_darks=[d.image for d in ms.flat_darks])
-    ex = Exposures(exposure=half.info["exposure_ms"], flat_exposure=ms.info["flat_exposure_ms"],
+    import dataclasses
+
+    from panelrectify.simulate import simulate_capture
+
+    ph = dataclasses.replace(ms.photometry, exposure=ms.photometry.exposure / 2)
+    caps = [simulate_capture(ms.truth.sparse_drive(3, dy, dx), ms.rig, seed=40 + 3 * dy + dx,
+                             photometry=ph).image for dy in range(3) for dx in range(3)]
+    t_half = ms.info["exposure_ms"] / 2
+    ex = Exposures(exposure=t_half, flat_exposure=ms.info["flat_exposure_ms"],
                    flat_luminance=ms.info["flat_luminance_cd_m2"])
-    o2 = measure_arrays(calib, [c.image for c in half.captures], frames["darks"], frames["flats"],
-                        S=3, exposures=ex, flat_darks=frames["flat_darks"])
+    o2 = measure_arrays(calib, caps, [d.image for d in ms.darks], [f.image for f in ms.flats], S=3,
+                        exposures=ex, flat_darks=[d.image for d in ms.flat_darks])
     k = np.nanmedian(o2["luminance"] / out["luminance"])
     assert k == pytest.approx(1.0, abs=3e-3)  # measured 1.0003
     # without the exposures: relative to the flat source, at the captures' own exposure, i.e.
@@ -112,7 +117,7 @@ def test_the_scale_follows_the_exposure():
     rel, _, _ = to_luminance(o2["flux"], o2["sigma"], calib.compact_map().area_map(),
                              o2["report"]["photometry"]["flat_level_dn"])
     want = (ms.info["panel_luminance_cd_m2"] / ms.info["flat_luminance_cd_m2"]
-            * half.info["exposure_ms"] / ms.info["flat_exposure_ms"])
+            * t_half / ms.info["flat_exposure_ms"])
     assert np.nanmedian(rel) == pytest.approx(want, rel=5e-3)
 
 

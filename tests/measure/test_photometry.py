@@ -167,3 +167,24 @@ def test_measure_command_in_cd_per_m2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--flat-exposure needs --exposure" in err[0]
     assert not (tmp_path / "lum.tiff").exists()
+
+
+def test_flats_against_darks_of_another_exposure_are_refused_with_the_reason():
+    """Flats at 7 ms with only the captures' darks (~50 ms): their dark signal does not fit the
+    flats (hot pixels outshine them); the refusal names the cause and the option."""
+    ms, calib, _ = _uniform("barrel")
+    ex = Exposures(exposure=ms.info["exposure_ms"], flat_exposure=ms.info["flat_exposure_ms"])
+    with pytest.raises(InvalidInputError, match=r"flats \(7\) and the darks'.*--flat-dark"):
+        measure_arrays(calib, [c.image for c in ms.captures], [d.image for d in ms.darks],
+                       [f.image for f in ms.flats], S=3, exposures=ex)
+    # where the exposures are not given, a flat below the darks at their hot pixels says why
+    from panelrectify.measure.frames import normalised_flat
+
+    flat = np.full((20, 30), 1000.0, np.float32)
+    dark = np.full((20, 30), 100.0, np.float32)
+    dark[5, 7] = 1500.0
+    hot = dark > 1000
+    with pytest.raises(InvalidInputError, match=r"1 hot pixel\(s\) of the darks.*--flat-dark"):
+        normalised_flat(flat, dark, hot=hot)
+    with pytest.raises(InvalidInputError, match="must fill the whole view"):
+        normalised_flat(flat, dark)

@@ -191,28 +191,6 @@ def gather_normal(vals, org, frame, model, w, b, ax, diag):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
-def gather_sq(vals, org, w, out):  # pragma: no cover
-    """``out[i] = Σ F_i² w``: the Fisher information of each flux, its neighbours known."""
-    H, W = w.shape
-    N = vals.shape[0]
-    K = vals.shape[1]
-    for i in prange(N):
-        x0 = org[i, 0]
-        y0 = org[i, 1]
-        s = 0.0
-        for l in range(K):
-            yy = y0 + l
-            if yy < 0 or yy >= H:
-                continue
-            for k in range(K):
-                xx = x0 + k
-                if 0 <= xx < W:
-                    f = vals[i, l, k]
-                    s += f * f * w[yy, xx]
-        out[i] = s
-
-
-@njit(cache=True, parallel=True)
 def epsf_accumulate(px, py, vals, org, flux, frame, model, w, use, nx, ny, gx, gy, R, O, starts,
                     num, den):  # pragma: no cover
     """Oversampled footprint samples ``(c − M)/f + F`` at offset (camera pixel centre − source),

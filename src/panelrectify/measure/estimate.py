@@ -529,8 +529,8 @@ def _degree(mask: np.ndarray) -> np.ndarray:
 def _fisher_diag(fp: Footprints, w: np.ndarray) -> np.ndarray:
     """``diag(Fᵀ W F)`` per source: ``Σ F² w`` over its footprint (the flux's Fisher information
     with the neighbours known)."""
-    diag = np.empty(fp.n)
-    K.gather_sq(fp.values, fp.origin, w, diag)
+    diag, scratch = np.empty(fp.n), np.empty(fp.n)
+    K.gather_normal(fp.values, fp.origin, w, w, w, scratch, scratch, diag)
     return diag
 
 

@@ -74,11 +74,12 @@ def hot_pixel_mask(dark: np.ndarray, *, k: float = 12.0) -> np.ndarray:
 
 
 def normalised_flat(flat: np.ndarray, dark: np.ndarray, *, view: np.ndarray | None = None,
-                    name: str = "flat") -> np.ndarray:
+                    name: str = "flat", hot: np.ndarray | None = None) -> np.ndarray:
     """``(flat − dark) / mean`` over ``view`` (default the whole frame), float32, mean 1 in view.
 
     Raises :class:`InvalidInputError` if the flat is at or below the dark level anywhere in view
-    (zeros: a flat that does not fill the view, or a dead source).
+    (zeros: a flat that does not fill the view, or a dead source; where those pixels are all hot
+    pixels of the darks (``hot``), darks of a longer exposure than the flats').
     """
     f = flat.astype(np.float32) - dark
     sel = np.ones(f.shape, bool) if view is None else view
@@ -90,6 +91,13 @@ def normalised_flat(flat: np.ndarray, dark: np.ndarray, *, view: np.ndarray | No
         )
     fn = f / np.float32(m)
     low = sel & (fn < 0.02)
+    if low.any() and hot is not None and hot[low].all():
+        ys, xs = np.nonzero(low)
+        raise InvalidInputError(
+            f"{name} is at or below the darks at {len(xs)} hot pixel(s) of the darks (first at "
+            f"camera x={xs[0]}, y={ys[0]}): the darks hold more dark signal than the flats, i.e. a "
+            f"longer exposure; give darks taken at the flats' exposure (--flat-dark)"
+        )
     if low.any():
         ys, xs = np.nonzero(low)
         raise InvalidInputError(
@@ -307,7 +315,8 @@ def prepare_frames(
             )
     flat_avg = average(flats)
     fdark = dark if fdarks is None else average(fdarks)
-    flat = normalised_flat(flat_avg, fdark, view=sel, name="the mean of the flats")
+    flat = normalised_flat(flat_avg, fdark, view=sel, name="the mean of the flats",
+                           hot=hot if fdarks is None else hot_pixel_mask(fdark))
     nm0 = estimate_noise(darks, flats, dark=fdark, hot=hot)
     noise = NoiseModel(gain=nm0.gain, read_dn=nm0.read_dn, flat=flat)
     inv = (np.float32(1.0) / flat).astype(np.float32)

@@ -80,6 +80,11 @@ def measure_arrays(
 
     th = DefectThresholds() if thresholds is None else thresholds
     ex = Exposures() if exposures is None else exposures
+    if flat_darks is None and ex.ratio != 1.0:
+        raise InvalidInputError(
+            f"the flats ({ex.flat_exposure:g}) and the darks' ({ex.exposure:g}) exposures differ: "
+            f"the darks' signal (dark current, hot pixels) does not fit the flats; give darks "
+            f"taken at the flats' exposure (--flat-dark)")
     say = log or (lambda s: None)
     t: dict[str, float] = {}
     t0 = time.perf_counter()

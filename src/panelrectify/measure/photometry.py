@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["Exposures", "to_luminance", "area_summary"]
+__all__ = ["Exposures", "to_luminance", "area_summary", "check_flat_darks"]
 
 
 def _positive(name: str, v: Any) -> float | None:
@@ -79,6 +79,16 @@ class Exposures:
     def to_dict(self) -> dict[str, Any]:
         return {"exposure": self.exposure, "flat_exposure": self.flat_exposure,
                 "flat_luminance_cd_m2": self.flat_luminance}
+
+
+def check_flat_darks(exposures: Exposures, given: bool) -> None:
+    """Refuse flats of another exposure than the darks without darks at the flats' exposure: the
+    darks' signal (dark current, hot pixels) would not fit the flats."""
+    if not given and exposures.ratio != 1.0:
+        raise InvalidInputError(
+            f"the flats ({exposures.flat_exposure:g}) and the darks' ({exposures.exposure:g}) "
+            f"exposures differ: the darks' signal (dark current, hot pixels) does not fit the "
+            f"flats; give darks taken at the flats' exposure (--flat-dark)")
 
 
 def to_luminance(flux: np.ndarray, sigma: np.ndarray, area: np.ndarray, flat_level_dn: float,

@@ -65,7 +65,8 @@ def measure_arrays(
     exposures: Any = None,
     flat_darks: Sequence[np.ndarray] | None = None,
 ) -> dict[str, Any]:
-    """The measurement on arrays: ``{"luminance", "sigma", "flux", "mura", "defects", "report", "psf"}``.
+    """The measurement on arrays: ``{"luminance", "sigma", "flux", "mura", "defects", "report",
+    "psf"}``.
 
     ``luminance``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured:
     the luminance relative to the flat source, or cd/m² with ``exposures.flat_luminance``
@@ -76,15 +77,11 @@ def measure_arrays(
     """
     from .estimate import measure_full, measure_sparse
     from .frames import prepare_frames
-    from .photometry import Exposures, area_summary, to_luminance
+    from .photometry import Exposures, area_summary, check_flat_darks, to_luminance
 
     th = DefectThresholds() if thresholds is None else thresholds
     ex = Exposures() if exposures is None else exposures
-    if flat_darks is None and ex.ratio != 1.0:
-        raise InvalidInputError(
-            f"the flats ({ex.flat_exposure:g}) and the darks' ({ex.exposure:g}) exposures differ: "
-            f"the darks' signal (dark current, hot pixels) does not fit the flats; give darks "
-            f"taken at the flats' exposure (--flat-dark)")
+    check_flat_darks(ex, flat_darks is not None)
     say = log or (lambda s: None)
     t: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -259,6 +256,10 @@ def measure_files(
     if fdarks is not None and not fdarks:
         raise InvalidInputError("--flat-dark was given without files; give the darks taken at the "
                                 "flats' exposure, or leave it out to use --dark")
+    if exposures is not None:  # before any frame is read
+        from .photometry import check_flat_darks
+
+        check_flat_darks(exposures, fdarks is not None)
     if len(flats) < 2:
         raise InvalidInputError(
             f"measure needs at least 2 flat frames (--flat; the gain comes from their difference), "

@@ -253,9 +253,11 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
     """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``, solved jointly by
     preconditioned conjugate gradients: first unweighted (weights from the noisy data would bias
     it low, phase by phase), then up to ``iterations`` times re-weighted with the variance of the
-    current model (until a re-weighting leaves the solution within the tolerance). Where a wide lens compresses the field, lit neighbours sit 2 camera px apart
-    and their footprints overlap: a solve that did not converge there (per-source sweeps) lost
-    up to 13 % of their light, so each solve runs to a relative residual of ``SOLVE_TOL``."""
+    current model (until a re-weighting leaves the solution within the tolerance). Where a wide
+    lens compresses the field, lit neighbours sit 2 camera px apart and their footprints overlap:
+    a solve that did not converge there (per-source sweeps) lost up to 13 % of their light, so
+    each weighted solve runs to a relative residual of ``SOLVE_TOL`` (the unweighted start to
+    ``START_TOL``)."""
     H, W = frame.shape
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
     model = np.zeros((H, W), np.float32)
@@ -280,7 +282,8 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
         new, it, res = _pcg(_normal_operator(fp, w, (H, W)), b, flux, P, SOLVE_MAX_ITER, tol, r=b - ax)
         its += it
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
-        change = float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok]))) if (k and ok.any()) else math.inf
+        change = (float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok])))
+                  if (k and ok.any()) else math.inf)
         flux = new
         if k and it == 0:  # the new weights left the solution within the tolerance: converged
             break

@@ -198,7 +198,7 @@ def evaluate(
     log: Any = None,
 ) -> dict[str, Any]:
     """Run the whole comparison on simulated captures; returns every number (JSON-able)."""
-    from .simulate import preset_rig, simulate_capture
+    from .simulate import Photometry, preset_rig, simulate_capture
 
     say = log or (lambda msg: None)
     rig = preset_rig(lens, scale=scale)
@@ -273,7 +273,11 @@ def evaluate(
     if psnr:
         t = time.perf_counter()
         imgs = make_test_images((ph, pw))
-        caps = {k: simulate_capture(v, rig, seed=seed + 10 + i).image for i, (k, v) in enumerate(imgs.items())}
+        # one sub-aperture per pixel: Table III compares resampling, which the emitters' moiré
+        # (±0.1 % with one, ±0.05 % with the dense default of two) does not touch; 4x cheaper
+        one = Photometry(subsamples=1)
+        caps = {k: simulate_capture(v, rig, seed=seed + 10 + i, photometry=one).image
+                for i, (k, v) in enumerate(imgs.items())}
         say(f"simulated the PSNR test images in {time.perf_counter() - t:.1f} s")
         table3: dict[str, dict[str, float]] = {}
         for name, m in built.items():

@@ -238,7 +238,6 @@ class _Solution:
     chi2_dof: float
     change: float
     cg_iterations: int = 0
-    residual: float = 0.0
 
 
 #: relative residual of the conjugate-gradient solves of a sparse frame (the unweighted first one
@@ -266,7 +265,7 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
     K.weights(model, flat, 0.0, 1.0, w)  # flat²: unweighted in the raw frame's units
     flux = np.zeros(fp.n)
     change = math.inf
-    its, res = 0, 0.0
+    its = 0
     b, ax, diag = np.empty(fp.n), np.empty(fp.n), np.empty(fp.n)
     for k in range(int(iterations) + 1):
         if k:  # the previous fluxes' model gives the new weights
@@ -279,7 +278,7 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
         b[P == 0] = 0.0
         # the unweighted solve only starts the weighted one: to START_TOL
         tol = SOLVE_TOL if (k or not iterations) else START_TOL
-        new, it, res = _pcg(_normal_operator(fp, w, (H, W)), b, flux, P, SOLVE_MAX_ITER, tol, r=b - ax)
+        new, it, _ = _pcg(_normal_operator(fp, w, (H, W)), b, flux, P, SOLVE_MAX_ITER, tol, r=b - ax)
         its += it
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
         change = (float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok])))
@@ -297,7 +296,7 @@ def _solve(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarra
         out_w = np.empty((H, W), np.float32)
         K.weights(model, flat, gain, read2, out_w)
     flux = np.where(use & (diag > 0), flux, np.nan)
-    return _Solution(flux, diag, model, out_w, use, chi2, change, its, res)
+    return _Solution(flux, diag, model, out_w, use, chi2, change, its)
 
 
 # --------------------------------------------------------------------------------- the PSF

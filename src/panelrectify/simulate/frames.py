@@ -89,14 +89,7 @@ def render_dark(rig: Rig, *, photometry: Photometry, seed: int = 0, noise: bool 
     if dark_scale == 1.0:
         return simulate_capture(np.zeros(rig.panel_shape, np.float32), rig, seed=_seed(seed),
                                 photometry=photometry, noise=noise)
-    g = np.random.default_rng(np.random.SeedSequence([_seed(seed), 0xDA7C]))
-    image, expected = expose(np.zeros(rig.camera_shape), photometry, g, noise=noise,
-                             dark_scale=dark_scale)
-    from .defects import Defects, empty_report
-
-    return SimCapture(image=image, rig=rig, photometry=photometry, defects=Defects(),
-                      defects_applied=empty_report(), expected=expected, seed=int(seed),
-                      noise=bool(noise))
+    return _exposed(rig, np.zeros(rig.camera_shape), photometry, seed, 0xDA7C, noise, dark_scale)
 
 
 def render_flat(rig: Rig, *, photometry: Photometry, level: float = FLAT_LEVEL, seed: int = 0,
@@ -113,10 +106,17 @@ def render_flat(rig: Rig, *, photometry: Photometry, level: float = FLAT_LEVEL, 
     e = np.full(rig.camera_shape, float(level) * ph.full_well)
     if ph.vignetting:
         e *= vignetting_map(rig, ph)
-    g = np.random.default_rng(np.random.SeedSequence([_seed(seed), 0xF1A7]))
-    image, expected = expose(e, ph, g, noise=noise, dark_scale=dark_scale)
+    return _exposed(rig, e, ph, seed, 0xF1A7, noise, dark_scale)
+
+
+def _exposed(rig: Rig, e: np.ndarray, ph: Photometry, seed: int, salt: int, noise: bool,
+             dark_scale: float) -> SimCapture:
+    """The sensor's frame of mean electrons ``e`` (overwritten; no panel, no defects), its noise
+    drawn from ``(seed, salt)``: a flat or a dark of another exposure."""
     from .defects import Defects, empty_report
 
+    g = np.random.default_rng(np.random.SeedSequence([_seed(seed), salt]))
+    image, expected = expose(e, ph, g, noise=noise, dark_scale=dark_scale)
     return SimCapture(image=image, rig=rig, photometry=ph, defects=Defects(),
                       defects_applied=empty_report(), expected=expected, seed=int(seed),
                       noise=bool(noise))

@@ -39,7 +39,7 @@ from bench_rectify import make_bench_image  # noqa: E402
 def make_calibration(folder: Path) -> Path:
     """Simulate the paper rig's dot capture at full size, calibrate (smooth), save."""
     from panelrectify import DotGridSpec, render_pattern
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.simulate import preset_rig, simulate_capture
 
     rig = preset_rig("paper")
@@ -88,7 +88,7 @@ def run(images: int, repeats: int, worker_counts: list[int]) -> dict[str, Any]:
 
     from panelrectify.batch import Job, local_cluster, run_batch
     from panelrectify.batch.worker import available_cores
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.io import write_image
     from panelrectify.rectify import rectify_file
 

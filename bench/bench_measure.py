@@ -53,7 +53,8 @@ def _floor(calib: Any, ms: Any, out: dict[str, Any], S: int | None) -> tuple[np.
     panel pixels with ``x % 12 == y % 12 == 0``, in capture 0 (sparse frame (0, 0), or the full
     frame); the camera's fixed pattern (PRNU, dust) and the measured flat are folded in exactly.
     """
-    from panelrectify.measure.floor import exact_footprints, noise_floor
+    from panelrectify.evaluation.footprints import exact_footprints
+    from panelrectify.measure.floor import noise_floor
     from panelrectify.measure.frames import prepare
     from panelrectify.simulate.render import sensor_pattern
 
@@ -89,7 +90,7 @@ def _absolute(ms: Any, lum: np.ndarray) -> float:
 def _rings(ms: Any, calib: Any, lum: np.ndarray, floor: np.ndarray) -> list[dict[str, Any]]:
     """Per ring of camera radius: median measured / true (over the whole panel's median), the
     per-pixel relative RMS over the floor's RMS there, the LF RMS, sqrt|det J| and the count."""
-    from panelrectify.measure.truth import low_frequency, relative_error
+    from panelrectify.evaluation.truth import low_frequency, relative_error
 
     H, W = calib.camera_shape
     mx, my = ms.rig.truth_map()
@@ -114,10 +115,10 @@ def _rings(ms: Any, calib: Any, lum: np.ndarray, floor: np.ndarray) -> list[dict
 
 
 def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> list[dict[str, Any]]:
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.measure.photometry import Exposures
     from panelrectify.measure.run import measure_arrays
-    from panelrectify.measure.truth import score
+    from panelrectify.evaluation.truth import score
     from panelrectify.simulate import preset_rig
     from panelrectify.simulate.frames import simulate_measurement_set
     from panelrectify.simulate.panel import make_panel_truth
@@ -160,7 +161,7 @@ def run_lens(lens: str, scale: float, modes: list[str], seed: int, log: Any) -> 
 
 def process_timing(scale: float, seed: int, log: Any) -> dict[str, Any]:
     """Wall time of ``panelrectify measure`` (9 captures, 2 darks, 4 flats) as a process."""
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.simulate import preset_rig
     from panelrectify.simulate.frames import simulate_measurement_set, write_measurement_set
 

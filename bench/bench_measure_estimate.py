@@ -25,9 +25,10 @@ import numba
 import numpy as np
 from scipy.ndimage import uniform_filter
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.measure.estimate import measure_full, measure_sparse
-from panelrectify.measure.floor import exact_footprints, noise_floor
+from panelrectify.evaluation.footprints import exact_footprints
+from panelrectify.measure.floor import noise_floor
 from panelrectify.measure.noise import NoiseModel
 from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Photometry, preset_rig, render_dot_capture, simulate_capture, vignetting_map

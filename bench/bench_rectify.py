@@ -132,7 +132,7 @@ def calibrations(lenses: tuple[str, ...] = LENSES, methods: tuple[str, ...] = ME
     """Yield ``(lens, method, calibration, capture)`` for full-size simulated captures, each
     calibrated as a user would (``Calibration.from_capture``)."""
     from panelrectify import DotGridSpec, render_pattern
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.simulate import preset_rig, simulate_capture
 
     for lens in lenses:

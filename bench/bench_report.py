@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from panelrectify import DotGridSpec, render_pattern
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.io import read_image, write_image
 from panelrectify.report import write_report
 from panelrectify.simulate import Defects, preset_rig, simulate_capture

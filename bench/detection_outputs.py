@@ -70,7 +70,7 @@ if args.command == "diff":
 
 OUT, REALDATA = args.a, args.realdata
 from panelrectify import DotGridSpec, render_pattern  # noqa: E402
-from panelrectify.calibration import Calibration  # noqa: E402
+from panelrectify.calibrate.calibration import Calibration  # noqa: E402
 from panelrectify.io import read_image  # noqa: E402
 from panelrectify.simulate import Defects, Photometry, preset_rig, simulate_capture  # noqa: E402
 

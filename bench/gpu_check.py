@@ -39,8 +39,8 @@ if SIM:
 import numpy as np  # noqa: E402
 
 from panelrectify import DotGridSpec  # noqa: E402
-from panelrectify.calibration import Calibration  # noqa: E402
-from panelrectify.evaluate import PAPER_TIMES_S  # noqa: E402
+from panelrectify.calibrate.calibration import Calibration  # noqa: E402
+from panelrectify.evaluation.paper import PAPER_TIMES_S  # noqa: E402
 from panelrectify.rectify import CompactMap, Spans, rectify_many  # noqa: E402
 
 TARGETS = {"kernel_ms": 0.3, "host_to_host_ms": 3.0, "max_err_dn": 1e-3}

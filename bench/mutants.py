@@ -104,7 +104,7 @@ def _dot_shift() -> str:
 
 def _rectify_bright() -> str:
     """``Calibration.rectify`` returns an image 1 % too bright."""
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
 
     orig = Calibration.rectify
 

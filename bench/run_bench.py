@@ -28,8 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from panelrectify import DotGridSpec, render_pattern  # noqa: E402
-from panelrectify.calibration import Calibration  # noqa: E402
-from panelrectify.evaluate import PAPER_TIMES_S  # noqa: E402
+from panelrectify.calibrate.calibration import Calibration  # noqa: E402
+from panelrectify.evaluation.paper import PAPER_TIMES_S  # noqa: E402
 
 
 #: calibrate stages the guard watches (the other methods' fits take 3-4 ms: too short to time)

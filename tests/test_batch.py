@@ -19,7 +19,7 @@ import tifffile
 from panelrectify import DotGridSpec
 from panelrectify.batch import Job, Manifest, load_jobs, local_cluster, run_batch, worker_info
 from panelrectify.batch.worker import available_cores
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
 from panelrectify.io import write_image

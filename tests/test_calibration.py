@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from panelrectify import DotGridSpec, render_pattern
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.evaluate import _grid_region, truth_error_panel_px
+from panelrectify.evaluation.paper import _grid_region, truth_error_panel_px
 from panelrectify.io import write_image
 from panelrectify.simulate import preset_rig, simulate_capture
 

@@ -17,7 +17,7 @@ import pytest
 import tifffile
 
 from panelrectify import Calibration, DotGridSpec, render_pattern
-from panelrectify.calibration import METHODS
+from panelrectify.calibrate.calibration import METHODS
 from panelrectify.cli import main
 from panelrectify.io import read_image, write_image
 from panelrectify.simulate import preset_rig, render_dot_capture, simulate_capture

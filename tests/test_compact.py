@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import CellBilinearMap, Homography, ParametricMap, SmoothMap
 from panelrectify.pattern import DotGridSpec

@@ -27,7 +27,7 @@ MODULES = [
     "panelrectify.detection.epsf",
     "panelrectify.detection.pipeline",
     "panelrectify.detection.printed",
-    "panelrectify.heldout",
+    "panelrectify.calibrate.residuals",
     "panelrectify.mapping.lens",
     "panelrectify.mapping.lens_plane",
     "panelrectify.mapping.protocol",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from panelrectify.cli import main
-from panelrectify.evaluate import evaluate, format_tables, make_test_images, truth_error_panel_px
+from panelrectify.evaluation.paper import evaluate, format_tables, make_test_images, truth_error_panel_px
 
 
 @pytest.fixture(scope="module")

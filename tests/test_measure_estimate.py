@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 from scipy.ndimage import uniform_filter
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
 from panelrectify.measure.estimate import FluxResult, measure_full, measure_sparse
-from panelrectify.measure.floor import exact_footprints, noise_floor
+from panelrectify.evaluation.footprints import exact_footprints
+from panelrectify.measure.floor import noise_floor
 from panelrectify.measure.noise import NoiseModel
 from panelrectify.measure.psf import PixelPSF, estimate_pixel_psf
 from panelrectify.pattern import DotGridSpec

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from panelrectify import DotGridSpec, PatternSpecError, render_pattern
 from panelrectify.cli import main
 from panelrectify.io import read_image
-from panelrectify.pattern import ucl_laparoscope_spec
+from panelrectify.detection import ucl_laparoscope_spec
 
 
 def test_default_spec_is_the_papers_panel_with_about_5000_dots():

@@ -10,7 +10,7 @@ import pytest
 from panelrectify.cli import main
 from panelrectify.errors import PatternSpecError
 from panelrectify.io import read_image
-from panelrectify.pattern import SparseSpec, render_full, render_sparse
+from panelrectify.measure.patterns import SparseSpec, render_full, render_sparse
 
 
 @pytest.mark.parametrize("S", [2, 3, 4])

@@ -27,10 +27,11 @@ from panelrectify.detection import (
     ucl_photographed_spec,
 )
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.heldout import held_out_residual, two_fold_residuals
+from panelrectify.calibrate.residuals import held_out_residual, two_fold_residuals
 from panelrectify.io import read_image
 from panelrectify.mapping import Homography, LensPlaneModel
-from panelrectify.pattern import DotGridSpec, ucl_laparoscope_spec
+from panelrectify.detection import ucl_laparoscope_spec
+from panelrectify.pattern import DotGridSpec
 
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
 UCL = REALDATA / "ucl_laparoscope_dotgrid"
@@ -479,7 +480,7 @@ def test_lens_plane_model_recovers_a_distorted_view():
 @pytest.mark.realdata
 def test_cli_calibrates_a_real_photograph_of_a_printed_target(tmp_path, capsys):
     """`panelrectify calibrate` takes a printed-target spec (mm) and a colour photograph."""
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.cli import main
 
     _need(UCL)

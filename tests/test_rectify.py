@@ -471,7 +471,7 @@ def test_numba_equals_reference_on_random_affine_maps(a, b, c, d, tx, ty, seed):
 
 def _homography_calibration():
     from panelrectify import DotGridSpec
-    from panelrectify.calibration import Calibration
+    from panelrectify.calibrate.calibration import Calibration
     from panelrectify.mapping import Homography
 
     spec = DotGridSpec.for_panel(width=PANEL[1], height=PANEL[0], pitch=20, dot=3)

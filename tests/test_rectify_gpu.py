@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
 from panelrectify.rectify import backends, gpu, rectify_many
 from panelrectify.rectify.checks import check_device_apply

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from panelrectify import DotGridSpec, render_pattern
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
 from panelrectify.io import write_image
@@ -34,7 +34,7 @@ from panelrectify.report.adapter import SigmaPart, rejected_dots
 from panelrectify.report.collect import collect
 from panelrectify.report import sections as S
 from panelrectify.report.html import fmt
-from panelrectify.residuals import held_out_residuals, in_sample_residuals
+from panelrectify.calibrate.residuals import held_out_residuals, in_sample_residuals
 from panelrectify.stats import error_stats
 from panelrectify.simulate import Defects, preset_rig, simulate_capture
 

@@ -26,9 +26,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from panelrectify import DotGridSpec, render_pattern
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import PatternNotFoundError
-from panelrectify.evaluate import _grid_region, truth_error_panel_px
+from panelrectify.evaluation.paper import _grid_region, truth_error_panel_px
 from panelrectify.simulate import Defects, Photometry, preset_rig, simulate_capture
 
 SCALE = 0.5

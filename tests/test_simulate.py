@@ -29,7 +29,7 @@ from panelrectify.simulate import (
     simulate_capture,
     vignetting_map,
 )
-from panelrectify.simulate import _cli
+from panelrectify.cli import simulate as _cli
 
 NAMES = ("ideal", "paper", "barrel", "mustache", "fisheye", "fisheye-wide")
 SCALE = 0.25
@@ -212,7 +212,7 @@ def test_rig_validation():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_dot_centroids_match_truth(name):
-    from panelrectify.uncertainty import dot_shape_offset
+    from panelrectify.calibrate.uncertainty import dot_shape_offset
 
     rig = preset_rig(name, scale=SCALE)
     spec = small_spec(rig)
@@ -244,7 +244,7 @@ def test_dot_centroids_match_truth(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_dot_centroids_full_size(name):
-    from panelrectify.uncertainty import dot_shape_offset
+    from panelrectify.calibrate.uncertainty import dot_shape_offset
 
     rig = preset_rig(name)
     spec = small_spec(rig)

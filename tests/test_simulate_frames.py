@@ -133,7 +133,7 @@ def test_measurement_set_levels_and_prnu_in_captures(mset):
 
 def test_measurement_set_writes_files(tmp_path, mset):
     from panelrectify.io import read_image
-    from panelrectify.pattern import SparseSpec
+    from panelrectify.measure.patterns import SparseSpec
     from panelrectify.simulate.frames import write_measurement_set
 
     paths = write_measurement_set(tmp_path / "ms", mset)

@@ -1,4 +1,4 @@
-"""The window kernels' thread split (panelrectify._threads): same result as one call, fork-safe."""
+"""The window kernels' thread split (panelrectify.threads): same result as one call, fork-safe."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from panelrectify._threads import n_parts, split_run
+from panelrectify.threads import n_parts, split_run
 
 
 def _rows(a, b, scale):

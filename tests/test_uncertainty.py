@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from panelrectify import DotGridSpec, render_pattern
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.simulate import preset_rig, simulate_capture
 

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from panelrectify import DotGridSpec
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
 from panelrectify.simulate import Photometry, preset_rig, render_dot_capture
-from panelrectify.uncertainty import difference_noise, model_gap, phase_curve
+from panelrectify.calibrate.uncertainty import difference_noise, model_gap, phase_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,7 +103,7 @@ def test_gradient_correction_against_the_noise_free_centre_error(centroid):
     bias = c0.camera_xy - truth  # the estimator's error without noise
     g = c.report["systematics"]["gradient"]
     assert g["corrected"] is False  # "measure": the dots are used as measured
-    from panelrectify.uncertainty import flux_gradient, gradient_response
+    from panelrectify.calibrate.uncertainty import flux_gradient, gradient_response
     # rebuild the correction from the public pieces and compare it with the noise-free bias
     from panelrectify.detection import detect_grid, remeasure
 

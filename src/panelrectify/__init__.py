@@ -14,8 +14,8 @@ __version__ = "0.1.0"
 
 # imported on first use, so that `panelrectify --help` does not pay for numpy (pattern) or
 # scipy and numba (calibration)
-_LAZY = {"DotGridSpec": "pattern", "render_pattern": "pattern", "Calibration": "calibration",
-         "DenseMap": "calibration"}
+_LAZY = {"DotGridSpec": "pattern", "render_pattern": "pattern", "Calibration": "calibrate.calibration",
+         "DenseMap": "calibrate.calibration"}
 
 
 def __getattr__(name: str) -> object:

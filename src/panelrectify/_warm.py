@@ -31,8 +31,8 @@ def warm_detect() -> None:
     """Simulation, detection (uint8, uint16, float32, float64 captures), every method, the demo."""
     import numpy as np
 
-    from .calibration import METHODS, Calibration
-    from .evaluate import evaluate
+    from .calibrate.calibration import METHODS, Calibration
+    from .evaluation.paper import evaluate
     from .pattern import render_pattern
     from .simulate import simulate_capture
 

@@ -8,16 +8,19 @@ half-written file.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from .errors import InvalidInputError
+from .errors import InvalidInputError, PatternSpecError
 
-__all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image"]
+__all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image",
+           "whole_number", "finite_number"]
 
 _SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".npy")
 
@@ -178,3 +181,22 @@ def write_image(path: str | os.PathLike[str], image: np.ndarray) -> None:
                 raise InvalidInputError(f"OpenCV could not write {str(p)!r}")
         else:
             raise InvalidInputError(f"cannot write {str(p)!r}: use a .tiff or .png file name")
+
+
+# ---------------------------------------------------------------------- numbers in specs and files
+def whole_number(name: str, v: Any, *, error: type[Exception] = PatternSpecError) -> int:
+    """``v`` as an ``int`` if it is a whole number (an integral float too; never a bool), else ``error``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise error(f"{name} must be a number, got {v!r}")
+    if v != round(v):
+        raise error(f"{name} must be a whole number, got {v!r}")
+    return int(v)
+
+
+def finite_number(name: str, v: Any, *, error: type[Exception] = PatternSpecError) -> float:
+    """``v`` as a ``float`` if it is a finite number (never a bool), else ``error``."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise error(f"{name} must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise error(f"{name} must be finite, got {v!r}")
+    return float(v)

@@ -7,30 +7,13 @@ dot ``(i, j)`` (column ``i``, row ``j``) follow exactly from the spec::
 
     x = origin_x + i * pitch_x,   y = origin_y + j * pitch_y
 
-Fiducial design
----------------
-The fiducial is a handful of *enlarged* dots (``fiducial_size`` instead of ``dot_size``) at grid
-positions of the ordinary lattice. The default is an L of four dots next to the panel centre::
-
-    (ic, jc) (ic+1, jc) (ic+2, jc)
-    (ic, jc+1)
-
-Why it survives what a production line does to it:
-
-- *Distortion*: the four dots are neighbours on the lattice, so even a fisheye lens maps them by an
-  almost affine map; they are found as the largest blobs near the image centre and identified by
-  their mutual arrangement in lattice steps, never by absolute camera positions.
-- *Rotation of a few degrees and 180° mounting*: an L of 3 + 1 has no rotational symmetry, so the
-  orientation in which it is seen tells the rotation (0° or 180° and anything near them). A mirror
-  image does not arise from a camera looking at a panel.
-- *Off-centre cameras*: nothing assumes the fiducial sits at the image centre; it only has to be in
-  view.
-- *Missing dots*: an enlarged dot holds ``(fiducial_size / dot_size)²`` times the light of a dot, so
-  it is told apart from dots by blob area and flux; enlarged dots are themselves grid dots and are
-  used for the map like every other dot (their centre is the same lattice point).
-
-A target whose fiducials are symmetric under 180° (the UCL laparoscope grid) is accepted; its
-orientation is then taken as the one nearest to upright (:attr:`DotGridSpec.orientation_ambiguous`).
+The fiducial is a handful of *enlarged* dots at grid positions of the ordinary lattice, by default
+an L of four next to the panel centre (:func:`default_fiducials`); why that design survives
+distortion, rotation, off-centre cameras and missing dots: ``docs/pattern.md``. A target whose
+fiducials are symmetric under 180° is accepted; its orientation is then taken as the one nearest
+to upright (:attr:`DotGridSpec.orientation_ambiguous`). :func:`render_pattern` draws the image the
+panel shows. The luminance frames are :mod:`panelrectify.measure.patterns`; the printed targets of
+``../shared/realdata`` are :mod:`panelrectify.detection.targets`.
 """
 
 from __future__ import annotations
@@ -46,16 +29,9 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import PatternSpecError
+from .io import finite_number, whole_number
 
-__all__ = [
-    "SCHEMA_VERSION",
-    "DotGridSpec",
-    "SparseSpec",
-    "render_pattern",
-    "render_sparse",
-    "render_full",
-    "ucl_laparoscope_spec",
-]
+__all__ = ["SCHEMA_VERSION", "DotGridSpec", "default_fiducials", "render_pattern"]
 
 SCHEMA_VERSION = 1
 
@@ -125,13 +101,13 @@ class DotGridSpec:
         fid = tuple((int(i), int(j)) for i, j in self.fiducials)
         object.__setattr__(self, "fiducials", fid)
         for name in ("cols", "rows"):
-            object.__setattr__(self, name, _as_int(name, getattr(self, name)))
+            object.__setattr__(self, name, whole_number(name, getattr(self, name)))
         for name in ("pitch_x", "pitch_y", "origin_x", "origin_y", "dot_size", "fiducial_size"):
-            object.__setattr__(self, name, _as_float(name, getattr(self, name)))
+            object.__setattr__(self, name, finite_number(name, getattr(self, name)))
         for name in ("width", "height"):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, _as_float(name, v))
+                object.__setattr__(self, name, finite_number(name, v))
         self._validate()
 
     @classmethod
@@ -156,8 +132,8 @@ class DotGridSpec:
         The grid is centred; centres sit on whole pixels.
         """
         px, py = (pitch, pitch) if np.isscalar(pitch) else pitch
-        px, py = _as_int("pitch", px), _as_int("pitch", py)
-        width, height, dot = _as_int("width", width), _as_int("height", height), _as_int("dot", dot)
+        px, py = whole_number("pitch", px), whole_number("pitch", py)
+        width, height, dot = whole_number("width", width), whole_number("height", height), whole_number("dot", dot)
         if px <= 0 or py <= 0 or width <= 0 or height <= 0 or dot <= 0:
             raise PatternSpecError(
                 f"pitch, panel size and dot size must be positive, got pitch {px}x{py}, "
@@ -451,34 +427,6 @@ def default_fiducials(cols: int, rows: int) -> tuple[tuple[int, int], ...]:
     return ((ic, jc), (ic + 1, jc), (ic + 2, jc), (ic, jc + 1))
 
 
-def ucl_laparoscope_spec() -> DotGridSpec:
-    """The printed target of ``realdata/ucl_laparoscope_dotgrid`` (scikit-surgeryimage, BSD-3).
-
-    25 columns × 18 rows of dark dots, 5 mm pitch, dots 2.5 mm across, four fiducial dots 5 mm
-    across at (row, col) = (5, 7), (5, 17), (12, 7), (12, 17). Sizes measured on the upstream
-    reference pattern ``circles-25x18-r50-s2.png`` (pitch 50 px, dot area 465 px², fiducial 1911 px²).
-
-    The *photographs* in that folder show a target whose fiducials sit one column further in,
-    at (row, col) = (5, 8), (5, 16), (12, 8), (12, 16) (as upstream's own detector test has them):
-    use :func:`panelrectify.detection.ucl_photographed_spec` for those; with this spec the detector
-    refuses them rather than index them wrongly.
-    """
-    return DotGridSpec(
-        cols=25,
-        rows=18,
-        pitch_x=5.0,
-        pitch_y=5.0,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=2.5,
-        unit="mm",
-        polarity="dark",
-        fiducials=((7, 5), (17, 5), (7, 12), (17, 12)),
-        fiducial_size=4.9,
-        name="UCL laparoscope dot grid (scikit-surgeryimage circles-25x18)",
-    )
-
-
 def render_pattern(spec: DotGridSpec) -> np.ndarray:
     """The pattern image at panel resolution: ``(height, width)`` uint8 or uint16.
 
@@ -510,144 +458,6 @@ def render_pattern(spec: DotGridSpec) -> np.ndarray:
     return out
 
 
-def _as_int(name: str, v: Any) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise PatternSpecError(f"{name} must be a number, got {v!r}")
-    if v != round(v):
-        raise PatternSpecError(f"{name} must be a whole number, got {v!r}")
-    return int(v)
-
-
-def _as_float(name: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise PatternSpecError(f"{name} must be a number, got {v!r}")
-    if not math.isfinite(v):
-        raise PatternSpecError(f"{name} must be finite, got {v!r}")
-    return float(v)
-
-
 def _largest_odd(v: float) -> int:
     n = int(math.floor(v))
     return n if n % 2 == 1 else n - 1
-
-
-# ---------------------------------------------------------------------- luminance patterns
-
-
-def _check_level(level: Any) -> int:
-    if isinstance(level, bool) or not isinstance(level, (int, np.integer)) or not 1 <= level <= 255:
-        raise PatternSpecError(f"level must be an 8-bit drive value in 1..255, got {level!r}")
-    return int(level)
-
-
-@dataclass(frozen=True)
-class SparseSpec:
-    """The interleaved sparse luminance patterns: ``S²`` frames, each lighting one panel pixel in ``S × S``.
-
-    Frame ``(dy, dx)`` lights panel pixel (x, y) ((x, y), not numpy axis order) with ``level`` where
-    ``x % S == dx`` and ``y % S == dy``; the frames are listed row-major in (dy, dx), which is the
-    order ``panelrectify measure --sparse S`` expects its captures in.
-
-    >>> sp = SparseSpec(width=8, height=6, S=3)
-    >>> sp.n_frames, sp.frame_name(1, 2)
-    (9, 'sparse-3-1-2.png')
-    >>> img = render_sparse(sp, 1, 2)
-    >>> int(img[1, 2]), int(img[1, 5]), int(img[4, 2]), int(img[1, 3])
-    (255, 255, 255, 0)
-    """
-
-    width: int
-    height: int
-    S: int
-    level: int = 255
-
-    def __post_init__(self) -> None:
-        w = _as_int("width", self.width)
-        h = _as_int("height", self.height)
-        if w < 2 or h < 2:
-            raise PatternSpecError(f"panel size must be at least 2x2 px, got {w}x{h}")
-        S = _as_int("S", self.S)
-        if not 2 <= S <= 16:
-            raise PatternSpecError(
-                f"--sparse S must be 2..16 (3 or 4 keeps the neighbours' overlap well conditioned), got {S}"
-            )
-        if S > min(w, h):
-            raise PatternSpecError(f"--sparse S={S} is larger than the {w}x{h} panel")
-        _check_level(self.level)
-
-    @property
-    def n_frames(self) -> int:
-        return self.S * self.S
-
-    @property
-    def panel_shape(self) -> tuple[int, int]:
-        return (int(self.height), int(self.width))
-
-    def frames(self) -> list[tuple[int, int]]:
-        """``[(dy, dx), ...]`` in row-major order: frame ``k`` is ``(k // S, k % S)``."""
-        return [(dy, dx) for dy in range(self.S) for dx in range(self.S)]
-
-    def frame_name(self, dy: int, dx: int) -> str:
-        return f"sparse-{self.S}-{dy}-{dx}.png"
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "schema_version": SCHEMA_VERSION,
-            "kind": "sparse",
-            "width": int(self.width),
-            "height": int(self.height),
-            "S": int(self.S),
-            "level": int(self.level),
-            "frames": [
-                {"file": self.frame_name(dy, dx), "dy": dy, "dx": dx} for dy, dx in self.frames()
-            ],
-        }
-
-    def save(self, path: str | os.PathLike[str]) -> None:
-        from .io import atomic_write_bytes
-
-        atomic_write_bytes(path, (json.dumps(self.to_dict(), indent=2) + "\n").encode())
-
-    @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "SparseSpec":
-        p = Path(path)
-        if p.is_dir():
-            p = p / "sparse.json"
-        try:
-            d = json.loads(p.read_text())
-        except OSError as exc:
-            raise PatternSpecError(f"cannot read sparse pattern spec {str(p)!r}: {exc.strerror}") from None
-        except json.JSONDecodeError as exc:
-            raise PatternSpecError(f"{str(p)!r} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
-        if not isinstance(d, dict) or d.get("kind") != "sparse":
-            raise PatternSpecError(f"{str(p)!r} is not a sparse pattern spec (kind 'sparse')")
-        if d.get("schema_version") != SCHEMA_VERSION:
-            raise PatternSpecError(
-                f"{str(p)!r} has schema_version {d.get('schema_version')!r}, expected {SCHEMA_VERSION}"
-            )
-        try:
-            return cls(width=d["width"], height=d["height"], S=d["S"], level=d.get("level", 255))
-        except KeyError as exc:
-            raise PatternSpecError(f"{str(p)!r} lacks the key {exc.args[0]!r}") from None
-
-
-def render_sparse(spec: SparseSpec, dy: int, dx: int) -> np.ndarray:
-    """Frame ``(dy, dx)`` of a :class:`SparseSpec`: ``(height, width)`` uint8, ``level`` at the lit pixels."""
-    S = spec.S
-    if not (0 <= dy < S and 0 <= dx < S):
-        raise PatternSpecError(f"frame (dy, dx) = ({dy}, {dx}) must lie in 0..{S - 1}")
-    out = np.zeros(spec.panel_shape, dtype=np.uint8)
-    out[dy::S, dx::S] = spec.level
-    return out
-
-
-def render_full(width: int, height: int, level: int = 255) -> np.ndarray:
-    """The full-field frame: every panel pixel at ``level``, ``(height, width)`` uint8.
-
-    >>> render_full(4, 2, 200).tolist()
-    [[200, 200, 200, 200], [200, 200, 200, 200]]
-    """
-    w, h = _as_int("width", width), _as_int("height", height)
-    if w < 2 or h < 2:
-        raise PatternSpecError(f"panel size must be at least 2x2 px, got {w}x{h}")
-    return np.full((h, w), _check_level(level), dtype=np.uint8)

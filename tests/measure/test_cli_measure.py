@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.simulate import preset_rig
 from panelrectify.simulate.frames import simulate_measurement_set, write_measurement_set
@@ -178,7 +178,7 @@ def test_full_field_with_the_psf_of_a_sparse_report(rigset, tmp_path, capsys):
     assert rep["mode"] == "full" and rep["S"] is None
     lum = tifffile.imread(out / "lum.tiff")
     assert lum.dtype == np.float32 and lum.shape == ms.rig.panel_shape
-    from panelrectify.measure.truth import low_frequency, relative_error
+    from panelrectify.evaluation.truth import low_frequency, relative_error
 
     rel = relative_error(lum, ms.truth.luminance)
     bad = np.zeros(rel.shape, bool)

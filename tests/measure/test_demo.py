@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from panelrectify.measure.demo import demura_demo, format_demura
+from panelrectify.evaluation.demura import demura_demo, format_demura
 
 
 def test_demura_demo_at_scale_0_1():

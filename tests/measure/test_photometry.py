@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import tifffile
 
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
 from panelrectify.measure.photometry import Exposures, to_luminance
 from panelrectify.measure.run import measure_arrays
-from panelrectify.measure.truth import low_frequency
+from panelrectify.evaluation.truth import low_frequency
 from panelrectify.simulate import preset_rig
 from panelrectify.simulate.frames import simulate_measurement_set, write_measurement_set
 from panelrectify.simulate.panel import make_panel_truth

@@ -373,7 +373,7 @@ def _check_options(dtype: str, fill: float | None) -> str | None:
 
 def _check_calibrations(jobs: Sequence[Job]) -> dict[Path, int]:
     """Load each calibration once here, so a bad one stops the batch before it starts."""
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
     sizes = {}
     for job in jobs:

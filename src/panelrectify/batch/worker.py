@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .._threads import available_cores
+from ..threads import available_cores
 from ..errors import CalibrationFileError, PanelRectifyError
 from ..rectify import rectify_file
 from .manifest import recorded_input
@@ -87,7 +87,7 @@ class CalibrationCache:
 
     def get(self, path: str, size: int) -> tuple[Any, bool]:
         """The calibration at ``path`` and whether this call loaded it."""
-        from ..calibration import Calibration
+        from ..calibrate.calibration import Calibration
 
         try:
             st = os.stat(path)

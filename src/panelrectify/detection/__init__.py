@@ -16,7 +16,8 @@ from .centroid import (
     measure_dots,
 )
 from .pipeline import detect_grid, remeasure
-from .printed import boofcv_circle_regular_spec, detect_printed_grid, ucl_photographed_spec
+from .printed import detect_printed_grid
+from .targets import boofcv_circle_regular_spec, ucl_laparoscope_spec, ucl_photographed_spec
 from .result import GridDetection
 
 __all__ = [
@@ -36,5 +37,6 @@ __all__ = [
     "find_dark_blobs",
     "measure_dots",
     "remeasure",
+    "ucl_laparoscope_spec",
     "ucl_photographed_spec",
 ]

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .._threads import split_run
+from ..threads import split_run
 from ..errors import PatternNotFoundError
 from ..mapping import Homography
 from ..pattern import DotGridSpec

@@ -28,7 +28,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numba
 import numpy as np
 
-from .._threads import split_run
+from ..threads import split_run
 from ..errors import InvalidInputError
 from ..io import as_points, check_image
 from .background import eval_background, ring_fit_stack

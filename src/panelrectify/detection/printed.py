@@ -1,12 +1,13 @@
 """What is specific to photographed *printed* dot targets (dark dots on paper): :func:`detect_printed_grid`.
 
-With fiducials (e.g. :func:`ucl_photographed_spec`) the enlarged dots anchor the indices and
-partial views are fine; without (e.g. :func:`boofcv_circle_regular_spec`) the whole grid must be
+With fiducials (e.g. :func:`~.targets.ucl_photographed_spec`) the enlarged dots anchor the indices and
+partial views are fine; without (e.g. :func:`~.targets.boofcv_circle_regular_spec`) the whole grid must be
 in view and is indexed from its corner. Blobs come from :func:`~.blobs.find_dark_blobs`, the
 lattice grows by local homographies (:mod:`.lattice`). The method and what it finds on real
 photographs: ``docs/detection.md`` and ``docs/realdata.md``.
 
 >>> import numpy as np
+>>> from panelrectify.detection.targets import boofcv_circle_regular_spec
 >>> spec = boofcv_circle_regular_spec()
 >>> spec.rows, spec.cols, spec.unit, spec.polarity
 (8, 10, 'cm', 'dark')
@@ -43,65 +44,7 @@ from .lattice import (
 from .pipeline import timed
 from .result import GridDetection, normalise_orientation
 
-__all__ = ["boofcv_circle_regular_spec", "detect_printed_grid", "ucl_photographed_spec"]
-
-
-def boofcv_circle_regular_spec() -> DotGridSpec:
-    """The printed target of ``realdata/boofcv_circle_regular`` (BoofCV-Data, CC BY 4.0).
-
-    BoofCV ``CIRCLE_GRID``: 8 rows × 10 columns of black circles, 1.5 cm across, centres 2.5 cm
-    apart, no fiducials (identified by the grid's extent).
-
-    >>> s = boofcv_circle_regular_spec()
-    >>> s.n_dots, s.pitch, s.fiducials
-    (80, 2.5, ())
-    """
-    return DotGridSpec(
-        cols=10,
-        rows=8,
-        pitch_x=2.5,
-        pitch_y=2.5,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=1.5,
-        unit="cm",
-        polarity="dark",
-        fiducials=(),
-        name="BoofCV CIRCLE_GRID 8x10, diameter 1.5 cm, centre distance 2.5 cm",
-    )
-
-
-def ucl_photographed_spec() -> DotGridSpec:
-    """The UCL dot target *as printed and photographed* in ``realdata/ucl_laparoscope_dotgrid``.
-
-    25 columns × 18 rows of dark dots, 5 mm pitch, like
-    :func:`panelrectify.pattern.ucl_laparoscope_spec`, but with the four fiducials where the
-    photographs (and upstream's own detector test) have them: (row, col) = (5, 8), (5, 16),
-    (12, 8), (12, 16), i.e. 8 × 7 pitches apart, not the (5, 7) … (12, 17) of the synthetic
-    reference image ``circles-25x18-r50-s2.png``. Upstream: scikit-surgeryimage
-    ``tests/calibration/test_dotty_grid_utils.py``, ``fiducials = [133, 141, 308, 316]``
-    (row-major, 25 per row). Dot and fiducial diameters are measured on the photographs: the
-    fiducial's area reads about 9 dots (diameters ~1.9 mm and ~5.7 mm; the reference image has
-    2.5 and 4.9 mm).
-
-    >>> s = ucl_photographed_spec()
-    >>> s.fiducials, s.orientation_ambiguous
-    (((8, 5), (16, 5), (8, 12), (16, 12)), True)
-    """
-    return DotGridSpec(
-        cols=25,
-        rows=18,
-        pitch_x=5.0,
-        pitch_y=5.0,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=1.9,
-        unit="mm",
-        polarity="dark",
-        fiducials=((8, 5), (16, 5), (8, 12), (16, 12)),
-        fiducial_size=5.7,
-        name="UCL laparoscope dot grid as photographed (fiducials 133, 141, 308, 316)",
-    )
+__all__ = ["detect_printed_grid"]
 
 
 def detect_printed_grid(

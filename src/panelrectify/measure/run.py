@@ -245,7 +245,7 @@ def measure_files(
         wrong number of captures for ``S``, NaN pixels, a flat with zeros or saturation, darks
         brighter than the captures.
     """
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
     from ..io import atomic_write_bytes, write_image
     from .frames import check_counts, load_frames
 

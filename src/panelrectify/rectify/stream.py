@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from .compact import CompactMap
 
 if TYPE_CHECKING:
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
 __all__ = [
     "Progress",

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 if TYPE_CHECKING:
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
 __all__ = ["RejectedRecord", "SigmaPart", "rejected_dots", "calibration_facts", "sigma_parts",
            "reason_category"]

@@ -18,7 +18,7 @@ from .measurement import Measurement, measurement_sections
 from .sections import calibration_sections
 
 if TYPE_CHECKING:
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
 __all__ = ["build_report", "write_report", "check_report_path"]
 
@@ -58,7 +58,7 @@ def build_report(
         another panel size.
     """
     from .. import __version__
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
     if not isinstance(calib, Calibration):
         raise InvalidInputError(f"calib must be a Calibration, got {type(calib).__name__}")

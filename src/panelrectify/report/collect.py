@@ -14,12 +14,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..residuals import DotResiduals, held_out_residuals, in_sample_residuals
+from ..calibrate.residuals import DotResiduals, held_out_residuals, in_sample_residuals
 from ..stats import error_stats
 from .adapter import RejectedRecord, SigmaPart, calibration_facts, rejected_dots, sigma_parts
 
 if TYPE_CHECKING:
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
 
 __all__ = ["CalibrationFindings", "collect", "THUMB_MAX_WIDTH", "GRID_NODES"]
 

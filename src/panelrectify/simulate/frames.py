@@ -299,7 +299,7 @@ def write_measurement_set(folder: str | Path, ms: MeasurementSet) -> dict[str, A
     ``allow_pickle=False``. Returns ``{"captures": [...], "darks": [...], "flats": [...], ...}`` paths.
     """
     from ..io import atomic_path, atomic_write_bytes, write_image
-    from ..pattern import SparseSpec
+    from ..measure.patterns import SparseSpec
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)

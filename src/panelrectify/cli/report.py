@@ -42,7 +42,7 @@ def read_capture(path: Path, camera_shape: tuple[int, int]) -> Any:
 def measurement_from_args(args: argparse.Namespace, panel_shape: tuple[int, int] | None) -> Any:
     """The :class:`~panelrectify.report.Measurement` the options name, or None."""
     from ..errors import InvalidInputError
-    from .measurement import load_measurement
+    from ..report.measurement import load_measurement
 
     others = [n for n in ("mura", "defects", "measurement_json") if getattr(args, n) is not None]
     if args.luminance is None:
@@ -55,8 +55,8 @@ def measurement_from_args(args: argparse.Namespace, panel_shape: tuple[int, int]
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import Calibration
-    from .build import check_report_path, write_report
+    from ..calibrate.calibration import Calibration
+    from ..report.build import check_report_path, write_report
 
     t0 = time.perf_counter()
     out = check_report_path(args.out)

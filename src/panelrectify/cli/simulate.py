@@ -1,6 +1,5 @@
 """``panelrectify simulate``: render a pattern (or any panel image) as a raw capture, with the truth map.
 
-The lead's ``cli.py`` wires :func:`add_arguments` and :func:`run` into the ``simulate`` sub-command;
 :func:`run` raises :class:`~panelrectify.errors.PanelRectifyError` subclasses for user errors (the
 CLI turns them into one line on stderr).
 """
@@ -8,17 +7,13 @@ CLI turns them into one line on stderr).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["add_arguments", "run", "save_truth", "TRUTH_SCHEMA_VERSION"]
-
-TRUTH_SCHEMA_VERSION = 1
+__all__ = ["add_arguments", "run"]
 
 _LENSES = ("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal")  # simulate.PRESETS
 # CLI flag → Rig field
@@ -103,8 +98,8 @@ def _load_spec(path: str):  # -> DotGridSpec
 def run(args: argparse.Namespace) -> int:
     """Run ``panelrectify simulate``; returns 0, raises PanelRectifyError on user errors."""
     from ..io import read_image, write_image
-    from .defects import Defects
-    from .render import Photometry, render_dot_capture, simulate_capture
+    from ..simulate.defects import Defects
+    from ..simulate.render import Photometry, render_dot_capture, simulate_capture
 
     if getattr(args, "measure_set", None) is not None:
         return _run_measure_set(args)
@@ -150,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
 
     write_image(args.output, cap.image)
     if args.truth is not None:
+        from ..simulate.truthfile import save_truth
+
         save_truth(args.truth, cap)
     n = {k: len(v) for k, v in cap.defects_applied.items()
          if len(v) and k not in ("hot_pixel_dn", "particles_panel")}
@@ -166,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
 def _rig_and_photometry(args: argparse.Namespace) -> tuple[Any, dict[str, float]]:
     """The rig of ``--lens``/``--scale`` and the geometry overrides, and the photometry options
     given (``--full-well``, ``--vignetting``) as keywords."""
-    from .geometry import preset_rig
+    from ..simulate.geometry import preset_rig
 
     overrides = {
         field: getattr(args, flag) for flag, field in _RIG_FLAGS.items()
@@ -179,7 +176,7 @@ def _rig_and_photometry(args: argparse.Namespace) -> tuple[Any, dict[str, float]
 
 
 def _run_measure_set(args: argparse.Namespace) -> int:
-    from .frames import measurement_photometry, simulate_measurement_set, write_measurement_set
+    from ..simulate.frames import measurement_photometry, simulate_measurement_set, write_measurement_set
 
     if args.pattern is not None or args.image is not None or args.output is not None:
         raise InvalidInputError("--measure-set writes its own files; leave out --pattern, --image and -o")
@@ -199,32 +196,3 @@ def _run_measure_set(args: argparse.Namespace) -> int:
         f"({len(ms.truth.defect_xy)} defects, full drive {ms.info['panel_luminance_cd_m2']:g} cd/m^2)"
     )
     return 0
-
-
-def save_truth(path: str | Path, cap) -> None:  # cap: SimCapture
-    """Write ``truth.npz`` atomically: ``map_x``, ``map_y`` float64 plus metadata and defects.
-
-    Keys: ``map_x``, ``map_y`` ``(H_panel, W_panel)`` float64 (camera (x, y) of each panel pixel
-    centre); ``rig``, ``photometry``, ``defects`` (JSON strings); ``seed``; ``schema_version``;
-    each key of ``SimCapture.defects_applied``; with a pattern also ``pattern`` (its JSON) and
-    ``dots_xy`` ``(rows * cols, 2)`` camera (x, y) of the dot centres. Loads with
-    ``allow_pickle=False``.
-    """
-    from ..io import atomic_path
-
-    map_x, map_y = cap.truth_map()
-    arrays = {
-        "schema_version": np.array(TRUTH_SCHEMA_VERSION),
-        "map_x": map_x,
-        "map_y": map_y,
-        "rig": np.array(cap.rig.to_json()),
-        "photometry": np.array(json.dumps(cap.photometry.to_dict())),
-        "defects": np.array(json.dumps(cap.defects.to_dict())),
-        "seed": np.array(cap.seed),
-        **{k: np.asarray(v) for k, v in cap.defects_applied.items()},
-    }
-    if cap.spec is not None:
-        arrays["pattern"] = np.array(cap.spec.to_json())
-        arrays["dots_xy"] = cap.dot_truth()
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .pattern import DotGridSpec
+from ..pattern import DotGridSpec
 
 __all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
            "log_flux_gradient_panel", "log_area_gradient_panel", "dot_shape_offset",
@@ -147,8 +147,8 @@ def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
 def log_flux_gradient_panel(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray) -> np.ndarray:
     """``∇ ln(flux)`` at every dot per panel px ``(N, 2)`` (dots row-major): the part of
     :func:`flux_gradient` that needs no map."""
-    from .mapping import _grid
-    from .mapping.smoother import choose_smoothing, grid_smoother
+    from ..mapping import _grid
+    from ..mapping.smoother import choose_smoothing, grid_smoother
 
     ok = use & np.isfinite(flux) & (flux > 0) & ~spec.fiducial_mask()
     lf = np.where(ok, np.log(np.where(ok, flux, 1.0)), 0.0)[:, :, None]
@@ -348,7 +348,7 @@ def model_gap(model: Any, residual: np.ndarray, use: np.ndarray, noise_var: np.n
     """
     from scipy.ndimage import uniform_filter
 
-    from .mapping.smoother import grid_smoother
+    from ..mapping.smoother import grid_smoother
 
     spec = model.spec
     rows, cols = spec.rows, spec.cols
@@ -421,7 +421,7 @@ def measure_systematics(
     model, camera_xy, Systematics
         The final map, the dots it was fitted to (corrected or as measured) and the terms.
     """
-    from .errors import PanelRectifyError
+    from ..errors import PanelRectifyError
 
     notes: list[str] = []
     rows, cols = spec.rows, spec.cols
@@ -528,7 +528,7 @@ def measure_systematics(
 def sigma_summary(model: Any, *, nodes: int = 64) -> dict[str, dict[str, float]]:
     """RMS, p99 and max of each part of the σ map (panel px, per axis) on a ``nodes``-wide grid
     of panel points inside the dot grid: the figures the calibration's JSON report keeps."""
-    from .stats import error_stats
+    from ..stats import error_stats
 
     spec = model.spec
     x0, y0, x1, y1 = spec.grid_bounds()

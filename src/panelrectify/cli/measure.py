@@ -55,9 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .defects import DefectThresholds
-    from .photometry import Exposures
-    from .run import measure_files
+    from ..measure.defects import DefectThresholds
+    from ..measure.photometry import Exposures
+    from ..measure.run import measure_files
 
     th = DefectThresholds(dead=args.dead_below, dim=args.dim_below, bright=args.bright_above)
     ex = Exposures(exposure=args.exposure, flat_exposure=args.flat_exposure,

@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ._cli_calib import add_output_options
-from .errors import InvalidInputError
+from .calibrate import add_output_options
+from ..errors import InvalidInputError
 
 __all__ = ["add_batch", "run_batch_command"]
 
@@ -65,7 +65,7 @@ def run_batch_command(args: argparse.Namespace) -> int:
 
     import distributed  # noqa: F401 - configures its loggers on import; quiet them after
 
-    from .batch import MANIFEST_NAME, Job, MeasureSet, load_jobs, run_batch
+    from ..batch import MANIFEST_NAME, Job, MeasureSet, load_jobs, run_batch
 
     logging.getLogger("distributed").setLevel(logging.ERROR)  # Dask's own info and warning lines
 

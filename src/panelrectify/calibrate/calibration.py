@@ -39,11 +39,11 @@ from typing import Any, Literal
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .errors import CalibrationFileError, EstimationError, InvalidInputError
-from .io import as_points, atomic_path, check_image
-from .mapping import Homography
-from .pattern import DotGridSpec
-from .stats import error_stats
+from ..errors import CalibrationFileError, EstimationError, InvalidInputError
+from ..io import as_points, atomic_path, check_image
+from ..mapping import Homography
+from ..pattern import DotGridSpec
+from ..stats import error_stats
 
 __all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
 
@@ -85,7 +85,7 @@ def _model_class(name: str) -> Any:
     import importlib
 
     module, attr = _MODEL_CLASSES[name]
-    return getattr(importlib.import_module(f".mapping.{module}", __package__), attr)
+    return getattr(importlib.import_module(f"..mapping.{module}", __package__), attr)
 
 
 @dataclass
@@ -185,7 +185,7 @@ class Calibration:
         EstimationError
             Too few dots for the model.
         """
-        from .detection import detect_grid, detect_printed_grid, remeasure
+        from ..detection import detect_grid, detect_printed_grid, remeasure
 
         if method not in METHODS:
             raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -279,7 +279,7 @@ class Calibration:
         """The map as the rectify kernels evaluate it (:class:`~panelrectify.rectify.CompactMap`:
         bicubic patches plus per-row valid spans, a few MB), built on first use and cached."""
         if self._compact is None:
-            from .rectify.build import compact_map
+            from ..rectify.build import compact_map
 
             self._compact = compact_map(self.model, self.spec, self.camera_shape)
         return self._compact
@@ -316,7 +316,7 @@ class Calibration:
         """A :class:`~panelrectify.rectify.Remapper` on the dense map (cached; ~110 MB at full
         size): for backends that resample dense maps only, such as ``"opencv"``."""
         if self._remapper is None:
-            from .rectify import Remapper
+            from ..rectify import Remapper
 
             d = self.dense_map()
             self._remapper = Remapper(d.map_x, d.map_y, d.valid, self.camera_shape)
@@ -355,8 +355,8 @@ class Calibration:
         (H_panel, W_panel[, C]) array of float32 or uint16
             numpy, or a device array for a device ``image``.
         """
-        from .rectify import get_backend
-        from .rectify.checks import as_out_dtype, is_device_array
+        from ..rectify import get_backend
+        from ..rectify.checks import as_out_dtype, is_device_array
 
         if self.spec.unit != "px":
             raise InvalidInputError(
@@ -494,7 +494,7 @@ class Calibration:
             raise fail(f"its model arrays are missing or malformed ({type(exc).__name__}: {exc})") from None
         epsf = None
         if "epsf" in meta:  # files before issue 15, and those without an ePSF, have none
-            from .detection.epsf import EPSFModel
+            from ..detection.epsf import EPSFModel
 
             try:
                 epsf = EPSFModel.from_arrays(
@@ -559,7 +559,7 @@ def _fit_model(method: str, spec: DotGridSpec, camera_xy: np.ndarray, start: Any
         if not model:
             raise EstimationError(f"the global homography could not be fitted: {model.reason}")
         return model
-    from .mapping import CellBilinearMap, ParametricMap, SmoothMap
+    from ..mapping import CellBilinearMap, ParametricMap, SmoothMap
 
     cls = {"smooth": SmoothMap, "parametric": ParametricMap}.get(method, CellBilinearMap)
     model = (SmoothMap.from_estimate(spec, camera_xy, start=start) if cls is SmoothMap

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import METHODS, Calibration
-from .errors import InvalidInputError
-from .io import atomic_path, read_image
-from .pattern import DotGridSpec
+from ..calibrate.calibration import METHODS, Calibration
+from ..errors import InvalidInputError
+from ..io import atomic_path, read_image
+from ..pattern import DotGridSpec
 
 
 def add_calibrate(p: argparse.ArgumentParser) -> None:
@@ -51,7 +51,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     if not str(args.out).endswith(".npz"):
         raise InvalidInputError(f"the calibration file name must end in .npz, got {str(args.out)!r}")
     if args.report is not None:  # refuse a bad report path before the work, not after it
-        from .report import check_report_path
+        from ..report import check_report_path
 
         check_report_path(args.report)
     calib = Calibration.from_capture(image, spec, method=args.method, centroid=args.centroid, k=args.k,
@@ -59,7 +59,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     calib.save(args.out)
     print(calib.summary())
     if args.report is not None:
-        from .report import write_report
+        from ..report import write_report
 
         t1 = time.perf_counter()
         n = write_report(args.report, calib, capture=image,
@@ -112,8 +112,8 @@ def add_output_options(p: argparse.ArgumentParser) -> None:
 def run_rectify(args: argparse.Namespace) -> int:
     import sys
 
-    from .rectify import get_backend, output_paths, rectify_file
-    from .rectify.stream import Progress, check_capture_header
+    from ..rectify import get_backend, output_paths, rectify_file
+    from ..rectify.stream import Progress, check_capture_header
 
     calib = Calibration.load(args.calibration)
     get_backend(args.backend)  # an unusable backend (cuda without a GPU) fails before any file

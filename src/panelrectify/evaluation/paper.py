@@ -23,8 +23,6 @@ Table III — PSNR (dB) of rectified test images against the displayed panel ima
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -33,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import METHODS, Calibration
-from .mapping import Homography
-from .pattern import DotGridSpec, render_pattern
-from .stats import error_stats
+from ..calibrate.calibration import METHODS, Calibration
+from ..mapping import Homography
+from ..pattern import DotGridSpec, render_pattern
+from ..stats import error_stats
 
-__all__ = ["evaluate", "make_test_images", "format_tables", "add_arguments", "run", "run_demo"]
+__all__ = ["evaluate", "make_test_images", "format_tables", "truth_error_panel_px", "ALL_METHODS", "PAPER_TIMES_S"]
 
 PAPER_TIMES_S = {"i5-6500 (4 cores, paper)": 22.37, "GTX1060 (paper)": 0.78, "TITAN V (paper)": 0.73}
 ALL_METHODS = ("none",) + METHODS
@@ -144,7 +142,7 @@ def truth_error_panel_px(
 
 def _dot_deviation(rectified: np.ndarray, spec: DotGridSpec) -> np.ndarray:
     """Distance (panel px) of each dot re-detected in a rectified image from its panel centre."""
-    from .detection import WeightedCentroid, measure_dots
+    from ..detection import WeightedCentroid, measure_dots
 
     pts = spec.dot_centers()
     img = np.nan_to_num(rectified.astype(np.float32), nan=0.0)
@@ -198,7 +196,7 @@ def evaluate(
     log: Any = None,
 ) -> dict[str, Any]:
     """Run the whole comparison on simulated captures; returns every number (JSON-able)."""
-    from .simulate import Photometry, preset_rig, simulate_capture
+    from ..simulate import Photometry, preset_rig, simulate_capture
 
     say = log or (lambda msg: None)
     rig = preset_rig(lens, scale=scale)
@@ -216,7 +214,7 @@ def evaluate(
     say(f"simulated the {lens} rig ({rig.camera_shape[1]}x{rig.camera_shape[0]} camera, "
         f"{pw}x{ph} panel, {spec.n_dots} dots) in {time.perf_counter() - t:.1f} s")
 
-    from .rectify import Remapper
+    from ..rectify import Remapper
 
     results: dict[str, Any] = {
         "rig": {"lens": lens, "scale": scale, "camera_shape": list(rig.camera_shape),
@@ -377,68 +375,3 @@ def format_tables(results: dict[str, Any]) -> str:
         for name, row in results["psnr_db"].items():
             lines.append(f"| {name} | {row['few']:.2f} | {row['medium']:.2f} | {row['many']:.2f} |")
     return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------- CLI
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"))
-    p.add_argument("--scale", type=float, default=1.0, help="shrink the rig (camera and panel) by this factor")
-    p.add_argument("--methods", default=",".join(ALL_METHODS), help="comma-separated methods to compare")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-psnr", action="store_true", help="skip Table III (saves the dense renders)")
-    p.add_argument("--json", type=Path, default=None, help="write every number to this JSON file")
-    p.add_argument("--plot", type=Path, default=None, metavar="DIR", help="write PNG figures to DIR")
-
-
-def _run(args: argparse.Namespace) -> int:
-    import sys
-
-    from .errors import InvalidInputError
-    from .io import atomic_write_bytes
-
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    bad = [m for m in methods if m not in ALL_METHODS]
-    if bad:
-        raise InvalidInputError(f"unknown method(s) {', '.join(bad)}; choose from {', '.join(ALL_METHODS)}")
-    if not 0.1 <= args.scale <= 1.0:
-        raise InvalidInputError(f"--scale must be in 0.1 … 1.0, got {args.scale}")
-    t0 = time.perf_counter()
-    res = evaluate(lens=args.lens, scale=args.scale, methods=methods, seed=args.seed,
-                   psnr=not args.no_psnr, plot_dir=args.plot,
-                   log=lambda s: print(s, file=sys.stderr, flush=True))
-    res["wall_time_s"] = time.perf_counter() - t0
-    print(format_tables(res))
-    print(f"\n(whole evaluation {res['wall_time_s']:.1f} s)")
-    if args.json is not None:
-        atomic_write_bytes(args.json, (json.dumps(res, indent=2, allow_nan=True) + "\n").encode())
-    return 0
-
-
-run = _run
-
-
-def add_demo_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lens", default="paper", choices=("paper", "barrel", "mustache", "fisheye", "fisheye-wide", "ideal"))
-    p.add_argument("--scale", type=float, default=1.0)
-    p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--plot", type=Path, default=None, metavar="DIR")
-    p.add_argument("--no-demura", action="store_true",
-                   help="skip the closing de-Mura run (luminance of every pixel, scale 0.2)")
-
-
-def run_demo(args: argparse.Namespace) -> int:
-    args.methods = ",".join(ALL_METHODS)
-    args.seed = 0
-    args.no_psnr = False
-    print("panelrectify demo: the paper's rig (4896x2752 camera, 3840x2160 panel) simulated, "
-          "calibrated by every method, rectified and evaluated.\n")
-    code = _run(args)
-    if code == 0 and not getattr(args, "no_demura", False):
-        import sys
-
-        from .measure.demo import demura_demo, format_demura
-
-        print()
-        r = demura_demo(lens=args.lens, scale=min(0.2, args.scale), log=lambda s: print(s, file=sys.stderr, flush=True))
-        print(format_demura(r))
-    return code

@@ -20,12 +20,12 @@ __all__ = ["demura_demo", "format_demura"]
 def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: int = 0,
                 log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the de-Mura demo; returns every number (JSON-able)."""
-    from ..calibration import Calibration
+    from ..calibrate.calibration import Calibration
     from ..simulate import preset_rig
     from ..simulate.frames import simulate_measurement_set
-    from .frames import prepare
-    from .photometry import Exposures
-    from .run import measure_arrays
+    from ..measure.frames import prepare
+    from ..measure.photometry import Exposures
+    from ..measure.run import measure_arrays
     from .truth import score, signal_floor
 
     say = log or (lambda s: None)

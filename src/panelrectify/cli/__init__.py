@@ -1,0 +1,120 @@
+"""The ``panelrectify`` command line: ``main`` parses, calls the library, prints and returns a code.
+
+One module per command group (``pattern``, ``simulate``, ``calibrate`` with ``export-map`` and
+``rectify``, ``batch``, ``report``, ``measure``, ``evaluate`` with ``demo``); each has
+``add_arguments``-style builders and runners, imported only when its command is asked for, so
+that ``panelrectify pattern`` does not pay for importing numba. ``argparse`` is used nowhere else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+
+from ..errors import PanelRectifyError
+
+__all__ = ["main", "build_parser"]
+
+SYNOPSIS = """\
+examples:
+  panelrectify pattern --panel 3840x2160 --pitch 40 --dot 3 -o pat
+  panelrectify pattern --panel 3840x2160 --sparse 3 -o lumpat
+  panelrectify simulate --pattern pat/pattern.json -o capture.tiff --truth truth.npz --lens barrel
+  panelrectify calibrate capture.tiff --pattern pat/pattern.json -o calib.npz
+  panelrectify report calib.npz --capture capture.tiff -o report.html
+  panelrectify export-map calib.npz -o map.npz
+  panelrectify rectify calib.npz img1.tiff img2.tiff -o rectified/
+  panelrectify batch calib.npz captures/*.tiff -o rectified/ --workers 2
+  panelrectify batch --jobs jobs.json --scheduler tcp://HOST:8786
+  panelrectify measure calib.npz lumpat/sparse-3-*.tiff --sparse 3 --dark dark-*.tiff \
+      --flat flat-*.tiff -o lum.tiff --sigma sigma.tiff --defects defects.json --report measure.json
+  panelrectify evaluate --plot out/
+  panelrectify demo
+"""
+
+
+# ---------------------------------------------------------------------- lazily wired commands
+def _lazy(module: str, fn: str) -> Callable[..., object]:
+    def call(*a: object) -> object:
+        import importlib
+
+        return getattr(importlib.import_module(module, __package__), fn)(*a)
+
+    return call
+
+
+COMMANDS: dict[str, tuple[str, Callable[..., object], Callable[..., object]]] = {
+    "pattern": ("write the dot-grid pattern image and its JSON spec",
+                _lazy(".pattern", "add_arguments"), _lazy(".pattern", "run")),
+    "simulate": ("render a simulated 16-bit camera capture and its exact truth map",
+                 _lazy(".simulate", "add_arguments"), _lazy(".simulate", "run")),
+    "calibrate": ("fit the panel -> camera map from one capture of the dot pattern",
+                  _lazy(".calibrate", "add_calibrate"), _lazy(".calibrate", "run_calibrate")),
+    "export-map": ("write the dense map (OpenCV remap convention) of a calibration",
+                   _lazy(".calibrate", "add_export"), _lazy(".calibrate", "run_export")),
+    "rectify": ("resample captures onto the panel pixel grid",
+                _lazy(".calibrate", "add_rectify"), _lazy(".calibrate", "run_rectify")),
+    "batch": ("rectify many captures, many calibrations, on a Dask cluster (resumable)",
+              _lazy(".batch", "add_batch"), _lazy(".batch", "run_batch_command")),
+    "report": ("write a calibration report: one HTML file to open in a browser",
+               _lazy(".report", "add_arguments"), _lazy(".report", "run")),
+    "evaluate": ("reproduce the paper's tables on simulated captures",
+                 _lazy(".evaluate", "add_arguments"), _lazy(".evaluate", "run")),
+    "measure": ("measure the luminance of every panel pixel (sparse or full-field captures, darks, flats)",
+                _lazy(".measure", "add_arguments"), _lazy(".measure", "run")),
+    "demo": ("simulate the paper's rig, calibrate, rectify, evaluate, print the tables",
+             _lazy(".evaluate", "add_demo_arguments"), _lazy(".evaluate", "run_demo")),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser. Only ``command``'s options are added (its module is imported only then),
+    so that ``panelrectify pattern`` does not pay for importing numba; ``None`` adds all, ``""`` none."""
+    parser = argparse.ArgumentParser(
+        prog="panelrectify",
+        description="Map a camera's image of a flat display panel onto the panel's own pixel grid.",
+        epilog=SYNOPSIS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"panelrectify {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (help_text, add, run) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if command is None or command == name:
+            add(p)
+        p.set_defaults(_run=run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0 ok, 1 some batch inputs failed, 2 user error)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command if command in COMMANDS else "")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits on --help and usage errors
+        return int(exc.code or 0)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    t0 = time.perf_counter()
+    try:
+        code = args._run(args)
+    except PanelRectifyError as exc:
+        print(f"panelrectify: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("panelrectify: interrupted", file=sys.stderr)
+        return 130
+    if getattr(args, "verbose", False):
+        print(f"({time.perf_counter() - t0:.2f} s)", file=sys.stderr)
+    return int(code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

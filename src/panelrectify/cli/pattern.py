@@ -1,0 +1,95 @@
+"""`panelrectify pattern`: the dot-grid pattern, or the luminance frames, at panel resolution."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import InvalidInputError
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 3840x2160, got {text!r}") from None
+
+
+def _parse_pitch(text: str) -> int | tuple[int, int]:
+    try:
+        if "x" in text.lower():
+            a, b = text.lower().split("x")
+            return int(a), int(b)
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a pitch such as 40 or 40x40, got {text!r}") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--panel", type=_parse_size, default=(3840, 2160), metavar="WxH",
+                   help="panel resolution in pixels (default 3840x2160)")
+    p.add_argument("--pitch", type=_parse_pitch, default=40, metavar="P[xQ]",
+                   help="dot pitch in panel pixels, one value or XxY (default 40: 96x54 = 5184 dots)")
+    p.add_argument("--dot", type=int, default=3, help="dot size: an odd square block of lit pixels (default 3)")
+    p.add_argument("--margin", type=int, default=None, help="distance of the outer dots from the panel edge (default pitch/2)")
+    p.add_argument("--fiducial-size", type=int, default=None, help="side of the enlarged fiducial dots (default 3x dot)")
+    p.add_argument("--polarity", choices=("bright", "dark"), default="bright")
+    p.add_argument("--bit-depth", type=int, choices=(8, 16), default=8)
+    lum = p.add_mutually_exclusive_group()
+    lum.add_argument("--sparse", type=int, default=None, metavar="S",
+                     help="instead of the dot grid, write the S*S interleaved luminance frames "
+                          "sparse-S-DY-DX.png (pixel (x, y) lit where x %% S == DX and y %% S == DY) "
+                          "and sparse.json, for `panelrectify measure --sparse S`")
+    lum.add_argument("--full", action="store_true",
+                     help="instead of the dot grid, write one full-field frame full.png (every pixel lit)")
+    p.add_argument("--level", type=int, default=255, metavar="V",
+                   help="drive value of the lit pixels of --sparse / --full, 1..255 (default 255)")
+    p.add_argument("-o", "--out", required=True, type=Path, help="output folder (pattern.png, pattern.json)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io import write_image
+    from ..pattern import DotGridSpec, render_pattern
+
+    w, h = args.panel
+    if args.sparse is not None or args.full:
+        return _run_lum_pattern(args)
+    if args.level != 255:
+        raise InvalidInputError("--level applies to --sparse and --full only")
+    spec = DotGridSpec.for_panel(
+        width=w, height=h, pitch=args.pitch, dot=args.dot, margin=args.margin,
+        fiducial_size=args.fiducial_size, polarity=args.polarity, bit_depth=args.bit_depth,
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_image(args.out / "pattern.png", render_pattern(spec))
+    spec.save(args.out / "pattern.json")
+    print(
+        f"pattern: {spec.cols}x{spec.rows} = {spec.n_dots} dots of {spec.dot_size:g} px at pitch "
+        f"{spec.pitch_x:g}x{spec.pitch_y:g} px on a {w}x{h} panel, fiducial "
+        f"{len(spec.fiducials)} dots of {spec.fiducial_size:g} px -> {args.out}/pattern.png, pattern.json"
+    )
+    return 0
+
+
+def _run_lum_pattern(args: argparse.Namespace) -> int:
+    from ..io import write_image
+    from ..measure.patterns import SparseSpec, render_full, render_sparse
+
+    w, h = args.panel
+    if args.full:
+        img = render_full(w, h, args.level)  # validates before anything is written
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_image(args.out / "full.png", img)
+        print(f"full-field frame: {w}x{h} at level {args.level} -> {args.out}/full.png")
+        return 0
+    sp = SparseSpec(width=w, height=h, S=args.sparse, level=args.level)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for dy, dx in sp.frames():
+        write_image(args.out / sp.frame_name(dy, dx), render_sparse(sp, dy, dx))
+    sp.save(args.out / "sparse.json")
+    print(
+        f"sparse frames: {sp.n_frames} frames of {w}x{h} (one pixel in {sp.S}x{sp.S} lit at level "
+        f"{sp.level}) -> {args.out}/sparse-{sp.S}-DY-DX.png, sparse.json"
+    )
+    return 0

@@ -55,7 +55,8 @@ def capture(name: str, lens: str, size: str):
 def fill_figures(calib, scene) -> dict:
     """The filled dots: how many, the coverage without them (fill limit 0), and inside the cells
     with a filled corner the map error (Euclidean RMS, max) and σ over the real error per axis."""
-    from panelrectify.mapping import SmoothMap, _grid
+    from panelrectify.mapping import SmoothMap
+    from panelrectify.mapping import grid as _grid
 
     m, spec = calib.model, calib.spec
     fil = m.filled()

@@ -11,7 +11,7 @@ from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
-from panelrectify.evaluation.paper import _grid_region, truth_error_panel_px
+from panelrectify.evaluation.paper import grid_region, truth_error_panel_px
 from panelrectify.io import write_image
 from panelrectify.simulate import preset_rig, simulate_capture
 
@@ -33,7 +33,7 @@ def _capture(lens: str, seed: int = 0, **overrides):
 def _truth_error(calib: Calibration, rig, spec) -> np.ndarray:
     tx, ty = rig.truth_map()
     d = calib.dense_map()
-    ys, xs = _grid_region(spec, spec.panel_shape)
+    ys, xs = grid_region(spec, spec.panel_shape)
     return truth_error_panel_px(d.map_x[ys, xs], d.map_y[ys, xs], tx[ys, xs], ty[ys, xs])
 
 

@@ -17,7 +17,7 @@ from panelrectify import Calibration, DotGridSpec
 from panelrectify.detection import detect_grid
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
-from panelrectify.mapping import _grid
+from panelrectify.mapping import grid as _grid
 from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
 
 

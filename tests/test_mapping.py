@@ -27,7 +27,7 @@ from panelrectify.mapping import (
     ParametricMap,
     SmoothMap,
 )
-from panelrectify.mapping import _grid
+from panelrectify.mapping import grid as _grid
 from panelrectify.pattern import DotGridSpec
 from panelrectify.records import RejectedDot
 from panelrectify.simulate import preset_rig

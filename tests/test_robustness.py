@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import PatternNotFoundError
-from panelrectify.evaluation.paper import _grid_region, truth_error_panel_px
+from panelrectify.evaluation.paper import grid_region, truth_error_panel_px
 from panelrectify.simulate import Defects, Photometry, preset_rig, simulate_capture
 
 SCALE = 0.5
@@ -66,7 +66,7 @@ def _map_error(calib: Calibration, rig, spec, *, region: str = "grid") -> tuple[
     tx, ty = rig.truth_map()
     d = calib.dense_map()
     if region == "grid":
-        ys, xs = _grid_region(spec, spec.panel_shape)
+        ys, xs = grid_region(spec, spec.panel_shape)
     else:
         ys, xs = slice(None), slice(None)
     e = truth_error_panel_px(d.map_x[ys, xs], d.map_y[ys, xs], tx[ys, xs], ty[ys, xs])
@@ -268,7 +268,7 @@ def _check_placement(rig, spec, cap, calib) -> dict[str, float]:
     # and it covers the part of the grid that is in the frame: all but the partial cells at the
     # frame edge (measured 97.2-99.3 %)
     tx, ty = rig.truth_map()
-    ys, xs = _grid_region(spec, spec.panel_shape)
+    ys, xs = grid_region(spec, spec.panel_shape)
     h, w = rig.camera_shape
     tx, ty = tx[ys, xs], ty[ys, xs]
     in_frame = (tx >= -0.5) & (tx <= w - 0.5) & (ty >= -0.5) & (ty <= h - 0.5)

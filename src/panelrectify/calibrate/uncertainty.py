@@ -147,7 +147,7 @@ def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
 def log_flux_gradient_panel(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray) -> np.ndarray:
     """``∇ ln(flux)`` at every dot per panel px ``(N, 2)`` (dots row-major): the part of
     :func:`flux_gradient` that needs no map."""
-    from ..mapping import _grid
+    from ..mapping import grid as _grid
     from ..mapping.smoother import choose_smoothing, grid_smoother
 
     ok = use & np.isfinite(flux) & (flux > 0) & ~spec.fiducial_mask()

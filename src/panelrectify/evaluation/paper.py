@@ -36,7 +36,7 @@ from ..mapping import Homography
 from ..pattern import DotGridSpec, render_pattern
 from ..stats import error_stats
 
-__all__ = ["evaluate", "make_test_images", "format_tables", "truth_error_panel_px", "ALL_METHODS", "PAPER_TIMES_S"]
+__all__ = ["evaluate", "make_test_images", "format_tables", "truth_error_panel_px", "grid_region", "ALL_METHODS", "PAPER_TIMES_S"]
 
 PAPER_TIMES_S = {"i5-6500 (4 cores, paper)": 22.37, "GTX1060 (paper)": 0.78, "TITAN V (paper)": 0.73}
 ALL_METHODS = ("none",) + METHODS
@@ -121,7 +121,8 @@ def _similarity_map(spec: DotGridSpec, camera_xy: np.ndarray) -> Homography:
     return Homography(np.array([[s, 0, t[0]], [0, s, t[1]], [0, 0, 1.0]]))
 
 
-def _grid_region(spec: DotGridSpec, shape: tuple[int, int]) -> tuple[slice, slice]:
+def grid_region(spec: DotGridSpec, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """``(rows, cols)`` slices of the panel pixels inside the dot grid (between the outer dot centres)."""
     x0, y0, x1, y1 = spec.grid_bounds()
     return slice(int(math.ceil(y0)), int(math.floor(y1)) + 1), slice(int(math.ceil(x0)), int(math.floor(x1)) + 1)
 
@@ -222,7 +223,7 @@ def evaluate(
         "methods": {},
     }
     built: dict[str, _Method] = {}
-    ys, xs = _grid_region(spec, (ph, pw))
+    ys, xs = grid_region(spec, (ph, pw))
     for name in methods:
         # timed twice, the faster run reported: the first call of a process also pays for imports
         # and loading numba's cached machine code

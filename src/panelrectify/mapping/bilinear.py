@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io import as_points
 from ..pattern import DotGridSpec
-from . import _grid
+from . import grid as _grid
 from .homography import Homography
 from .protocol import FailedEstimation, PanelToCamera, check_params, newton_inverse
 
@@ -49,7 +49,7 @@ class CellBilinearMap(PanelToCamera):
 
     *Missing dots.* A missing dot that is bracketed by measured dots along its row or column (or a
     lone missing border dot whose neighbours are all measured) is filled from a local quadratic fit
-    of the measured dots around it (:func:`~panelrectify.mapping._grid.fill_missing`); other
+    of the measured dots around it (:func:`~panelrectify.mapping.grid.fill_missing`); other
     missing dots (e.g. a whole border row out of view) stay unfilled and every cell that touches
     one is invalid: its pixels are NaN in :meth:`dense_map` and in ``__call__``.
 

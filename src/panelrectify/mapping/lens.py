@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..io import as_points
 from ..pattern import DotGridSpec
-from . import _grid
+from . import grid as _grid
 from .homography import Homography
 from .protocol import FailedEstimation, PanelToCamera, check_params, newton_inverse
 

@@ -18,7 +18,7 @@ from ..errors import InvalidInputError
 from ..io import as_points
 from ..pattern import DotGridSpec
 from ..records import RejectedDot
-from . import _grid
+from . import grid as _grid
 from .lens import ParametricMap, Radial
 from .protocol import FailedEstimation, PanelToCamera, check_params, newton_inverse
 from .smoother import GridSmoother, choose_smoothing, grid_smoother
@@ -288,7 +288,7 @@ class SmoothMap(PanelToCamera):
         valid : (H, W) ndarray of bool
             False where the pixel's cell (outer cells extended to the border) has a corner dot
             that is missing, not bracketed by measured dots (see
-            :func:`~panelrectify.mapping._grid.support_mask`) and not filled by the model
+            :func:`~panelrectify.mapping.grid.support_mask`) and not filled by the model
             (:meth:`support`), e.g. a border row out of view.
         """
         return _grid.dense_via_coarse(self, self.support(), panel_shape, dtype, step)

@@ -144,8 +144,8 @@ def dump(out: Path) -> None:
             after = {p for p in d.rglob("*") if p.is_file()}
             files = {str(p.relative_to(d)): fingerprint(p) for p in sorted(after - before)}
             stdout = proc.stdout.split("### Table II")[0]  # the evaluation's timing table is not compared
-            result[name] = {"rc": proc.returncode, "stdout": _TIMING.sub("T", stdout).replace(tmp, "D"),
-                            "stderr": _TIMING.sub("T", proc.stderr).replace(tmp, "D"), "files": files}
+            result[name] = {"rc": proc.returncode, "stdout": _TIMING.sub("T", stdout.replace(tmp, "D")),
+                            "stderr": _TIMING.sub("T", proc.stderr.replace(tmp, "D")), "files": files}
             print(f"{name}: rc {proc.returncode}, {len(files)} files", file=sys.stderr)
             if proc.returncode not in (0, 2) or (proc.returncode == 2 and not name.startswith("bad")):
                 print(proc.stderr[-2000:], file=sys.stderr)

@@ -44,6 +44,7 @@ from ..io import as_points, atomic_path, check_image
 from ..mapping import Homography
 from ..pattern import DotGridSpec
 from ..stats import error_stats
+from .record import CalibrationReport, jsonable
 
 __all__ = ["Calibration", "DenseMap", "METHODS", "CALIBRATION_SCHEMA_VERSION"]
 
@@ -106,10 +107,9 @@ class Calibration:
         fiducial (display patterns), or fitted to every dot found (printed targets).
     camera_xy : (rows, cols, 2) ndarray of float64
         Measured camera (x, y) of every dot, NaN where not found or rejected.
-    report : dict
-        Detection and fit statistics (JSON-able): dots found, rejected dots
-        (:meth:`~panelrectify.records.RejectedDot.to_dict`: index, camera position, reason,
-        residual), residuals, timings.
+    report : CalibrationReport
+        Detection and fit statistics: dots found, rejected dots (index, camera position, reason
+        code and text, residual), residuals, timings, systematics (:mod:`.record`).
     epsf : EPSFModel or None
         The dots' effective PSF (:mod:`panelrectify.detection.epsf`) when calibrated with
         ``centroid="epsf"``: the dot-image footprint per field region, saved with the file.
@@ -121,10 +121,14 @@ class Calibration:
     model: Any
     H_cam_panel: Homography
     camera_xy: np.ndarray
-    report: dict[str, Any] = field(default_factory=dict)
+    report: CalibrationReport = field(default_factory=CalibrationReport)
     epsf: Any = None
     _compact: Any = field(default=None, repr=False, compare=False)
     _remapper: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.report, CalibrationReport):  # its JSON form (a dict)
+            self.report = CalibrationReport.from_dict(self.report)
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -187,25 +191,7 @@ class Calibration:
         """
         from ..detection import detect_grid, detect_printed_grid, remeasure
 
-        if method not in METHODS:
-            raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-        if not isinstance(spec, DotGridSpec):
-            raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
-        if centroid not in (None, "threshold", "weighted", "epsf", "auto"):
-            raise InvalidInputError(
-                f"centroid must be 'threshold', 'weighted', 'epsf' or 'auto', got {centroid!r}")
-        if centroid is None:
-            centroid = "auto" if method in ("smooth", "parametric") else "threshold"
-        if systematics not in (None, "correct", "measure", "off"):
-            raise InvalidInputError(
-                f"systematics must be 'correct', 'measure' or 'off', got {systematics!r}")
-        if systematics is None:
-            systematics = "correct" if method == "smooth" and spec.unit == "px" else "off"
-        if systematics != "off" and (method != "smooth" or spec.unit != "px"):
-            raise InvalidInputError(
-                f"systematics={systematics!r} needs method 'smooth' on a display pattern (the "
-                f"σ map is the smooth map's); got method {method!r}, unit {spec.unit!r}; use "
-                f"systematics='off'")
+        centroid, systematics = _check_options(method, spec, centroid, systematics)
         t0 = time.perf_counter()
         if spec.unit == "px":
             options = {"k": k, "half_window": half_window}
@@ -241,28 +227,15 @@ class Calibration:
         ok = np.isfinite(cam).all(axis=1)
         res = model.residuals(spec.dot_centers()[ok], cam[ok]) if ok.any() else np.zeros(0)
         choice = det.stats.get("centroid_choice")
-        report = {
-            "centroid": choice["chosen"] if choice else centroid,
-            "n_expected": int(spec.n_dots),
-            "n_detected": n_detected,
-            "n_found": int(ok.sum()),
-            "rejected": [r.to_dict() for r in (*det.rejected, *model_rejected)],
-            "orientation_deg": float(det.orientation_deg),
-            "in_sample_residual_cam_px": error_stats(res),
-            "detection_stats": _jsonable(det.stats),
-            "time_detect_s": t1 - t0,
-            "time_fit_s": t2 - t1,
-        }
-        if choice:
-            report["centroid_choice"] = _jsonable(choice)
-        if hasattr(model, "filled"):
-            report["filled"] = _fill_report(model)
-        if terms is not None:
-            from .uncertainty import sigma_summary
-
-            report["systematics"] = _jsonable({"mode": systematics, **terms.summary,
-                                               "sigma_panel_px": sigma_summary(model),
-                                               "time_s": t_sys})
+        report = CalibrationReport(
+            centroid=choice["chosen"] if choice else centroid, n_expected=int(spec.n_dots),
+            n_detected=n_detected, n_found=int(ok.sum()), rejected=(*det.rejected, *model_rejected),
+            orientation_deg=float(det.orientation_deg), in_sample_residual_cam_px=error_stats(res),
+            detection_stats=jsonable(det.stats), time_detect_s=t1 - t0, time_fit_s=t2 - t1,
+            centroid_choice=jsonable(choice) if choice else None,
+            filled=_fill_report(model) if hasattr(model, "filled") else None,
+            systematics=None if terms is None else _systematics_report(systematics, terms, model, t_sys),
+        )
         return cls(
             spec=spec,
             method=method,
@@ -386,10 +359,10 @@ class Calibration:
             "kind": "panelrectify-calibration",
             "method": self.method,
             "model_class": type(self.model).__name__,
-            "model_params": _jsonable(params),
+            "model_params": jsonable(params),
             "camera_shape": list(self.camera_shape),
             "pattern": self.spec.to_dict(),
-            "report": _jsonable(self.report),
+            "report": self.report.to_dict(),
         }
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -464,7 +437,7 @@ class Calibration:
             camera_shape = tuple(int(v) for v in meta["camera_shape"])
             model_class = meta["model_class"]
             params = meta.get("model_params", {})
-            report = meta.get("report", {})
+            report = CalibrationReport.from_dict(meta.get("report", {}))
         except (KeyError, TypeError, ValueError) as exc:
             raise fail(f"its metadata is incomplete or malformed ({type(exc).__name__}: {exc})") from None
         if method not in METHODS:
@@ -514,33 +487,11 @@ class Calibration:
         )
 
     def summary(self) -> str:
+        """What ``panelrectify calibrate`` prints: counts, residuals, σ, timings."""
         r = self.report
-        res = r.get("in_sample_residual_cam_px", {})
-        lines = [
-            f"method {self.method} (centroid {r.get('centroid', '?')}): {r.get('n_found', '?')} of "
-            f"{r.get('n_expected', '?')} dots found and used, {len(r.get('rejected', []))} rejected",
-            *([f"centroid chosen from the data: {r['centroid_choice']['reason']}"]
-              if r.get("centroid_choice") else []),
-            f"in-sample residual at the dots (camera px): RMS {res.get('rms', float('nan')):.4f}, "
-            f"p99 {res.get('p99', float('nan')):.4f}, max {res.get('max', float('nan')):.4f}",
-            f"time: detection {r.get('time_detect_s', 0):.3f} s, fit {r.get('time_fit_s', 0):.3f} s",
-        ]
-        fill = r.get("filled") or {}
-        if fill.get("dots"):
-            lines.insert(-1, (
-                f"{fill['dots']} of {fill['missing']} missing dots filled by the model (valid where "
-                f"the predicted sigma <= {fill['limit_panel_px']:g} panel px; there sigma up to "
-                f"{fill['sigma_max_panel_px']:.2g})"))
-        sy = r.get("systematics")
-        if sy:
-            sp = sy.get("sigma_panel_px", {})
-            parts = ", ".join(f"{k} {v.get('rms', float('nan')):.2g}" for k, v in sp.items())
-            g = sy.get("gradient") or {}
-            lines.insert(2, (
-                f"predicted 1-sigma map error per axis, RMS inside the dot grid (panel px): {parts}"
-                + (f"; illumination-gradient bias {g['correction_rms_px']:.2g} camera px RMS "
-                   f"{'subtracted' if g.get('corrected') else 'measured, not subtracted'}" if g else "")))
-        return "\n".join(lines)
+        return "\n".join([
+            f"method {self.method} (centroid {r.centroid}): {r.n_found} of {r.n_expected} dots found "
+            f"and used, {len(r.rejected)} rejected", *r.summary_lines()])
 
     def __repr__(self) -> str:
         return (
@@ -584,17 +535,31 @@ def _fill_report(model: Any) -> dict[str, Any]:
     return out
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    return obj
+def _check_options(method: str, spec: Any, centroid: str | None, systematics: str | None) -> tuple[str, str]:
+    """``from_capture``'s options checked, and the defaults of ``centroid`` and ``systematics`` resolved."""
+    if method not in METHODS:
+        raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not isinstance(spec, DotGridSpec):
+        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    if centroid not in (None, "threshold", "weighted", "epsf", "auto"):
+        raise InvalidInputError(
+            f"centroid must be 'threshold', 'weighted', 'epsf' or 'auto', got {centroid!r}")
+    if centroid is None:
+        centroid = "auto" if method in ("smooth", "parametric") else "threshold"
+    if systematics not in (None, "correct", "measure", "off"):
+        raise InvalidInputError(
+            f"systematics must be 'correct', 'measure' or 'off', got {systematics!r}")
+    if systematics is None:
+        systematics = "correct" if method == "smooth" and spec.unit == "px" else "off"
+    if systematics != "off" and (method != "smooth" or spec.unit != "px"):
+        raise InvalidInputError(
+            f"systematics={systematics!r} needs method 'smooth' on a display pattern (the "
+            f"σ map is the smooth map's); got method {method!r}, unit {spec.unit!r}; use "
+            f"systematics='off'")
+    return centroid, systematics
+
+
+def _systematics_report(mode: str, terms: Any, model: Any, seconds: float) -> dict[str, Any]:
+    from .uncertainty import sigma_summary
+
+    return jsonable({"mode": mode, **terms.summary, "sigma_panel_px": sigma_summary(model), "time_s": seconds})

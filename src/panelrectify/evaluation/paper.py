@@ -262,9 +262,9 @@ def evaluate(
             "time_total_s": t_cal + t_rect,
         }
         if calib is not None:
-            r["dots_found"] = calib.report.get("n_detected")
-            r["dots_used"] = calib.report.get("n_found")
-            r["dots_expected"] = calib.report.get("n_expected")
+            r["dots_found"] = calib.report.n_detected
+            r["dots_used"] = calib.report.n_found
+            r["dots_expected"] = calib.report.n_expected
         results["methods"][name] = r
         say(f"  {name:7s} calibrate {t_cal:.2f} s, rectify {t_rect * 1e3:.0f} ms, truth RMS "
             f"{r['truth_every_pixel_panel_px']['rms']:.4f} panel px")

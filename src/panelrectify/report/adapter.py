@@ -1,15 +1,12 @@
-"""What the report reads from a :class:`~panelrectify.calibration.Calibration`, in one place.
+"""What the report reads from a :class:`~panelrectify.calibrate.Calibration`, in one place.
 
-The calibration's ``report`` dict and its model are read only here: the rejected dots
-(:func:`rejected_dots`), the counts and settings (:func:`calibration_facts`) and the parts of the
-predicted σ map (:func:`sigma_parts`). When the calibration's record types change (one rejected-dot
-record with its camera position; σ split into noise, systematic and model parts), these three
-functions are what changes.
+The calibration's typed report (:class:`~panelrectify.calibrate.record.CalibrationReport`) and its
+model are read only here: the rejected dots (:func:`rejected_dots`), the counts and settings
+(:func:`calibration_facts`) and the parts of the predicted σ map (:func:`sigma_parts`).
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -18,8 +15,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..calibrate.calibration import Calibration
 
-__all__ = ["RejectedRecord", "SigmaPart", "rejected_dots", "calibration_facts", "sigma_parts",
-           "reason_category"]
+__all__ = ["RejectedRecord", "SigmaPart", "rejected_dots", "calibration_facts", "sigma_parts"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +35,8 @@ class RejectedRecord:
         Rejected while finding the dots, or by its residual against the fitted map.
     reason : str
         The calibration's own words.
+    code : str
+        The kind of rejection (:data:`~panelrectify.records.REJECTION_CODES`).
     """
 
     i: int
@@ -48,64 +46,40 @@ class RejectedRecord:
     position: Literal["recorded", "predicted"]
     stage: Literal["detection", "model"]
     reason: str
+    code: str = "unspecified"
 
     @property
     def category(self) -> str:
-        """The reason without its numbers, for grouping (see :func:`reason_category`)."""
-        return reason_category(self.reason)
+        """What the report groups by: the code's label (:data:`~panelrectify.calibrate.record.REJECTION_LABELS`)."""
+        from ..calibrate.record import REJECTION_LABELS
 
-
-def reason_category(reason: str) -> str:
-    """A reason text reduced to its kind: the part before ``:``, numbers replaced by ``#``.
-
-    >>> reason_category("flux 3.74x its neighbours' (dust on the sensor?)")
-    "flux #x its neighbours' (dust on the sensor?)"
-    >>> reason_category("no dot: peak under 5x the noise")
-    'no dot'
-    >>> reason_category("residual 1.2e-01 camera px against the smooth map")
-    'residual # camera px against the smooth map'
-    """
-    head = reason.split(":", 1)[0].strip()
-    text = re.sub(r"\d+(\.\d+)?(e[-+]?\d+)?", "#", head)
-    return (text if len(text) <= 90 else text[:89].rsplit(" ", 1)[0] + "…") or "unspecified"
+        return REJECTION_LABELS.get(self.code, self.code)
 
 
 def rejected_dots(calib: "Calibration") -> list[RejectedRecord]:
     """The calibration's rejected dots as one record type, sorted by row then column.
 
-    Reads ``calib.report["rejected"]``: dicts with ``i``, ``j``, ``reason`` and, for dots the
-    smooth map rejected, ``residual``; camera ``x``, ``y`` (or ``camera_xy``) when the record
-    carries them. Without a stored position the dot is placed where the map predicts it.
+    Reads ``calib.report.rejected``: a dot without a stored camera position is placed where the
+    map predicts it; ``stage`` is ``"model"`` for dots the map rejected by their residual.
     """
-    recs = calib.report.get("rejected", [])
+    recs = calib.report.rejected
     spec = calib.spec
     out: list[RejectedRecord] = []
     if not recs:
         return out
-    ij = np.array([[int(r["i"]), int(r["j"])] for r in recs], dtype=np.int64)
+    ij = np.array([[int(r.i), int(r.j)] for r in recs], dtype=np.int64)
     panel = spec.dot_centers()[ij[:, 1] * spec.cols + ij[:, 0]]
     predicted = calib.to_camera(panel)
     for r, (px, py) in zip(recs, predicted):
-        x, y = _stored_xy(r)
-        recorded = np.isfinite(x) and np.isfinite(y)
-        stage = r.get("stage") or ("model" if r.get("residual") is not None else "detection")
+        recorded = np.isfinite(r.x) and np.isfinite(r.y)
         out.append(RejectedRecord(
-            i=int(r["i"]), j=int(r["j"]), x=float(x if recorded else px), y=float(y if recorded else py),
+            i=int(r.i), j=int(r.j), x=float(r.x if recorded else px), y=float(r.y if recorded else py),
             position="recorded" if recorded else "predicted",
-            stage="model" if stage == "model" else "detection", reason=str(r.get("reason", "")),
+            stage="model" if r.code == "residual" or np.isfinite(r.residual) else "detection",
+            reason=str(r.reason), code=r.code,
         ))
     out.sort(key=lambda r: (r.j, r.i))
     return out
-
-
-def _stored_xy(r: dict[str, Any]) -> tuple[float, float]:
-    if "camera_xy" in r and r["camera_xy"] is not None:
-        x, y = r["camera_xy"]
-        return float(x), float(y)
-    x, y = r.get("x"), r.get("y")
-    if x is None or y is None:
-        return float("nan"), float("nan")
-    return float(x), float(y)
 
 
 def calibration_facts(calib: "Calibration") -> dict[str, Any]:
@@ -122,15 +96,15 @@ def calibration_facts(calib: "Calibration") -> dict[str, Any]:
     r = calib.report
     spec = calib.spec
     rej = rejected_dots(calib)
-    det = r.get("detection_stats", {}) or {}
+    det = r.detection_stats or {}
     return {
         "method": calib.method,
-        "centroid": r.get("centroid", "?"),
-        "centroid_reason": (r.get("centroid_choice") or {}).get("reason"),
+        "centroid": r.centroid,
+        "centroid_reason": (r.centroid_choice or {}).get("reason"),
         "model": repr(calib.model),
         "unit": spec.unit,
-        "n_expected": int(r.get("n_expected", spec.n_dots)),
-        "n_detected": int(r.get("n_detected", r.get("n_found", 0))),
+        "n_expected": int(r.n_expected or spec.n_dots),
+        "n_detected": int(r.n_detected),
         "n_used": int(np.isfinite(calib.camera_xy).all(axis=2).sum()),
         "n_rejected": len(rej),
         "n_rejected_detection": sum(x.stage == "detection" for x in rej),
@@ -138,10 +112,10 @@ def calibration_facts(calib: "Calibration") -> dict[str, Any]:
         "n_outside": int(det.get("n_outside", 0)),
         "n_filled": int(calib.model.filled().sum()) if hasattr(calib.model, "filled") else 0,
         "fill_limit": float(getattr(calib.model, "fill_limit", float("nan"))),
-        "orientation_deg": float(r.get("orientation_deg", float("nan"))),
+        "orientation_deg": float(r.orientation_deg),
         "camera_shape": tuple(int(v) for v in calib.camera_shape),
         "panel_shape": spec.panel_shape if spec.unit == "px" else None,
-        "in_sample_cam_px": dict(r.get("in_sample_residual_cam_px", {})),
+        "in_sample_cam_px": dict(r.in_sample_residual_cam_px),
         "grid": {"cols": spec.cols, "rows": spec.rows, "pitch_x": spec.pitch_x,
                  "pitch_y": spec.pitch_y, "origin_x": spec.origin_x, "origin_y": spec.origin_y,
                  "dot_size": spec.dot_size},
@@ -186,7 +160,7 @@ def sigma_parts(calib: "Calibration", xs: np.ndarray, ys: np.ndarray,
     -------
     parts : list of SigmaPart
         ``"total"`` first, then ``"noise"`` (the dot noise propagated linearly through the smooth
-        map) and, where the calibration measured them (``calib.report["systematics"]``),
+        map) and, where the calibration measured them (``calib.report.systematics``),
         ``"systematic"`` and ``"model"``. Empty for models that predict no σ.
     note : str
         What is and is not estimated, for the reader (the calibration's own notes).
@@ -199,7 +173,7 @@ def sigma_parts(calib: "Calibration", xs: np.ndarray, ys: np.ndarray,
     ys = np.asarray(ys, dtype=np.float64)
     vals = model.uncertainty_parts(xs, ys)  # the total and every part, each computed once
     terms = tuple(model.error_terms)
-    info = calib.report.get("systematics") or {}
+    info = calib.report.systematics or {}
 
     def part(name: str, description: str) -> SigmaPart:
         s = vals[name].reshape(len(ys), len(xs))

@@ -15,7 +15,8 @@ from panelrectify.simulate.frames import (
     render_flat,
     simulate_measurement_set,
 )
-from panelrectify.simulate.panel import LOCAL_MEDIAN, make_panel_truth
+from panelrectify.measure.defects import LOCAL_WINDOW as LOCAL_MEDIAN
+from panelrectify.simulate.panel import make_panel_truth
 from panelrectify.simulate.render import sensor_pattern, vignetting_map
 
 RIG = preset_rig("paper", scale=0.2)

@@ -8,6 +8,7 @@ half-written file.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import tempfile
@@ -20,7 +21,15 @@ import numpy as np
 from .errors import InvalidInputError, PatternSpecError
 
 __all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image",
+           "read_capture", "check_capture_header", "read_json", "check_sparse_step", "CAPTURE_DTYPES", "SPARSE_STEPS",
            "whole_number", "finite_number"]
+
+#: What a camera capture may be, for every reader of captures (rectify, measure, batch, report):
+#: 8- or 16-bit integers or float32 (detection also takes float64 arrays).
+CAPTURE_DTYPES: tuple[type, ...] = (np.uint8, np.uint16, np.float32)
+#: The sparse luminance pattern's step S: one panel pixel in S × S lit per frame, S² frames
+#: (3 or 4 keeps the neighbours' overlap well conditioned; 16 is 256 frames).
+SPARSE_STEPS = range(2, 17)
 
 _SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".npy")
 
@@ -200,3 +209,74 @@ def finite_number(name: str, v: Any, *, error: type[Exception] = PatternSpecErro
     if not math.isfinite(v):
         raise error(f"{name} must be finite, got {v!r}")
     return float(v)
+
+
+# ---------------------------------------------------------------------- captures, JSON, the sparse step
+def read_capture(path: str | os.PathLike[str], *, camera_shape: tuple[int, int] | None = None,
+                 colour: bool = False) -> np.ndarray:
+    """Read one capture and check it: uint8, uint16 or float32 (:data:`CAPTURE_DTYPES`), finite,
+    mono ``(H, W)`` (or colour ``(H, W, C)`` with ``colour=True``), of ``camera_shape`` if given.
+
+    Returns the image as read (uint16 stays uint16). Raises
+    :class:`~panelrectify.errors.InvalidInputError` naming the file otherwise.
+    """
+    image = read_image(path, mono=not colour)
+    return check_image(image, name=f"capture {str(path)!r}",
+                       shape=None if camera_shape is None else tuple(camera_shape),
+                       dtypes=CAPTURE_DTYPES, allow_color=colour)
+
+
+def read_json(path: str | os.PathLike[str], what: str, *, error: type[Exception] = InvalidInputError) -> Any:
+    """The JSON document at ``path``; ``what`` names it in the one message for a missing file, an
+    unreadable one and one that is not UTF-8 JSON (raised as ``error``)."""
+    p = Path(path)
+    if not p.is_file():
+        raise error(f"{what} {str(p)!r} does not exist or is not a file")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise error(f"{what} {str(p)!r} cannot be read ({exc.strerror})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(f"{what} {str(p)!r} is not valid JSON ({exc})") from None
+
+
+def check_sparse_step(S: Any, *, error: type[Exception] = InvalidInputError) -> int:
+    """``S`` as an ``int`` if it is a sparse step in :data:`SPARSE_STEPS` (2..16), else ``error``."""
+    if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or int(S) not in SPARSE_STEPS:
+        raise error(f"the sparse step S must be an int in 2..16 (3 or 4 keeps the neighbours' overlap "
+                    f"well conditioned), got {S!r}")
+    return int(S)
+
+
+def check_capture_header(path: str | os.PathLike[str], shape: tuple[int, int]) -> None:
+    """Check that ``path`` is a file and, for TIFF and ``.npy``, that its header says ``shape``.
+
+    A cheap check before anything is written (other formats are checked when read). Raises
+    :class:`~panelrectify.errors.InvalidInputError` naming the file.
+    """
+    path = Path(path)
+    shape = tuple(shape)
+    if not path.is_file():
+        raise InvalidInputError(f"image {str(path)!r} does not exist or is not a file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix in (".tif", ".tiff"):
+            import tifffile
+
+            with tifffile.TiffFile(path) as tf:
+                found = tuple(tf.series[0].shape)
+        elif suffix == ".npy":
+            found = tuple(np.load(path, mmap_mode="r", allow_pickle=False).shape)
+        else:
+            return
+    except Exception as exc:  # decoders raise anything; this is the boundary
+        raise InvalidInputError(
+            f"cannot read the header of image {str(path)!r} ({type(exc).__name__}: {exc}); is the "
+            f"file complete?"
+        ) from None
+    if len(found) == 2 or (len(found) == 3 and found[2] in (1, 3, 4)):
+        if found[:2] != shape:
+            raise InvalidInputError(
+                f"image {str(path)!r} is {found[1]}x{found[0]} px (width x height), expected "
+                f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
+            )

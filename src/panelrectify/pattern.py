@@ -29,7 +29,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import PatternSpecError
-from .io import finite_number, whole_number
+from .io import finite_number, read_json, whole_number
 
 __all__ = ["SCHEMA_VERSION", "DotGridSpec", "default_fiducials", "render_pattern"]
 
@@ -409,14 +409,9 @@ class DotGridSpec:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "DotGridSpec":
         p = Path(path)
+        d = read_json(p, "pattern spec", error=PatternSpecError)
         try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise PatternSpecError(f"pattern spec {str(p)!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise PatternSpecError(f"cannot read pattern spec {str(p)!r}: {exc}") from None
-        try:
-            return cls.from_json(text)
+            return cls.from_dict(d)
         except PatternSpecError as exc:
             raise PatternSpecError(f"{p}: {exc}") from None
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InvalidInputError
+from ..io import check_sparse_step, read_json
 from ..rectify import output_paths
 
 __all__ = ["MEASURE_OUTPUTS", "Job", "MeasureSet", "load_jobs", "plan_outputs"]
@@ -58,8 +59,8 @@ class MeasureSet:
         for name, seq in (("darks", darks), ("flats", flats), ("flat_darks", flat_darks)):
             if isinstance(seq, (str, os.PathLike)):
                 raise InvalidInputError(f"{name} must be a list of paths, got one path {os.fspath(seq)!r}")
-        if sparse is not None and (isinstance(sparse, bool) or not isinstance(sparse, int) or sparse < 2):
-            raise InvalidInputError(f"sparse must be an integer >= 2 (S of the sparse patterns), got {sparse!r}")
+        if sparse is not None:
+            check_sparse_step(sparse)
         ex = Exposures(exposure=exposure, flat_exposure=flat_exposure, flat_luminance=flat_luminance)
         object.__setattr__(self, "darks", tuple(_absolute(p) for p in darks))
         object.__setattr__(self, "flats", tuple(_absolute(p) for p in flats))
@@ -139,12 +140,7 @@ def load_jobs(path: str | os.PathLike[str], *, measure: bool = False) -> list[Jo
         of the wrong type; the message names the entry (numbered from 1) and the key.
     """
     p = Path(path)
-    if not p.is_file():
-        raise InvalidInputError(f"jobs file {str(p)!r} does not exist or is not a file")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidInputError(f"jobs file {str(p)!r} is not valid JSON ({exc}); fix it") from None
+    data = read_json(p, "jobs file")
     if not isinstance(data, list) or not data:
         raise InvalidInputError(
             f"jobs file {str(p)!r} must hold a non-empty JSON list of "

@@ -40,7 +40,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..errors import CalibrationFileError, EstimationError, InvalidInputError
-from ..io import as_points, atomic_path, check_image
+from ..io import CAPTURE_DTYPES, as_points, atomic_path, check_image
 from ..mapping import Homography
 from ..pattern import DotGridSpec
 from ..stats import error_stats
@@ -341,7 +341,7 @@ class Calibration:
             return self.compact_map().apply(image, out=out, fill=fill, dtype=dtype,
                                             backend=backend)
         image = check_image(
-            image, name="image", dtypes=(np.uint8, np.uint16, np.float32), allow_color=True,
+            image, name="image", dtypes=CAPTURE_DTYPES, allow_color=True,
             shape=self.camera_shape,
         )
         out_dtype = as_out_dtype(dtype)

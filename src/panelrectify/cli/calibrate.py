@@ -113,7 +113,8 @@ def run_rectify(args: argparse.Namespace) -> int:
     import sys
 
     from ..rectify import get_backend, output_paths, rectify_file
-    from ..rectify.stream import Progress, check_capture_header
+    from ..io import check_capture_header
+    from ..rectify.stream import Progress
 
     calib = Calibration.load(args.calibration)
     get_backend(args.backend)  # an unusable backend (cuda without a GPU) fails before any file

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_arguments", "run", "add_measurement_arguments", "read_capture"]
+__all__ = ["add_arguments", "run", "add_measurement_arguments"]
 
 
 def add_measurement_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,14 +29,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the capture the calibration was made from (draws the dots on it)")
     p.add_argument("-o", "--out", required=True, type=Path, help="report to write (.html)")
     add_measurement_arguments(p)
-
-
-def read_capture(path: Path, camera_shape: tuple[int, int]) -> Any:
-    """The capture at ``path``, checked to be of the calibration's camera size."""
-    from ..io import check_image, read_image
-
-    img = read_image(path, mono=False)
-    return check_image(img, name=f"capture {str(path)!r}", allow_color=True, shape=camera_shape)
 
 
 def measurement_from_args(args: argparse.Namespace, panel_shape: tuple[int, int] | None) -> Any:
@@ -61,7 +53,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = check_report_path(args.out)
     calib = Calibration.load(args.calibration)
-    capture = None if args.capture is None else read_capture(args.capture, calib.camera_shape)
+    from ..io import read_capture
+
+    capture = None if args.capture is None else read_capture(args.capture, camera_shape=calib.camera_shape,
+                                                             colour=True)
     meas = measurement_from_args(args, calib.spec.panel_shape if calib.spec.unit == "px" else None)
     sources = {"calibration": str(args.calibration)}
     if args.capture is not None:

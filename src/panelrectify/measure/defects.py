@@ -15,7 +15,13 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["DefectThresholds", "find_defects", "local_reference", "local_median_at"]
+__all__ = ["DefectThresholds", "find_defects", "local_reference", "local_median_at", "DEFECT_KINDS",
+           "LOCAL_WINDOW"]
+
+#: The kinds of pixel defect, in the order reports list them.
+DEFECT_KINDS: tuple[str, ...] = ("dead", "dim", "bright")
+#: Side of the local median every defect and mura figure is relative to, panel px.
+LOCAL_WINDOW = 15
 
 
 @dataclass(frozen=True)
@@ -29,7 +35,7 @@ class DefectThresholds:
     dead: float = 0.2
     dim: float = 0.85
     bright: float = 1.15
-    window: int = 15
+    window: int = LOCAL_WINDOW
 
     def __post_init__(self) -> None:
         if not (0 <= self.dead < self.dim < 1 < self.bright):
@@ -70,7 +76,7 @@ def _block_medians(flux: np.ndarray, b: int) -> np.ndarray:
     return med
 
 
-def local_reference(flux: np.ndarray, window: int = 15) -> np.ndarray:
+def local_reference(flux: np.ndarray, window: int = LOCAL_WINDOW) -> np.ndarray:
     """A fast smooth local median: ``window``-block medians interpolated bilinearly, float32.
 
     Matches the exact sliding median to well under a percent where the flux varies slowly (mura);
@@ -87,7 +93,7 @@ def local_reference(flux: np.ndarray, window: int = 15) -> np.ndarray:
     return up[:H, :W]
 
 
-def local_median_at(flux: np.ndarray, xy: np.ndarray, window: int = 15) -> np.ndarray:
+def local_median_at(flux: np.ndarray, xy: np.ndarray, window: int = LOCAL_WINDOW) -> np.ndarray:
     """Exact NaN-aware median of the ``window × window`` neighbourhood of each panel (x, y), ``(K,)``.
 
     NaN where the neighbourhood holds no measured pixel. Vectorised (sorted patches), in chunks.

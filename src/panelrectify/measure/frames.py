@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import CAPTURE_DTYPES, check_sparse_step
 
 from .noise import NoiseModel
 
@@ -24,7 +25,6 @@ __all__ = ["NoiseModel", "load_frames", "average", "normalised_flat", "estimate_
            "prepare_frames", "check_counts",
            "saturation_level", "hot_pixel_mask"]
 
-_DTYPES = (np.uint8, np.uint16, np.float32)
 _TILE = 32
 
 
@@ -35,7 +35,7 @@ def load_frames(paths: Sequence[str | os.PathLike[str]], *, camera_shape: tuple[
     Every frame must have ``camera_shape`` (the calibration's). Raises
     :class:`InvalidInputError` naming the file: missing, undecodable, colour, another size, NaN.
     """
-    from ..rectify.stream import check_capture_header, read_capture
+    from ..io import check_capture_header, read_capture
 
     paths = list(paths)
     if not paths:
@@ -186,8 +186,7 @@ def check_counts(S: int | None, n_captures: int, n_darks: int) -> None:
     """Refuse a sparse step outside 2..16, a number of captures that is not ``S²`` (one without
     ``S``: full field) and no darks, naming what to give (before any frame is read or used)."""
     if S is not None:
-        if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16:
-            raise InvalidInputError(f"--sparse S must be an int in 2..16, got {S!r}")
+        check_sparse_step(S)
         if n_captures != S * S:
             raise InvalidInputError(
                 f"--sparse {S} needs exactly {S * S} captures, in the order of sparse.json "
@@ -264,7 +263,7 @@ def prepare_frames(
                     f"{nm(role, k)} is {a.shape[1]}x{a.shape[0]} px (width x height), expected "
                     f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
                 )
-            if a.dtype.type not in _DTYPES:
+            if a.dtype.type not in CAPTURE_DTYPES:
                 raise InvalidInputError(f"{nm(role, k)} has dtype {a.dtype}, expected uint8, uint16 or float32")
             if ref_dtype is None:
                 ref_dtype = a.dtype

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from .defects import LOCAL_WINDOW
 
 __all__ = ["mura_map", "mura_stats", "SCALES"]
 
@@ -32,7 +33,7 @@ def _clean(flux: np.ndarray, defects: Sequence[dict[str, Any]] | None, window: i
 
 
 def mura_map(flux: np.ndarray, *, defects: Sequence[dict[str, Any]] | None = None,
-             sigma_px: float = 8.0, window: int = 15) -> np.ndarray:
+             sigma_px: float = 8.0, window: int = LOCAL_WINDOW) -> np.ndarray:
     """Low-frequency map of ``flux`` relative to the panel mean, float32, NaN where flux is NaN.
 
     >>> f = np.ones((64, 80), np.float32); f[:, 40:] = 1.1
@@ -75,7 +76,7 @@ def _block_std(rel: np.ndarray, n: int) -> float:
 
 
 def mura_stats(flux: np.ndarray, mura: np.ndarray, *, defects: Sequence[dict[str, Any]] | None = None,
-               scales: Sequence[int] = SCALES, window: int = 15) -> dict[str, Any]:
+               scales: Sequence[int] = SCALES, window: int = LOCAL_WINDOW) -> dict[str, Any]:
     """Summary of the mura (JSON-able): uniformity, extremes, RMS, std at ``scales``.
 
     ``uniformity`` is min / max of the low-frequency map (1 = perfectly uniform);

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PatternSpecError
-from ..io import whole_number
+from ..io import check_sparse_step, read_json, whole_number
 from ..pattern import SCHEMA_VERSION
 
 __all__ = ["SparseSpec", "render_sparse", "render_full"]
@@ -53,11 +53,7 @@ class SparseSpec:
         h = whole_number("height", self.height)
         if w < 2 or h < 2:
             raise PatternSpecError(f"panel size must be at least 2x2 px, got {w}x{h}")
-        S = whole_number("S", self.S)
-        if not 2 <= S <= 16:
-            raise PatternSpecError(
-                f"--sparse S must be 2..16 (3 or 4 keeps the neighbours' overlap well conditioned), got {S}"
-            )
+        S = check_sparse_step(whole_number("S", self.S), error=PatternSpecError)
         if S > min(w, h):
             raise PatternSpecError(f"--sparse S={S} is larger than the {w}x{h} panel")
         _check_level(self.level)
@@ -100,12 +96,7 @@ class SparseSpec:
         p = Path(path)
         if p.is_dir():
             p = p / "sparse.json"
-        try:
-            d = json.loads(p.read_text())
-        except OSError as exc:
-            raise PatternSpecError(f"cannot read sparse pattern spec {str(p)!r}: {exc.strerror}") from None
-        except json.JSONDecodeError as exc:
-            raise PatternSpecError(f"{str(p)!r} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        d = read_json(p, "sparse pattern spec", error=PatternSpecError)
         if not isinstance(d, dict) or d.get("kind") != "sparse":
             raise PatternSpecError(f"{str(p)!r} is not a sparse pattern spec (kind 'sparse')")
         if d.get("schema_version") != SCHEMA_VERSION:

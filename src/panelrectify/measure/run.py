@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import read_json
 from .defects import DefectThresholds, find_defects
 from .mura import mura_map, mura_stats
 
@@ -191,12 +192,7 @@ def _load_psf(path: str | os.PathLike[str]) -> Any:
     from .psf import PixelPSF
 
     p = Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except OSError as exc:
-        raise InvalidInputError(f"--psf {str(p)!r}: cannot read it ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(f"--psf {str(p)!r} is not JSON ({exc.msg} at line {exc.lineno})") from None
+    d = read_json(p, "--psf")
     if isinstance(d, dict) and isinstance(d.get("psf"), dict):
         d = d["psf"]
     try:

@@ -11,11 +11,11 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError
+from ..io import CAPTURE_DTYPES
 
-__all__ = ["IMAGE_DTYPES", "as_fill", "as_out_dtype", "check_apply", "check_camera_image",
+__all__ = ["as_fill", "as_out_dtype", "check_apply", "check_camera_image",
            "check_device_apply", "check_out", "is_device_array"]
 
-IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
 _OUT_DTYPES = (np.float32, np.uint16)
 
 
@@ -73,7 +73,7 @@ def check_camera_image(image: object, camera_shape: tuple[int, int], *, what: st
     C-contiguous (a non-contiguous view is copied once)."""
     if not isinstance(image, np.ndarray):
         raise InvalidInputError(f"image must be a numpy array, got {type(image).__name__}")
-    if image.dtype.type not in IMAGE_DTYPES:
+    if image.dtype.type not in CAPTURE_DTYPES:
         hint = "; convert it with image.astype(np.float32)" if image.dtype.kind in "fiu" else ""
         raise InvalidInputError(
             f"image has dtype {image.dtype}, expected uint8, uint16 or float32{hint}"
@@ -155,7 +155,7 @@ def check_device_apply(image: object, out: object | None, fill: float | None, dt
             f"numpy arrays"
         )
     shape, dt, ext, _ = _device_meta(image, "image")
-    if dt.type not in IMAGE_DTYPES:
+    if dt.type not in CAPTURE_DTYPES:
         raise InvalidInputError(f"image has dtype {dt}, expected uint8, uint16 or float32")
     if len(shape) not in (2, 3) or (len(shape) == 3 and shape[2] < 1):
         raise InvalidInputError(

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Literal, TextIO
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..io import check_image, read_image, write_image
+from ..io import check_capture_header, read_capture, write_image
 from .backends import get_backend
 from .checks import as_fill, as_out_dtype
 from .remapper import BackendName, Remapper
@@ -33,15 +33,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Progress",
-    "check_capture_header",
     "output_path",
     "output_paths",
-    "read_capture",
     "rectify_file",
     "rectify_files",
 ]
 
-_CAPTURE_DTYPES = (np.uint8, np.uint16, np.float32)
 # numba's workqueue threading layer aborts the process when two threads launch parallel kernels
 # at once; rectify_file serialises its compute step on this lock (its reads and writes overlap).
 _COMPUTE_LOCK = threading.Lock()
@@ -83,17 +80,6 @@ def output_paths(
                 f"output {str(t)!r} would overwrite an input; choose another outdir"
             )
     return targets
-
-
-def read_capture(src: str | os.PathLike[str], *, camera_shape: tuple[int, int]) -> np.ndarray:
-    """Read one mono capture and check it is ``camera_shape`` and uint8, uint16 or float32.
-
-    Returns the ``(H, W)`` image as read (uint16 stays uint16). Raises
-    :class:`~panelrectify.errors.InvalidInputError` naming the file otherwise.
-    """
-    image = read_image(src)
-    return check_image(image, name=f"image {str(src)!r}", shape=tuple(camera_shape),
-                       dtypes=_CAPTURE_DTYPES)
 
 
 def rectify_file(
@@ -254,40 +240,6 @@ def rectify_files(
                 f.exception()
             bar.close()
     return written
-
-
-def check_capture_header(path: str | os.PathLike[str], shape: tuple[int, int]) -> None:
-    """Check that ``path`` is a file and, for TIFF and ``.npy``, that its header says ``shape``.
-
-    A cheap check before anything is written (other formats are checked when read). Raises
-    :class:`~panelrectify.errors.InvalidInputError` naming the file.
-    """
-    path = Path(path)
-    shape = tuple(shape)
-    if not path.is_file():
-        raise InvalidInputError(f"image {str(path)!r} does not exist or is not a file")
-    suffix = path.suffix.lower()
-    try:
-        if suffix in (".tif", ".tiff"):
-            import tifffile
-
-            with tifffile.TiffFile(path) as tf:
-                found = tuple(tf.series[0].shape)
-        elif suffix == ".npy":
-            found = tuple(np.load(path, mmap_mode="r", allow_pickle=False).shape)
-        else:
-            return
-    except Exception as exc:  # decoders raise anything; this is the boundary
-        raise InvalidInputError(
-            f"cannot read the header of image {str(path)!r} ({type(exc).__name__}: {exc}); is the "
-            f"file complete?"
-        ) from None
-    if len(found) == 2 or (len(found) == 3 and found[2] in (1, 3, 4)):
-        if found[:2] != shape:
-            raise InvalidInputError(
-                f"image {str(path)!r} is {found[1]}x{found[0]} px (width x height), expected "
-                f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
-            )
 
 
 class Progress:

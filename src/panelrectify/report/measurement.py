@@ -7,7 +7,6 @@ float32 luminance TIFF, an optional mura TIFF, ``defects.json`` and the measurem
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -18,13 +17,14 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import read_json
+from ..measure.defects import DEFECT_KINDS
 from . import figures as F
 from .html import esc, figure, fmt, kv_table, note, num, table
 
 __all__ = ["Measurement", "load_measurement", "measurement_sections", "DEFECT_KINDS",
            "block_mean"]
 
-DEFECT_KINDS = ("dead", "dim", "bright")
 _MAX_ROWS = 1000
 _DISPLAY_WIDTH = 1400
 
@@ -81,15 +81,6 @@ def _check_defect(d: object, k: int, w: int, h: int, where: str) -> None:
         raise InvalidInputError(
             f"{where}: entry {k} is at panel ({d['x']}, {d['y']}), outside the {w}x{h} panel; "  # type: ignore[index]
             f"is it from another panel?")
-
-
-def _read_json(path: Path, what: str) -> Any:
-    if not path.is_file():
-        raise InvalidInputError(f"{what} file {str(path)!r} does not exist")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidInputError(f"{what} file {str(path)!r} is not valid JSON ({exc})") from None
 
 
 def _read_map(path: str | os.PathLike[str], what: str) -> np.ndarray:
@@ -157,14 +148,14 @@ def load_measurement(
     dl: list[Any] = []
     if defects is not None:
         sources["defects"] = str(defects)
-        dl = _read_json(Path(defects), "defects")
+        dl = read_json(defects, "defects file")
         if not isinstance(dl, list):
             raise InvalidInputError(
                 f"defects file {str(defects)!r} holds a {type(dl).__name__}, expected a JSON list")
     summ: Any = {}
     if report is not None:
         sources["report"] = str(report)
-        summ = _read_json(Path(report), "measurement report")
+        summ = read_json(report, "measurement report file")
         if not isinstance(summ, dict):
             raise InvalidInputError(
                 f"measurement report {str(report)!r} holds a {type(summ).__name__}, expected a "

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import check_sparse_step
 from .geometry import Rig
 from .panel import PanelTruth, make_panel_truth
 from .render import Photometry, SimCapture, expose, render_irradiance, simulate_capture, vignetting_map
@@ -226,8 +227,8 @@ def simulate_measurement_set(
     from ..pattern import DotGridSpec
 
     seed = _seed(seed)
-    if S is not None and (isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= 16):
-        raise InvalidInputError(f"S must be an int in 2..16 or None (full field), got {S!r}")
+    if S is not None:
+        check_sparse_step(S)
     for name, v in (("n_dark", n_dark), ("n_flat", n_flat)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise InvalidInputError(f"{name} must be an int >= 1, got {v!r}")

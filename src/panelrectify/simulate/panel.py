@@ -15,12 +15,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..measure.defects import DEFECT_KINDS, LOCAL_WINDOW
 
-__all__ = ["PanelTruth", "make_panel_truth", "DEFECT_KINDS", "LOCAL_MEDIAN"]
+__all__ = ["PanelTruth", "make_panel_truth"]
 
-DEFECT_KINDS = ("dead", "dim", "bright")
 #: side of the local median window that defect ``relative`` values refer to
-LOCAL_MEDIAN = 15
 
 # relative values (to the local median) drawn for each kind: far enough from the default
 # thresholds (0.2, 0.85, 1.15) that per-pixel noise of ~1 % cannot flip the kind
@@ -181,7 +180,7 @@ def make_panel_truth(
     xy = xy[perm]
     kinds = kinds[perm]
     rel = np.array([g.uniform(*_RANGES[k]) for k in kinds]) if total else np.zeros(0)
-    r = LOCAL_MEDIAN // 2
+    r = LOCAL_WINDOW // 2
     for (x, y), v in zip(xy, rel):  # relative to the local median of the pixels around it
         patch = lum[max(y - r, 0):y + r + 1, max(x - r, 0):x + r + 1]
         lum[y, x] = v * float(np.median(patch))

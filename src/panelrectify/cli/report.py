@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def measurement_from_args(args: argparse.Namespace, panel_shape: tuple[int, int] | None) -> Any:
     """The :class:`~panelrectify.report.Measurement` the options name, or None."""
     from ..errors import InvalidInputError
-    from ..report.measurement import load_measurement
+    from ..measure.result import load_measurement
 
     others = [n for n in ("mura", "defects", "measurement_json") if getattr(args, n) is not None]
     if args.luminance is None:

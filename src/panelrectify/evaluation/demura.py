@@ -46,9 +46,9 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
     t_meas = time.perf_counter() - t1
     _, noise = prepare(caps, darks, flats, S=S, camera_shape=calib.camera_shape)
     in_view = calib.compact_map().spans.mask()
-    floor = signal_floor(out["flux"], calib, noise)
-    res = score(out["luminance"], ms.truth, out["defects"], in_view=in_view, floor=floor)
-    meas = out["luminance"].astype(np.float64)
+    floor = signal_floor(out.flux, calib, noise)
+    res = score(out.luminance, ms.truth, out.defects, in_view=in_view, floor=floor)
+    meas = out.luminance.astype(np.float64)
     ok = np.isfinite(meas)
     gain = np.where(ok, np.median(meas[ok]) / np.where(ok, meas, 1.0), np.nan)
     lum = ms.truth.luminance
@@ -67,8 +67,8 @@ def demura_demo(*, lens: str = "paper", scale: float = 0.25, S: int = 3, seed: i
 
     res.update(lf_nonuniformity_before=lf_std(lum), lf_nonuniformity_after=lf_std(lum * gain))
     res.update(absolute_ratio=float(np.median(meas[sel] / ms.luminance_cd_m2()[sel])),
-               unit=out["report"]["unit"], area=out["report"]["photometry"]["area_px2_per_panel_px"])
-    res.update(lens=lens, scale=scale, S=S, panel_shape=list(lum.shape), estimator=out["report"]["estimator"],
+               unit=out.report["unit"], area=out.report["photometry"]["area_px2_per_panel_px"])
+    res.update(lens=lens, scale=scale, S=S, panel_shape=list(lum.shape), estimator=out.report["estimator"],
                nonuniformity_before=before, nonuniformity_after=after, time_simulate_s=t_sim,
                time_measure_s=t_meas, time_total_s=time.perf_counter() - t0)
     return res

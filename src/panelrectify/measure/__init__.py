@@ -28,6 +28,10 @@ _EXPORTS = {
     "mura_map": ".mura",
     "mura_stats": ".mura",
     "measure_files": ".run",
+    "measure_arrays": ".run",
+    "Measurement": ".result",
+    "load_measurement": ".result",
+    "SparseSpec": ".patterns",
 }
 
 __all__ = sorted(_EXPORTS)

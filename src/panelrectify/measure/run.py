@@ -22,6 +22,7 @@ from ..errors import InvalidInputError
 from ..io import read_json
 from .defects import DefectThresholds, find_defects
 from .mura import mura_map, mura_stats
+from .result import Measurement
 
 __all__ = ["measure_files", "measure_arrays", "REPORT_SCHEMA_VERSION"]
 
@@ -65,9 +66,9 @@ def measure_arrays(
     log: Callable[[str], None] | None = None,
     exposures: Any = None,
     flat_darks: Sequence[np.ndarray] | None = None,
-) -> dict[str, Any]:
-    """The measurement on arrays: ``{"luminance", "sigma", "flux", "mura", "defects", "report",
-    "psf"}``.
+) -> Measurement:
+    """The measurement on arrays, as a :class:`~.result.Measurement` (``luminance``, ``sigma``,
+    ``flux``, ``mura``, ``defects``, ``report``, ``psf``).
 
     ``luminance``, ``sigma``, ``mura`` float32 ``(H_panel, W_panel)``, NaN where not measured:
     the luminance relative to the flat source, or cd/m² with ``exposures.flat_luminance``
@@ -157,8 +158,7 @@ def measure_arrays(
     say(f"measured {ok.sum()} of {int(in_view.sum())} panel pixels in view "
         f"({100 * report['coverage']['fraction']:.2f} %), defects {counts}, "
         f"uniformity {mstats.get('uniformity', float('nan')):.4f}")
-    return {"luminance": lum, "sigma": sigma, "flux": flux, "mura": mura, "defects": defects,
-            "report": report, "psf": res.psf}
+    return Measurement(lum, mura, tuple(defects), report, sigma=sigma, flux=flux, psf=res.psf)
 
 
 def _check_outputs(outputs: dict[str, str | os.PathLike[str] | None], inputs: Sequence[str]) -> None:
@@ -280,19 +280,19 @@ def measure_files(
                          names={"captures": captures, "darks": darks, "flats": flats,
                                 "flat_darks": fdarks or []}, psf=psf_obj,
                          log=log, exposures=exposures, flat_darks=fdark_a)
-    rep = out["report"]
+    rep = out.report
     rep["inputs"] = {"calibration": str(calib_path), "captures": captures, "darks": darks, "flats": flats,
                      "flat_darks": fdarks}
     rep["outputs"] = {k: (str(v) if v is not None else None) for k, v in
                       dict(lum=output, sigma=sigma, mura=mura, defects=defects, report=report).items()}
     t1 = time.perf_counter()
-    write_image(output, out["luminance"])
+    write_image(output, out.luminance)
     if sigma is not None:
-        write_image(sigma, out["sigma"])
+        write_image(sigma, out.sigma)
     if mura is not None:
-        write_image(mura, out["mura"])
+        write_image(mura, out.mura)
     if defects is not None:
-        atomic_write_bytes(defects, (json.dumps(out["defects"], indent=1) + "\n").encode())
+        atomic_write_bytes(defects, (json.dumps(list(out.defects), indent=1) + "\n").encode())
     rep["timings"]["read_s"] = t_read
     rep["timings"]["write_s"] = time.perf_counter() - t1
     rep["timings"]["total_s"] = time.perf_counter() - t0

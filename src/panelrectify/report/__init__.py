@@ -10,6 +10,6 @@ numbers and small arrays shown), :mod:`.figures` (PNG figures), :mod:`.sections`
 from __future__ import annotations
 
 from .build import build_report, check_report_path, write_report
-from .measurement import Measurement, load_measurement
+from ..measure.result import Measurement, load_measurement
 
 __all__ = ["build_report", "write_report", "check_report_path", "Measurement", "load_measurement"]

@@ -14,7 +14,8 @@ from ..errors import InvalidInputError
 from ..io import atomic_write_bytes, check_image
 from .collect import collect
 from .html import esc, fmt, page
-from .measurement import Measurement, measurement_sections
+from ..measure.result import Measurement
+from .measurement import measurement_sections
 from .sections import calibration_sections
 
 if TYPE_CHECKING:

@@ -11,7 +11,7 @@ zeros or saturation, darks brighter than the captures.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -201,6 +201,44 @@ def check_counts(S: int | None, n_captures: int, n_darks: int) -> None:
         raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
 
 
+def check_frame_set(roles: Sequence[tuple[str, Sequence[Any]]], camera_shape: tuple[int, int] | None,
+                    name: Callable[[str, int], str]) -> tuple[int, int]:
+    """The one frame check of a measurement: every frame of every role mono, of one size (the
+    calibration's camera size if given), of one dtype in :data:`~panelrectify.io.CAPTURE_DTYPES`,
+    finite; ``name(role, k)`` names a frame in the messages. Returns the frames' ``(H, W)``."""
+    shape = tuple(camera_shape) if camera_shape is not None else None
+    ref_dtype = None
+    for role, lst in roles:
+        for k, a in enumerate(lst):
+            if not isinstance(a, np.ndarray) or a.ndim != 2:
+                raise InvalidInputError(f"{name(role, k)} must be a mono (H, W) image")
+            if shape is None:
+                shape = a.shape
+            if a.shape != shape:
+                raise InvalidInputError(
+                    f"{name(role, k)} is {a.shape[1]}x{a.shape[0]} px (width x height), expected "
+                    f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
+                )
+            if a.dtype.type not in CAPTURE_DTYPES:
+                raise InvalidInputError(f"{name(role, k)} has dtype {a.dtype}, expected uint8, uint16 or float32")
+            if ref_dtype is None:
+                ref_dtype = a.dtype
+            elif a.dtype != ref_dtype:
+                raise InvalidInputError(
+                    f"{name(role, k)} is {a.dtype} but the other frames are {ref_dtype}; all frames "
+                    f"must come from one camera in one format"
+                )
+            if a.dtype.kind == "f":
+                bad = ~np.isfinite(a)
+                if bad.any():
+                    ys, xs = np.nonzero(bad)
+                    raise InvalidInputError(
+                        f"{name(role, k)} has {len(xs)} NaN or inf pixel(s) (first at camera x={xs[0]}, "
+                        f"y={ys[0]}); replace them (e.g. by the raw value) before measuring"
+                    )
+    return shape
+
+
 def prepare_frames(
     captures: Sequence[np.ndarray],
     darks: Sequence[np.ndarray],
@@ -249,37 +287,8 @@ def prepare_frames(
     check_counts(S, len(captures), len(darks))
     if not flats:
         raise InvalidInputError("no flat frames given; take at least two of a uniform source (--flat)")
-    shape = tuple(camera_shape) if camera_shape is not None else None
-    ref_dtype = None
-    for role, lst in (("captures", captures), ("darks", darks), ("flats", flats),
-                      ("flat_darks", fdarks or [])):
-        for k, a in enumerate(lst):
-            if not isinstance(a, np.ndarray) or a.ndim != 2:
-                raise InvalidInputError(f"{nm(role, k)} must be a mono (H, W) image")
-            if shape is None:
-                shape = a.shape
-            if a.shape != shape:
-                raise InvalidInputError(
-                    f"{nm(role, k)} is {a.shape[1]}x{a.shape[0]} px (width x height), expected "
-                    f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
-                )
-            if a.dtype.type not in CAPTURE_DTYPES:
-                raise InvalidInputError(f"{nm(role, k)} has dtype {a.dtype}, expected uint8, uint16 or float32")
-            if ref_dtype is None:
-                ref_dtype = a.dtype
-            elif a.dtype != ref_dtype:
-                raise InvalidInputError(
-                    f"{nm(role, k)} is {a.dtype} but the other frames are {ref_dtype}; all frames "
-                    f"must come from one camera in one format"
-                )
-            if a.dtype.kind == "f":
-                bad = ~np.isfinite(a)
-                if bad.any():
-                    ys, xs = np.nonzero(bad)
-                    raise InvalidInputError(
-                        f"{nm(role, k)} has {len(xs)} NaN or inf pixel(s) (first at camera x={xs[0]}, "
-                        f"y={ys[0]}); replace them (e.g. by the raw value) before measuring"
-                    )
+    shape = check_frame_set((("captures", captures), ("darks", darks), ("flats", flats),
+                             ("flat_darks", fdarks or [])), camera_shape, nm)
     sat = saturation_level(captures + flats)  # the darks' own level does not clip the signal
     dark = average(darks)
     hot = hot_pixel_mask(dark)

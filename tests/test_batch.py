@@ -298,7 +298,7 @@ import sys, threading
 from pathlib import Path
 import numpy as np
 import numba
-from panelrectify.calibration import Calibration
+from panelrectify.calibrate import Calibration
 from panelrectify.rectify import rectify_file
 calib = Calibration.load(sys.argv[1])
 out = Path(sys.argv[2])
@@ -557,7 +557,7 @@ def test_batch_measure_usage_errors(measure_set, tmp_path, capsys):
         (base + ["--dark", *p["darks"]], "add --measure"),
         (base + ["--measure", "--flat", *p["flats"]], "needs --dark"),
         (base + ["--measure", "--sparse", "1", "--dark", *p["darks"], "--flat", *p["flats"]],
-         "sparse must be an integer >= 2"),
+         "sparse step S must be an int in 2..16"),
         (base + ["--exposure", "3"], "add --measure"),
         (base + ["--measure", "--dark", *p["darks"], "--flat", *p["flats"], "--flat-exposure", "2"],
          "--flat-exposure needs --exposure"),

@@ -10,7 +10,7 @@ import pytest
 MODULES = [
     "panelrectify.pattern",
     "panelrectify.mapping.homography",
-    # not panelrectify.calibration: its examples are all +SKIP (they need a capture), 0 attempted;
+    # not panelrectify.calibrate.calibration: its examples are all +SKIP (they need a capture), 0 attempted;
     # what they show is pinned end to end by test_promise.py
     "panelrectify.simulate",
     "panelrectify.simulate.geometry",

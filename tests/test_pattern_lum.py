@@ -53,7 +53,7 @@ def test_pattern_full_command(tmp_path):
 @pytest.mark.parametrize(
     "argv, match",
     [
-        (["--sparse", "1"], "S must be 2..16"),
+        (["--sparse", "1"], "S must be an int in 2..16"),
         (["--sparse", "3", "--level", "0"], "level must be"),
         (["--full", "--level", "300"], "level must be"),
         (["--level", "100"], "--level applies to --sparse and --full only"),

@@ -323,7 +323,9 @@ def test_rejected_dots_use_a_stored_position_else_the_prediction():
     ]
     r, d = rejected_dots(dataclasses.replace(calib, report=rep))
     assert (r.i, r.j, r.stage, r.position) == (3, 2, "model", "predicted")
-    assert r.category == "residual # camera px against the smooth map exceeds # px"
+    # an older file's records carry no reason code: it is read from how the reason begins
+    assert (r.code, d.code) == ("residual", "unspecified")
+    assert r.category == "residual against the smooth map over the rejection threshold"
     assert (d.i, d.stage, d.position) == (4, "detection", "recorded")
 
 
@@ -556,7 +558,7 @@ def test_report_of_a_printed_target_photograph():
     """UCL laparoscope dot grid (scikit-surgeryimage test data, (c) 2018 University College London,
     BSD-3-Clause): a printed target in mm, a colour photograph, part of the grid out of view."""
     from panelrectify.io import read_image
-    from panelrectify.detection.printed import ucl_photographed_spec
+    from panelrectify.detection import ucl_photographed_spec
 
     path = REALDATA / "ucl_laparoscope_dotgrid" / "calib.left.images.0.png"
     if not path.is_file():

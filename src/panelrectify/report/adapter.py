@@ -22,6 +22,11 @@ __all__ = ["RejectedRecord", "SigmaPart", "rejected_dots", "calibration_facts", 
 class RejectedRecord:
     """One dot left out of the calibration, with where it lies in the capture and why.
 
+    >>> r = RejectedRecord(3, 2, 10.0, 20.0, "recorded", "model",
+    ...                    "residual 0.31 camera px against the smooth map exceeds 0.05 px", "residual")
+    >>> r.category
+    'residual against the smooth map over the rejection threshold'
+
     Attributes
     ----------
     i, j : int

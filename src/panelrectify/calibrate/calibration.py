@@ -493,7 +493,7 @@ class Calibration:
         except (KeyError, ValueError, TypeError, IndexError, InvalidInputError) as exc:
             raise fail(f"its model arrays are missing or malformed ({type(exc).__name__}: {exc})") from None
         epsf = None
-        if "epsf" in meta:  # files before issue 15, and those without an ePSF, have none
+        if "epsf" in meta:  # files written without an ePSF (including all older ones) have none
             from ..detection.epsf import EPSFModel
 
             try:

@@ -442,7 +442,7 @@ class WeightedCentroid:
     background : {"quadratic", "median"}
         What is subtracted: the robust quadratic surface fitted to the window's border
         (:mod:`.background`; follows a glare band's slope, so no pull towards it), or the
-        border's median (a constant: before issue 15).
+        border's median (a constant).
     """
 
     def __init__(self, sigma: float = 2.0, *, n_iter: int = 4, max_shift: float | None = None,

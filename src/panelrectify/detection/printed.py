@@ -89,7 +89,7 @@ def detect_printed_grid(
     refine : bool
         Measure each indexed dot's centre again against the paper's light right around it
         (:func:`~.blobs.refine_dark_centres`; a shadow's edge across a dot does not pull it).
-        False: the blobs' darkness-weighted centroids (before issue 15).
+        False: the blobs' darkness-weighted centroids, unrefined.
 
     Returns
     -------

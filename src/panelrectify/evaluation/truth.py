@@ -90,7 +90,7 @@ def score(flux: np.ndarray, truth: Any, defects: Sequence[dict[str, Any]] | None
 
 
 def signal_floor(flux: np.ndarray, calib: Any, noise: Any, *, n_px: float = 9.0) -> np.ndarray:
-    """The issue's floor, relative: photon + read noise of each panel pixel's total signal.
+    """The noise floor, relative: photon + read noise of each panel pixel's total signal.
 
     ``sqrt(gain · F · f + n_px · read²) / (F · f)`` with ``F`` the pixel's flux (corrected DN),
     ``f`` the normalised flat at its camera position (so ``F · f`` is the raw signal in DN) and

@@ -14,7 +14,7 @@ that stay in the L1 cache:
    dtype; vectorised.
 
 Measured on the 2-core test machine (``docs/backends.md``): forward differences along the row
-(three additions per coordinate and pixel, the issue's first idea) are a loop-carried chain that
+(three additions per coordinate and pixel, an obvious first design) are a loop-carried chain that
 cannot be vectorised and ran 2.4× slower than this; direct evaluation also has no drift to
 re-anchor. Every kernel computes positions with the same expression, so the sample spans found by
 :func:`inside_runs` are exactly the pixels the rectify kernels find inside.

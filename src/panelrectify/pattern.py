@@ -31,9 +31,9 @@ import numpy as np
 from .errors import PatternSpecError
 from .io import finite_number, read_json, whole_number
 
-__all__ = ["SCHEMA_VERSION", "DotGridSpec", "default_fiducials", "render_pattern"]
+__all__ = ["PATTERN_SCHEMA_VERSION", "DotGridSpec", "default_fiducials", "render_pattern"]
 
-SCHEMA_VERSION = 1
+PATTERN_SCHEMA_VERSION = 1
 
 _FIELDS_REQUIRED = ("cols", "rows", "pitch_x", "pitch_y", "origin_x", "origin_y", "dot_size")
 
@@ -353,7 +353,7 @@ class DotGridSpec:
             for k in ("pitch_x", "pitch_y", "origin_x", "origin_y", "dot_size", "fiducial_size",
                       "width", "height"):
                 d[k] = int(d[k])
-        return {"schema_version": SCHEMA_VERSION, "kind": "dot_grid", **d}
+        return {"schema_version": PATTERN_SCHEMA_VERSION, "kind": "dot_grid", **d}
 
     @classmethod
     def from_dict(cls, d: Any) -> "DotGridSpec":
@@ -361,10 +361,10 @@ class DotGridSpec:
             raise PatternSpecError(f"a pattern spec must be a JSON object, got {type(d).__name__}")
         d = dict(d)
         version = d.pop("schema_version", None)
-        if version != SCHEMA_VERSION:
+        if version != PATTERN_SCHEMA_VERSION:
             raise PatternSpecError(
                 f"pattern spec schema_version is {version!r}, this panelrectify reads version "
-                f"{SCHEMA_VERSION}; regenerate the spec with `panelrectify pattern`"
+                f"{PATTERN_SCHEMA_VERSION}; regenerate the spec with `panelrectify pattern`"
             )
         kind = d.pop("kind", "dot_grid")
         if kind != "dot_grid":

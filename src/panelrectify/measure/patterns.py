@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import PatternSpecError
 from ..io import check_sparse_step, read_json, whole_number
-from ..pattern import SCHEMA_VERSION
+from ..pattern import PATTERN_SCHEMA_VERSION as SPARSE_SCHEMA_VERSION
 
 __all__ = ["SparseSpec", "render_sparse", "render_full"]
 
@@ -75,7 +75,7 @@ class SparseSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "schema_version": SCHEMA_VERSION,
+            "schema_version": SPARSE_SCHEMA_VERSION,
             "kind": "sparse",
             "width": int(self.width),
             "height": int(self.height),
@@ -99,9 +99,9 @@ class SparseSpec:
         d = read_json(p, "sparse pattern spec", error=PatternSpecError)
         if not isinstance(d, dict) or d.get("kind") != "sparse":
             raise PatternSpecError(f"{str(p)!r} is not a sparse pattern spec (kind 'sparse')")
-        if d.get("schema_version") != SCHEMA_VERSION:
+        if d.get("schema_version") != SPARSE_SCHEMA_VERSION:
             raise PatternSpecError(
-                f"{str(p)!r} has schema_version {d.get('schema_version')!r}, expected {SCHEMA_VERSION}"
+                f"{str(p)!r} has schema_version {d.get('schema_version')!r}, expected {SPARSE_SCHEMA_VERSION}"
             )
         try:
             return cls(width=d["width"], height=d["height"], S=d["S"], level=d.get("level", 255))

@@ -215,13 +215,13 @@ def _solve_jacobi() -> str:
     """The sparse solve as one per-source Jacobi sweep per weighting (``x += D⁻¹ (b − A x)``: four
     in all, the solver the conjugate gradients replaced): where footprints overlap, at a wide
     lens's compressed edge, it does not converge and loses light."""
-    from panelrectify.measure import estimate
+    from panelrectify.measure import estimate, solve
 
     def jacobi(apply_A: Any, b: Any, x: Any, P: Any, n_iter: int, tol: float, *, r: Any = None) -> Any:
         return x + P * ((b - apply_A(x)) if r is None else r), 1, 0.0
 
-    estimate._pcg = jacobi
-    return "measure.estimate._pcg: one Jacobi sweep"
+    solve.pcg = estimate.pcg = jacobi
+    return "measure.solve.pcg: one Jacobi sweep"
 
 
 MUTANTS: dict[str, Callable[[], str]] = {

@@ -21,7 +21,8 @@ from panelrectify.measure.estimate import FluxResult, measure_full, measure_spar
 from panelrectify.evaluation.footprints import exact_footprints
 from panelrectify.measure.floor import noise_floor
 from panelrectify.measure.noise import NoiseModel
-from panelrectify.measure.psf import PixelPSF, estimate_pixel_psf
+from panelrectify.measure.psf import PixelPSF
+from panelrectify.measure.psf_fit import estimate_pixel_psf
 from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Photometry, preset_rig, render_dot_capture, simulate_capture, vignetting_map
 

@@ -21,7 +21,7 @@ import tifffile
 
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
-from panelrectify.rectify import backends, gpu, rectify_many
+from panelrectify.rectify import backends, device, gpu, rectify_many
 from panelrectify.rectify.checks import check_device_apply
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -321,12 +321,12 @@ def test_auto_takes_cuda_only_for_a_real_gpu(monkeypatch):
     from numba.core import config
 
     if config.ENABLE_CUDASIM or importlib.util.find_spec("numba_cuda") is None:
-        assert gpu.gpu_available() is False  # the simulator, or no gpu extra, is never a GPU
+        assert device.gpu_available() is False  # the simulator, or no gpu extra, is never a GPU
         assert backends.resolve_backend_name("auto", compact=True) == "numba"
-    monkeypatch.setattr(gpu, "gpu_available", lambda: True)
+    monkeypatch.setattr(device, "gpu_available", lambda: True)
     assert backends.resolve_backend_name("auto", compact=True) == "cuda"
     assert backends.resolve_backend_name("auto") == "numba"  # dense maps: never cuda
-    monkeypatch.setattr(gpu, "gpu_available", lambda: False)
+    monkeypatch.setattr(device, "gpu_available", lambda: False)
     assert backends.resolve_backend_name("auto", compact=True) == "numba"
 
 

@@ -319,7 +319,7 @@ class Calibration:
         fill : float, optional
             Value outside the valid map: NaN for float32, 0 for uint16 by default.
         backend : {"auto", "numba", "cuda", "reference", "opencv"}
-            ``"auto"``: ``"cuda"`` where a GPU is there (``rectify.gpu.gpu_available``) or the
+            ``"auto"``: ``"cuda"`` where a GPU is there (``rectify.gpu_available``) or the
             image is a device array, else ``"numba"``. ``"opencv"`` (dense maps only) goes
             through :meth:`remapper`.
 

@@ -15,7 +15,8 @@ from .centroid import (
     centroid_weighted,
     measure_dots,
 )
-from .pipeline import detect_grid, remeasure
+from .pipeline import detect_grid
+from .windows import remeasure
 from .printed import detect_printed_grid
 from .targets import boofcv_circle_regular_spec, ucl_laparoscope_spec, ucl_photographed_spec
 from .result import GridDetection

@@ -12,7 +12,8 @@ import numpy as np
 
 from ..records import RejectedDot
 from .acceptance import ratio_text
-from .centroid import window_ring, window_stack
+from .centroid import window_stack
+from .centroid_kernels import window_ring
 from .lattice import gather, padded
 
 __all__ = ["dim_dots", "saturated_dots", "saturation_level", "spike_pull"]

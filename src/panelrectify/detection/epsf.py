@@ -20,26 +20,17 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..threads import split_run
 from .background import window_background
 from .centroid import OK, DotMeasurement, WeightedCentroid, measure_windows, window_stack
+from .epsf_kernels import accumulate, evaluate_kernel, fit_kernel
 
-__all__ = ["EPSFCentroid", "EPSFModel", "PSFAsymmetry", "build_epsf", "fit_epsf", "psf_asymmetry"]
+__all__ = ["EPSFCentroid", "EPSFModel", "build_epsf", "fit_epsf", "signal_windows"]
 
 EPSF_VERSION = 1
-#: how far (in region spacings) the fit extrapolates the blend beyond the outermost region centres
-EXTRAPOLATE = 0.0
-#: ``centroid="auto"`` takes the ePSF where the weighted centres' field of offsets from the dots'
-#: light centres (RMS over blocks of the grid, camera px) exceeds both this and AUTO_SE of its own
-#: standard errors. Measured (scale 0.25, block medians of 4 x 6 blocks): symmetric PSFs 0.0010 -
-#: 0.0025 px, each at 0.8-1.1 of its standard error (default blur on paper and fisheye, wide
-#: blur sigma 1.8, glare + backlight step); the coma preset (split 1.5 px) 0.040 px, 21x.
-#: A field of 0.002 px is 3-6x the smooth map's own error at full size, which it would add to.
-AUTO_MIN_PX = 0.002
-AUTO_SE = 4.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,10 +73,9 @@ class EPSFModel:
         ``(N, M)`` float64 (0 beyond the grid)."""
         p = np.ascontiguousarray(np.asarray(xy, np.float64).reshape(-1, 2))
         d = np.ascontiguousarray(np.asarray(dxy, np.float64).reshape(len(p), -1, 2))
-        out = np.empty(d.shape[:2])
-        _evaluate_kernel(self.data, self.ref, self.centres_x, self.centres_y,
-                         float(self.oversampling), p, d, out)
-        return out
+        return split_run(evaluate_kernel, len(p), (self.data, self.ref, self.centres_x,
+                                                    self.centres_y, float(self.oversampling), p, d),
+                         (5, 6))
 
     def centre_of_light(self) -> np.ndarray:
         """``(ny, nx, 2)``: the first moment of each region's model about the reference point, px
@@ -129,226 +119,8 @@ class EPSFModel:
                 f"{int(self.n_dots.sum())} dots)")
 
 
-# ------------------------------------------------------------------------------------ kernels
-@numba.njit(cache=True, inline="always")
-def _keys(t):  # pragma: no cover - compiled
-    """Keys' cubic convolution kernel (a = -0.5) and its derivative at t."""
-    a = abs(t)
-    if a < 1.0:
-        v = (1.5 * a - 2.5) * a * a + 1.0
-        dv = (4.5 * a - 5.0) * a
-    elif a < 2.0:
-        v = ((-0.5 * a + 2.5) * a - 4.0) * a + 2.0
-        dv = (-1.5 * a + 5.0) * a - 4.0
-    else:
-        return 0.0, 0.0
-    return v, (dv if t >= 0 else -dv)
-
-
-@numba.njit(cache=True, inline="always")
-def _interp(G, gx, gy):  # pragma: no cover - compiled
-    """Bicubic value and gradient (per grid unit) of grid G at fractional index (gx, gy)."""
-    S = G.shape[0]
-    ix = int(math.floor(gx))
-    iy = int(math.floor(gy))
-    if ix < 1 or iy < 1 or ix > S - 3 or iy > S - 3:
-        return 0.0, 0.0, 0.0
-    v = 0.0
-    vx = 0.0
-    vy = 0.0
-    for a in range(-1, 3):
-        ky, dky = _keys(gy - (iy + a))
-        for b in range(-1, 3):
-            kx, dkx = _keys(gx - (ix + b))
-            g = G[iy + a, ix + b]
-            v += g * kx * ky
-            vx += g * dkx * ky
-            vy += g * kx * dky
-    return v, vx, vy
-
-
-@numba.njit(cache=True, inline="always")
-def _axis_cell(X, cs, ext):  # pragma: no cover - compiled
-    """Along one axis of region centres ``cs``: the lower centre's index and the fraction towards
-    the next one (clipped to [-ext, 1 + ext]); ``(0, 0.0)`` for a single centre."""
-    n = cs.shape[0]
-    if n == 1:
-        return 0, 0.0
-    i0 = 0
-    while i0 < n - 2 and X > cs[i0 + 1]:
-        i0 += 1
-    return i0, min(max((X - cs[i0]) / (cs[i0 + 1] - cs[i0]), -ext), 1.0 + ext)
-
-
-@numba.njit(cache=True, inline="always")
-def _region_weights(X, Y, cxs, cys, wts, idx, ext=0.0):  # pragma: no cover - compiled
-    """Bilinear weights of the (up to) 4 regions around camera (X, Y): fills idx (4, 2), wts (4,).
-    Beyond the outermost region centres the blend is extrapolated linearly by up to ``ext`` of a
-    region (the weights still sum to 1, so the blend's centre of light stays at zero)."""
-    nx = cxs.shape[0]
-    ny = cys.shape[0]
-    i0, fx = _axis_cell(X, cxs, ext)
-    j0, fy = _axis_cell(Y, cys, ext)
-    m = 0
-    for a in range(2):
-        for b in range(2):
-            j = min(j0 + a, ny - 1)
-            i = min(i0 + b, nx - 1)
-            wy = fy if a == 1 else 1.0 - fy
-            wx = fx if b == 1 else 1.0 - fx
-            idx[m, 0] = j
-            idx[m, 1] = i
-            wts[m] = wx * wy
-            m += 1
-
-
-@numba.njit(cache=True, inline="always")
-def _model(data, ref, idx, wts, os, h, dx, dy):  # pragma: no cover - compiled
-    """Blended ePSF value and gradient (per px of dx, dy) at pixel offset (dx, dy)."""
-    v = 0.0
-    vx = 0.0
-    vy = 0.0
-    for m in range(4):
-        if wts[m] == 0.0:
-            continue
-        j = idx[m, 0]
-        i = idx[m, 1]
-        g, gx, gy = _interp(data[j, i], (dx + ref[j, i, 0]) * os + h, (dy + ref[j, i, 1]) * os + h)
-        v += wts[m] * g
-        vx += wts[m] * gx * os
-        vy += wts[m] * gy * os
-    return v, vx, vy
-
-
-@numba.njit(cache=True, parallel=True)
-def _evaluate_kernel(data, ref, cxs, cys, os, p, d, out):  # pragma: no cover - compiled
-    h = (data.shape[2] - 1) / 2.0
-    for k in numba.prange(p.shape[0]):
-        idx = np.empty((4, 2), np.int64)
-        wts = np.empty(4)
-        _region_weights(p[k, 0], p[k, 1], cxs, cys, wts, idx, EXTRAPOLATE)
-        for q in range(d.shape[1]):
-            out[k, q] = _model(data, ref, idx, wts, os, h, d[k, q, 0], d[k, q, 1])[0]
-
-
-@numba.njit(cache=True)
-def _accumulate(G, S_acc, W_acc, data, ref, cxs, cys, os, use_model, sig, origin, cxy, flux,
-                ok):  # pragma: no cover - compiled
-    """Bin each window pixel's flux-normalised value (or its residual about the current model) at
-    its offset from the dot's centre, weighted by the dot's region weights."""
-    n, w, _ = sig.shape
-    S = G.shape[2]
-    h = (S - 1) / 2.0
-    idx = np.empty((4, 2), np.int64)
-    wts = np.empty(4)
-    for k in range(n):
-        if not ok[k]:
-            continue
-        X = cxy[k, 0]
-        Y = cxy[k, 1]
-        _region_weights(X, Y, cxs, cys, wts, idx)
-        lx = X - origin[k, 0]
-        ly = Y - origin[k, 1]
-        for yy in range(w):
-            for xx in range(w):
-                dx = xx - lx
-                dy = yy - ly
-                val = sig[k, yy, xx] / flux[k]
-                if use_model:
-                    val -= _model(data, ref, idx, wts, os, h, dx, dy)[0]
-                for m in range(4):
-                    if wts[m] == 0.0:
-                        continue
-                    j = idx[m, 0]
-                    i = idx[m, 1]
-                    # each region's grid in its own frame: offset plus its reference point
-                    bx = int(math.floor((dx + ref[j, i, 0]) * os + h + 0.5))
-                    by = int(math.floor((dy + ref[j, i, 1]) * os + h + 0.5))
-                    if bx < 0 or by < 0 or bx >= S or by >= S:
-                        continue
-                    S_acc[j, i, by, bx] += wts[m] * val
-                    W_acc[j, i, by, bx] += wts[m]
-
-
-@numba.njit(cache=True, parallel=True)
-def _fit_kernel(data, ref, cxs, cys, os, sig, origin, start, n_iter, lim, out):  # pragma: no cover
-    """Gauss-Newton fit of (x, y, flux) per window; out columns: x, y (full image), flux, code."""
-    n, w, _ = sig.shape
-    h = (data.shape[2] - 1) / 2.0
-    for k in numba.prange(n):
-        idx = np.empty((4, 2), np.int64)
-        wts = np.empty(4)
-        mv = np.empty((w, w))  # the model and its gradient at this step's position, per pixel
-        mvx = np.empty((w, w))
-        mvy = np.empty((w, w))
-        out[k, 0] = np.nan
-        out[k, 1] = np.nan
-        out[k, 2] = np.nan
-        out[k, 3] = 3.0
-        if not (np.isfinite(start[k, 0]) and np.isfinite(start[k, 1])):
-            continue
-        px = start[k, 0] - origin[k, 0]
-        py = start[k, 1] - origin[k, 1]
-        F = 0.0
-        good = True
-        for it in range(n_iter):
-            _region_weights(px + origin[k, 0], py + origin[k, 1], cxs, cys, wts, idx, EXTRAPOLATE)
-            # flux by linear least squares at the current position
-            spp = 0.0
-            spd = 0.0
-            for yy in range(w):
-                for xx in range(w):
-                    v, vx, vy = _model(data, ref, idx, wts, os, h, xx - px, yy - py)
-                    mv[yy, xx] = v
-                    mvx[yy, xx] = vx
-                    mvy[yy, xx] = vy
-                    spp += v * v
-                    spd += v * sig[k, yy, xx]
-            if not spp > 0:
-                good = False
-                break
-            F = spd / spp
-            a11 = 0.0
-            a12 = 0.0
-            a22 = 0.0
-            b1 = 0.0
-            b2 = 0.0
-            for yy in range(w):
-                for xx in range(w):
-                    r = sig[k, yy, xx] - F * mv[yy, xx]
-                    jx = -F * mvx[yy, xx]  # d model / d px
-                    jy = -F * mvy[yy, xx]
-                    a11 += jx * jx
-                    a12 += jx * jy
-                    a22 += jy * jy
-                    b1 += jx * r
-                    b2 += jy * r
-            det = a11 * a22 - a12 * a12
-            if not det > 0:
-                good = False
-                break
-            sx = (a22 * b1 - a12 * b2) / det
-            sy = (a11 * b2 - a12 * b1) / det
-            sx = min(max(sx, -0.5), 0.5)
-            sy = min(max(sy, -0.5), 0.5)
-            px += sx
-            py += sy
-            if abs(sx) < 1e-6 and abs(sy) < 1e-6:
-                break
-        c = (w - 1) / 2.0
-        if not good or not F > 0:
-            continue
-        if abs(px - c) > lim or abs(py - c) > lim:
-            out[k, 3] = 4.0
-            continue
-        out[k, 0] = px + origin[k, 0]
-        out[k, 1] = py + origin[k, 1]
-        out[k, 2] = F
-        out[k, 3] = 0.0
-
-
 # ---------------------------------------------------------------------------------- the API
-def _signal(image: np.ndarray, xy: np.ndarray, half: int) -> tuple[np.ndarray, ...]:
+def signal_windows(image: np.ndarray, xy: np.ndarray, half: int) -> tuple[np.ndarray, ...]:
     """Windows at ``xy`` minus their fitted background: ``(signal, origin, inside, noise)``."""
     stack, origin, inside = window_stack(image, np.where(np.isfinite(xy), xy, -1e9), half)
     s = stack.astype(np.float64)
@@ -439,7 +211,7 @@ def build_epsf(
     if ny < 1 or nx < 1:
         raise InvalidInputError(f"regions must be two positive ints (ny, nx), got {regions!r}")
     hw = int(half_window)
-    sig, origin, inside, _ = _signal(img, p, hw)
+    sig, origin, inside, _ = signal_windows(img, p, hw)
     R = hw + 1.5
     S = 2 * int(math.ceil(R * os_)) + 1
     cx, cy = _region_centres(p, img.shape[:2], (ny, nx))
@@ -456,7 +228,7 @@ def build_epsf(
         for sub in range(n_passes + 1 if it == 0 else n_passes):  # the raw stack, then residuals
             acc = np.zeros_like(data)
             wacc = np.zeros_like(data)
-            _accumulate(data, acc, wacc, data, frame, cx, cy, float(os_), it > 0 or sub > 0, sig,
+            accumulate(data, acc, wacc, data, frame, cx, cy, float(os_), it > 0 or sub > 0, sig,
                         origin, cur, np.where(ok, flux, 1.0), ok)
             upd = np.where(wacc > 0, acc / np.where(wacc > 0, wacc, 1.0), 0.0)
             if smooth:
@@ -506,10 +278,11 @@ def _normalise(data: np.ndarray, os_: int) -> np.ndarray:
 
 
 def _fit(data, ref, cx, cy, os_, sig, origin, start, hw, n_iter: int = 8):
-    out = np.empty((len(sig), 4))
+    out = np.empty((0, 4))
     if len(sig):
-        _fit_kernel(data, ref, cx, cy, float(os_), sig, origin, np.ascontiguousarray(start),
-                    int(n_iter), float(hw - 1.0), out)
+        out = split_run(fit_kernel, len(sig), (data, ref, cx, cy, float(os_), sig, origin,
+                                              np.ascontiguousarray(start), int(n_iter),
+                                              float(hw - 1.0)), (5, 6, 7))
     return out[:, :2], out[:, 2]
 
 
@@ -529,7 +302,7 @@ def fit_epsf(model: EPSFModel, image: np.ndarray, xy: object, *, half_window: in
     if hw + 1 > model.radius:
         raise InvalidInputError(f"half_window {hw} needs an ePSF of radius >= {hw + 1} px; this one "
                                 f"has {model.radius:g}")
-    sig, origin, inside, noise = _signal(img, p, hw)
+    sig, origin, inside, noise = signal_windows(img, p, hw)
     fitted, F = _fit(model.data, model.ref, model.centres_x, model.centres_y, model.oversampling,
                      sig, origin, np.where(inside[:, None], p, np.nan), hw, n_iter)
     ok = np.isfinite(fitted).all(axis=1) & inside
@@ -589,7 +362,7 @@ class EPSFCentroid:
                                                              centroid=weighted)
         good = m0.ok
         if model is not None:
-            sig, origin, inside, _ = _signal(np.asarray(image), np.where(good[:, None], m0.xy, np.nan),
+            sig, origin, inside, _ = signal_windows(np.asarray(image), np.where(good[:, None], m0.xy, np.nan),
                                              half_window)
             fitted, _ = _fit(model.data, model.ref, model.centres_x, model.centres_y,
                              model.oversampling, sig, origin,
@@ -611,100 +384,3 @@ class EPSFCentroid:
 
     def __repr__(self) -> str:
         return f"EPSFCentroid(regions={self.regions}, oversampling={self.oversampling}, n_iter={self.n_iter})"
-
-
-@dataclass(frozen=True)
-class PSFAsymmetry:
-    """How far the weighted centres sit from the dots' light centres, over the field
-    (:func:`psf_asymmetry`).
-
-    Attributes
-    ----------
-    offset : (by, bx, 2) ndarray of float64
-        Per block of the grid, the median over its dots of light centre minus weighted centre,
-        camera (x, y) px (NaN for a block with fewer than 10 dots).
-    se : (by, bx, 2) ndarray of float64
-        Its standard error (1.2533 × the spread over √n).
-    rms_px, se_rms_px : float
-        RMS of ``offset`` and of ``se`` over the blocks and both axes.
-    n_dots : int
-    """
-
-    offset: np.ndarray
-    se: np.ndarray
-    rms_px: float
-    se_rms_px: float
-    n_dots: int
-
-    @property
-    def asymmetric(self) -> bool:
-        """The offsets are a field worth correcting: > ``AUTO_MIN_PX`` and > ``AUTO_SE`` standard
-        errors."""
-        return bool(self.rms_px > AUTO_MIN_PX and self.rms_px > AUTO_SE * self.se_rms_px)
-
-    def reason(self) -> str:
-        by, bx = self.offset.shape[:2]
-        what = (f"the dots' light centres sit {self.rms_px:.3g} camera px RMS from their weighted "
-                f"centres over {by}x{bx} blocks of the grid ({self.rms_px / self.se_rms_px:.1f} "
-                f"standard errors of {self.se_rms_px:.2g} px; {self.n_dots} dots)")
-        if self.asymmetric:
-            return f"{what}: an asymmetric PSF, so the centres are fitted with the dots' ePSF"
-        return (f"{what}: within max({AUTO_MIN_PX:g} px, {AUTO_SE:g} standard errors), so the "
-                f"PSF counts as symmetric and the weighted centres are kept")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"rms_px": self.rms_px, "se_rms_px": self.se_rms_px, "n_dots": self.n_dots,
-                "blocks": list(self.offset.shape[:2]), "asymmetric": self.asymmetric,
-                "limit_px": AUTO_MIN_PX, "limit_se": AUTO_SE}
-
-
-def psf_asymmetry(image: np.ndarray, xy: object, half_window: int, *,
-                  blocks: tuple[int, int] = (4, 6)) -> PSFAsymmetry:
-    """The weighted centroid's bias from an asymmetric PSF, measured from the dots themselves.
-
-    Each dot's light centre (the first moment of its window above the window's robust quadratic
-    background, as the ePSF's reference point) minus its weighted centre; the medians over
-    ``blocks = (by, bx)`` blocks of the grid's rows and columns. A symmetric PSF puts both
-    centres on the same point, so the field is noise; a coma's tail moves the light centre off the
-    weighted centre (which follows the core) by a field that grows with the radius. The whole
-    field counts, its mean and linear part too: the map follows the centres, so a bias the lens
-    model absorbs is still an error of the map.
-
-    Parameters
-    ----------
-    image : (H, W) ndarray
-        Bright dots (the detection's working image).
-    xy : (rows, cols, 2) array_like of float
-        Weighted centres, camera (x, y) ((x, y), not numpy axis order); NaN where none (leave
-        the enlarged dots out).
-    half_window : int
-        The weighted centroid's half window.
-    """
-    p = np.asarray(xy, np.float64)
-    rows, cols = p.shape[:2]
-    flat = p.reshape(-1, 2)
-    hw = int(half_window)
-    sig, origin, inside, _ = _signal(np.asarray(image), flat, hw)
-    a = np.arange(2 * hw + 1, dtype=np.float64)
-    tot = sig.sum(axis=(1, 2))
-    ok = inside & np.isfinite(flat).all(axis=1) & (tot > 0)
-    d = np.full((len(flat), 2), np.nan)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d[:, 0] = (sig * a[None, None, :]).sum(axis=(1, 2)) / tot - (flat[:, 0] - origin[:, 0])
-        d[:, 1] = (sig * a[None, :, None]).sum(axis=(1, 2)) / tot - (flat[:, 1] - origin[:, 1])
-    d[~ok] = np.nan
-    D = d.reshape(rows, cols, 2)
-    by, bx = blocks
-    off = np.full((by, bx, 2), np.nan)
-    se = np.full((by, bx, 2), np.nan)
-    for r, jr in enumerate(np.array_split(np.arange(rows), by)):
-        for c, ic in enumerate(np.array_split(np.arange(cols), bx)):
-            v = D[np.ix_(jr, ic)].reshape(-1, 2)
-            v = v[np.isfinite(v).all(axis=1)]
-            if len(v) >= 10:
-                off[r, c] = np.median(v, axis=0)
-                se[r, c] = 1.2533 * v.std(axis=0, ddof=1) / math.sqrt(len(v))
-    has = np.isfinite(off).all(axis=2)
-    rms = float(np.sqrt(np.mean(off[has] ** 2))) if has.any() else math.nan
-    se_rms = float(np.sqrt(np.mean(se[has] ** 2))) if has.any() else math.nan
-    return PSFAsymmetry(off, se, rms, se_rms, int(ok.sum()))

@@ -4,8 +4,8 @@ Each stage is one function below, timed under its name in ``stats["timings"]``: 
 ``blobs`` (:mod:`.blobs`), ``fiducial`` (:mod:`.fiducial`), ``seed`` (the dots around the
 fiducial and the homography ``H_cam_panel``), ``grow`` (guided growth, :mod:`.lattice` with the
 window checks of :mod:`.acceptance`), ``check`` (clipped dots, the spec's extent) and ``centroid``
-(:mod:`.centroid`, then the dirt checks of :mod:`.dirt`). :func:`remeasure` measures the final
-stage's windows again in another capture of the same view (the calibration's gradient response).
+(:mod:`.centroid`, then the dirt checks of :mod:`.dirt`); its windows are kept
+(:mod:`.windows`) to measure them again in another capture of the same view.
 The method and its measured accuracy and speed: ``docs/detection.md``.
 
 >>> import numpy as np
@@ -50,13 +50,15 @@ from .centroid import (
     window_stack,
 )
 from .background import flux_variance_factor
-from .epsf import EPSFCentroid, psf_asymmetry
+from .asymmetry import psf_asymmetry
+from .epsf import EPSFCentroid
 from .dirt import dim_dots, saturated_dots, saturation_level, spike_pull
 from .fiducial import apply_affine, fit_affine, identify_fiducials
 from .lattice import GrowthState, check_spec_extent, grow_rings
 from .result import GridDetection, normalise_orientation
+from .windows import FinalWindows, work_image
 
-__all__ = ["FinalWindows", "detect_grid", "remeasure", "timed"]
+__all__ = ["detect_grid", "timed"]
 
 T = TypeVar("T")
 
@@ -119,7 +121,7 @@ def detect_grid(
         weighted centres refined by a fit with the dots' own effective PSF (kept as
         ``GridDetection.epsf``; the enlarged dots keep their weighted centres); "auto": the
         weighted centres, refitted with the ePSF only where their offsets from the dots' light
-        centres form a field (:func:`~panelrectify.detection.epsf.psf_asymmetry`; what was chosen
+        centres form a field (:func:`~panelrectify.detection.asymmetry.psf_asymmetry`; what was chosen
         and why in ``stats["centroid_choice"]``); or any object with ``measure(stack)`` (or a
         callable ``patch -> (x, y)``). A ``WeightedCentroid`` passed in measures the enlarged dots with
         its width scaled by ``fiducial_size / dot_size``.
@@ -187,91 +189,6 @@ def detect_grid(
     )
 
 
-@dataclass(frozen=True)
-class FinalWindows:
-    """What the final centroid stage of :func:`detect_grid` measured, enough to measure the same
-    windows in another image (:func:`remeasure`): the dots (flat ``k = j*cols + i``), their window
-    centres before the final estimate, which are enlarged dots, the estimators and half windows."""
-
-    k_flat: np.ndarray
-    xy0: np.ndarray
-    is_fid: np.ndarray
-    cen: Any
-    fid_cen: Any
-    hw: int
-    fid_hw: int
-    epsf: EPSFCentroid | None
-    polarity: Literal["bright", "dark"]
-    shape: tuple[int, int]
-
-    def measure(self, work: np.ndarray, *, first: DotMeasurement | None = None,
-                model: Any = None) -> tuple[list[tuple[np.ndarray, DotMeasurement]], Any]:
-        """``([(selection of k_flat, measurement)], ePSF model or None)``: the ordinary dots, then
-        the enlarged ones (which keep their weighted centres under the ePSF). ``first``: the
-        ordinary dots already measured in ``work`` with ``cen`` (``centroid="auto"``); ``model``:
-        the ePSF to fit them with (the detection's own, when its windows are measured again in
-        another capture) instead of building one from ``work``."""
-        is_fid, xy0 = self.is_fid, self.xy0
-        if self.epsf is not None:  # weighted starts, then the ePSF of the ordinary dots and refit
-            m_ord, model = self.epsf.measure_image(work, xy0[~is_fid], self.cen, self.hw,
-                                                   first=first, model=model)
-        elif first is not None:
-            m_ord = first
-        else:
-            m_ord = measure_windows(work, xy0[~is_fid], half_window=self.hw, centroid=self.cen)
-        parts = [(~is_fid, m_ord)]
-        if is_fid.any():
-            parts.append((is_fid, measure_windows(work, xy0[is_fid], half_window=self.fid_hw,
-                                                  centroid=self.fid_cen)))
-        return parts, model
-
-
-def remeasure(det: GridDetection, image: np.ndarray) -> np.ndarray:
-    """The dots of ``det`` measured again in ``image``: the final stage's windows, estimators and
-    half windows as they were, without finding, growing or the dirt checks again.
-
-    For another capture of the same view: the calibration's gradient response measures a copy of
-    the capture under a synthetic illumination ramp this way (``docs/uncertainty.md``); at full
-    size 0.06–0.11 s against 0.27–0.36 s for a whole detection.
-
-    Parameters
-    ----------
-    det : GridDetection
-        A display-pattern detection by :func:`detect_grid` with ``method="guided"``.
-    image : (H, W) ndarray
-        A capture of the size ``det`` was measured in.
-
-    Returns
-    -------
-    (rows, cols, 2) ndarray of float64
-        Camera (x, y) per dot; NaN where ``det`` has no dot or the estimator failed in ``image``.
-
-    Raises
-    ------
-    InvalidInputError
-        ``det`` has no final windows (``method="local"`` or a printed target), or ``image`` is not
-        a capture of its size.
-    """
-    w = getattr(det, "windows", None)
-    if not isinstance(w, FinalWindows):
-        raise InvalidInputError(
-            "this detection keeps no final windows to measure again (only detect_grid with "
-            "method='guided' does); detect the image itself instead"
-        )
-    img = check_image(image)
-    if img.shape != w.shape:
-        raise InvalidInputError(
-            f"image is {img.shape[1]}x{img.shape[0]} px (width x height); the detection's capture "
-            f"is {w.shape[1]}x{w.shape[0]}"
-        )
-    flat = np.full((det.spec.n_dots, 2), np.nan)
-    # the ePSF estimator fits the other image with the detection's ePSF (not one built anew)
-    for sel, m in w.measure(_work_image(img, w.polarity), model=getattr(det, "epsf", None))[0]:
-        flat[w.k_flat[sel]] = m.xy  # NaN where the estimator failed
-    flat[~det.found.ravel()] = np.nan
-    return flat.reshape(det.spec.rows, det.spec.cols, 2)
-
-
 # ------------------------------------------------------------------------------------- stages
 def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
              polarity: str | None) -> _Capture:
@@ -296,14 +213,9 @@ def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
         raise InvalidInputError(f"polarity must be 'bright' or 'dark', got {pol!r}")
     h, w = img.shape
     prior_pitch = min(w / spec.cols, h / spec.rows)
-    return _Capture(image=img, work=_work_image(img, pol), polarity=pol,
+    return _Capture(image=img, work=work_image(img, pol), polarity=pol,
                     saturation=saturation_level(img), prior_pitch=prior_pitch,
                     prior_dot=spec.dot_size / spec.pitch * prior_pitch)
-
-
-def _work_image(img: np.ndarray, polarity: str) -> np.ndarray:
-    """What the stages measure: the image for bright dots, the inverted float32 image for dark."""
-    return np.float32(img.max()) - img.astype(np.float32) if polarity == "dark" else img
 
 
 def _blobs_and_fiducial(cap: _Capture, spec: DotGridSpec, method: str, global_k: float,
@@ -525,7 +437,7 @@ def _choose_centroid(cap: _Capture, spec: DotGridSpec, k_ord: np.ndarray, xy0: n
                      cen: WeightedCentroid, hw: int, epsf: EPSFCentroid
                      ) -> tuple[DotMeasurement, EPSFCentroid | None, dict[str, Any]]:
     """``centroid="auto"``: the ordinary dots' weighted centres, and the ePSF where their offsets
-    from the dots' light centres are a field (:func:`~.epsf.psf_asymmetry`); returns ``(weighted
+    from the dots' light centres are a field (:func:`~.asymmetry.psf_asymmetry`); returns ``(weighted
     measurement, the ePSF estimator or None, what was chosen and why)``."""
     first = measure_windows(cap.work, xy0, half_window=hw, centroid=cen)
     grid = np.full((spec.n_dots, 2), np.nan)

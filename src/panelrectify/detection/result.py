@@ -61,7 +61,7 @@ class GridDetection:
         The dots' effective PSF (``centroid="epsf"``; :mod:`panelrectify.detection.epsf`).
     windows : FinalWindows or None
         ``detect_grid(method="guided")``: the final stage's windows and estimators, which
-        :func:`~panelrectify.detection.pipeline.remeasure` measures again in another image.
+        :func:`~panelrectify.detection.windows.remeasure` measures again in another image.
     """
 
     spec: DotGridSpec = field(repr=False)

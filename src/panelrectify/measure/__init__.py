@@ -1,9 +1,11 @@
 """Luminance of every panel pixel: frames in, per-pixel flux, its 1-σ, defects and mura out.
 
 Names are imported lazily (``from panelrectify.measure import prepare`` loads only what it needs).
-Layout: :mod:`.frames` (loading, checks, dark/flat, noise model), :mod:`.noise`, :mod:`.psf`,
-:mod:`.footprint`, :mod:`.estimate`, :mod:`.floor` (the estimator), :mod:`.defects`, :mod:`.mura`,
-:mod:`.run` (the whole ``panelrectify measure``). See ``docs/measure.md``.
+Layout: :mod:`.frames` (loading, checks, dark/flat, noise model), :mod:`.noise`, :mod:`.psf` (the
+footprint model) and :mod:`.psf_fit` (its estimation), :mod:`.footprint`, :mod:`.inputs` (the
+estimators' argument checks), :mod:`.solve` (one sparse frame's solve), :mod:`.estimate`,
+:mod:`.floor` (the estimator), :mod:`.defects`, :mod:`.mura`, :mod:`.run` (the whole
+``panelrectify measure``). See ``docs/measure.md``.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Any
 _EXPORTS = {
     "NoiseModel": ".noise",
     "PixelPSF": ".psf",
-    "estimate_pixel_psf": ".psf",
+    "estimate_pixel_psf": ".psf_fit",
     "FluxResult": ".estimate",
     "measure_sparse": ".estimate",
     "measure_full": ".estimate",

@@ -1,4 +1,4 @@
-"""The camera footprint of one panel pixel (:class:`PixelPSF`) and its estimation from sparse frames.
+"""The camera footprint of one panel pixel (:class:`PixelPSF`); its estimation is in :mod:`.psf_fit`.
 
 A PixelPSF is an oversampled, field-dependent *effective* PSF: the fraction of a panel pixel's
 light that falls in a camera pixel, tabulated against the offset of that pixel's centre from the
@@ -11,16 +11,13 @@ from __future__ import annotations
 import base64
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ..errors import InvalidInputError
 
-if TYPE_CHECKING:
-    from .noise import NoiseModel
-
-__all__ = ["PixelPSF", "estimate_pixel_psf"]
+__all__ = ["PixelPSF"]
 
 SCHEMA = "panelrectify.PixelPSF/1"
 
@@ -250,56 +247,3 @@ class PixelPSF:
             if isinstance(e, InvalidInputError):
                 raise
             raise InvalidInputError(f"malformed PixelPSF dict: {e}") from None
-
-
-def estimate_pixel_psf(calib: Any, frames: Any, S: int, noise: "NoiseModel", *,
-                       grid: tuple[int, int] = (6, 9), oversample: int = 8, radius: int = 4,
-                       iterations: int = 3, n_frames: int = 2, sigma0: float = 0.9) -> PixelPSF:
-    """Estimate the footprint of one panel pixel from sparse frames (the ePSF of Anderson & King).
-
-    Parameters
-    ----------
-    calib : Calibration
-        The map (``calib.compact_map()``) of the rig that took the frames.
-    frames : sequence of S² (H_cam, W_cam) ndarray of float32
-        Dark-subtracted, flat-divided sparse frames in ``sparse.json`` order.
-    S : int
-        Sparse step (>= 2).
-    noise : NoiseModel
-    grid : (int, int)
-        Field nodes ``(gy, gx)`` at most; fewer where the frames hold fewer than 10 000 sampled
-        pixels per node (small rigs).
-    oversample, radius : int
-        Table sampling (per camera px) and window half-width (camera px).
-    iterations : int
-        Flux ↔ footprint refinements.
-    n_frames : int
-        How many of the frames (spread over the phases) to sample the footprint from.
-    sigma0 : float
-        Width of the starting Gaussian, camera px (only a start; the tables replace it).
-
-    Returns
-    -------
-    PixelPSF
-
-    Notes
-    -----
-    Each iteration solves the fluxes of every lit pixel jointly (weighted least squares, see
-    :func:`~.estimate.measure_sparse`) with the current footprint, then forms for each camera pixel
-    of each lit pixel's window the sample ``(c − M)/f + F``: the data minus the model of all the
-    *other* lit pixels, over the flux, at the pixel's offset from the mapped centre. Samples are
-    averaged with weights ``f²/var`` into bins of ``1/oversample`` px at the field nodes around the
-    source (bilinear field weights). Tables are renormalised when evaluated (each window sums to 1).
-
-    References
-    ----------
-    J. Anderson & I. R. King (2000), PASP 112, 1360: "Toward high-precision astrometry with WFPC2.
-    I. Deriving an accurate point-spread function" (the effective PSF); photutils ``EPSFBuilder``.
-    """
-    from .estimate import _check_frames, _psf_from_sparse
-    from .footprint import panel_geometry
-
-    frames = _check_frames(frames, S, calib)
-    geo = panel_geometry(calib)
-    return _psf_from_sparse(geo, frames, S, noise, grid=grid, oversample=oversample, radius=radius,
-                            iterations=iterations, n_frames=n_frames, sigma0=sigma0)

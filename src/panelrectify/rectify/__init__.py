@@ -20,7 +20,8 @@ from __future__ import annotations
 from .backends import Backend, available_backends, get_backend, register_backend
 from .build import compact_map
 from .compact import CompactMap, Spans
-from .gpu import gpu_available, rectify_many
+from .device import gpu_available
+from .gpu import rectify_many
 from .remapper import Remapper
 from .stream import output_path, output_paths, rectify_file, rectify_files
 

@@ -20,14 +20,12 @@ See ``docs/backends.md`` for OpenCV's measured limits.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from ..errors import InvalidInputError
-
-if TYPE_CHECKING:
-    from .remapper import Remapper
+from . import device
 
 __all__ = [
     "Backend",
@@ -42,16 +40,17 @@ __all__ = [
 class Backend(Protocol):
     """What a backend provides.
 
-    ``prepare`` is called once per :class:`Remapper` (its result is cached on the remapper);
-    ``remap`` fills ``out`` at every valid panel pixel (what it writes at invalid pixels does not
-    matter: the remapper overwrites them with the fill value afterwards).
+    ``prepare`` is called once per :class:`~panelrectify.rectify.Remapper` (its result is cached
+    on the remapper); ``remap`` fills ``out`` at every valid panel pixel (what it writes at invalid
+    pixels does not matter: the remapper overwrites them with the fill value afterwards). The
+    remapper is typed ``Any`` here: it imports this module, not the other way round.
     """
 
     name: str
 
-    def prepare(self, remapper: Remapper) -> Any: ...
+    def prepare(self, remapper: Any) -> Any: ...
 
-    def remap(self, remapper: Remapper, state: Any, image: np.ndarray, out: np.ndarray) -> None: ...
+    def remap(self, remapper: Any, state: Any, image: np.ndarray, out: np.ndarray) -> None: ...
 
 
 # name -> (module, class); modules are imported only when the backend is first requested.
@@ -78,18 +77,15 @@ def available_backends() -> list[str]:
 def resolve_backend_name(name: str, *, compact: bool = False) -> str:
     """Turn ``"auto"`` into a concrete name.
 
-    For a compact map (``compact=True``): ``"cuda"`` where :func:`~panelrectify.rectify.gpu.gpu_available`
+    For a compact map (``compact=True``): ``"cuda"`` where :func:`~panelrectify.rectify.device.gpu_available`
     (the ``gpu`` extra, a real GPU, not the simulator); otherwise, and for dense maps: ``"numba"``
     if numba imports, else ``"reference"``. ``"auto"`` never picks ``"opencv"``: it is fast but
     not the exact path (see module docs).
     """
     if name != "auto":
         return name
-    if compact:
-        from .gpu import gpu_available
-
-        if gpu_available():
-            return "cuda"
+    if compact and device.gpu_available():
+        return "cuda"
     try:
         get_backend("numba")
     except InvalidInputError:
@@ -137,10 +133,10 @@ class ReferenceBackend:
     name = "reference"
     rows_per_block = 128
 
-    def prepare(self, remapper: Remapper) -> None:
+    def prepare(self, remapper: Any) -> None:
         return None
 
-    def remap(self, remapper: Remapper, state: Any, image: np.ndarray, out: np.ndarray) -> None:
+    def remap(self, remapper: Any, state: Any, image: np.ndarray, out: np.ndarray) -> None:
         hc, wc = remapper.camera_shape
         nch = 1 if image.ndim == 2 else image.shape[2]
         flat = image.reshape(hc * wc, nch)

@@ -308,7 +308,7 @@ class CompactMap:
             integer (ties to even), clipped, NaN → 0.
         backend : {"auto", "numba", "cuda", "reference"}
             A backend that evaluates the compact form. ``"auto"``: ``"cuda"`` where a GPU is
-            there (:func:`~panelrectify.rectify.gpu.gpu_available`) or the image is a device
+            there (:func:`~panelrectify.rectify.device.gpu_available`) or the image is a device
             array, else ``"numba"``. Backends that need dense maps (``"opencv"``) go through
             :meth:`Calibration.remapper <panelrectify.calibration.Calibration.remapper>`.
 

@@ -1,9 +1,9 @@
 """The ``"cuda"`` backend: rectify through a :class:`~panelrectify.rectify.CompactMap` on an NVIDIA GPU.
 
-Owns what is specific to the device: whether a usable GPU is there (:func:`gpu_available`, what
-``backend="auto"`` asks), the compact map's arrays kept on the device per map, one frame in and
-out (numpy arrays, or device arrays that stay on the device), and batches with pinned host
-buffers and CUDA streams in rotation (:func:`rectify_many`). The kernels are in
+Owns what is specific to the device: the compact map's arrays kept on the device per map, one
+frame in and out (numpy arrays, or device arrays that stay on the device), and batches with
+pinned host buffers and CUDA streams in rotation (:func:`rectify_many`). Whether a GPU is there
+is :func:`~panelrectify.rectify.device.gpu_available`. The kernels are in
 ``_cuda_kernels`` (bit-identical to the ``"numba"`` backend; the argument is in
 ``docs/backends.md``). numba.cuda is imported only when this backend is first used; with
 ``NUMBA_ENABLE_CUDASIM=1`` everything here runs on numba's CUDA simulator (slowly, for tests).
@@ -11,8 +11,6 @@ buffers and CUDA streams in rotation (:func:`rectify_many`). The kernels are in
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import os
 import threading
 import weakref
@@ -27,26 +25,7 @@ from numpy.typing import DTypeLike
 from ..errors import InvalidInputError
 from .checks import as_fill, as_out_dtype, check_camera_image
 
-__all__ = ["CudaBackend", "gpu_available", "rectify_many"]
-
-
-@functools.lru_cache(maxsize=1)
-def gpu_available() -> bool:
-    """Whether ``backend="auto"`` may pick ``"cuda"``: the ``gpu`` extra (numba-cuda) is installed,
-    the CUDA simulator is off, and the driver reports a device. Checked on every call (without
-    the ``gpu`` extra that is one ``importlib.util.find_spec``, microseconds)."""
-    if importlib.util.find_spec("numba_cuda") is None:
-        return False
-    from numba.core import config
-
-    if config.ENABLE_CUDASIM:
-        return False
-    try:
-        from numba import cuda
-
-        return bool(cuda.is_available())
-    except Exception:  # a broken driver or toolkit is no GPU for "auto"; "cuda" says why
-        return False
+__all__ = ["CudaBackend", "rectify_many"]
 
 
 class CudaBackend:

@@ -1,0 +1,189 @@
+"""The weighted least-squares solve of one sparse frame: which panel pixels it lights
+(:func:`lit_pixels`), the preconditioned conjugate gradients (:func:`pcg`) and the joint,
+re-weighted solve of their fluxes (:func:`solve_frame`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _kernels as K
+from .footprint import Footprints, PanelGeometry
+from .noise import NoiseModel
+
+__all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "START_TOL", "Solution", "bands",
+           "lit_pixels", "normal_operator", "pcg", "solve_frame"]
+
+#: ... and one keeping less than this is left out of the solve
+MIN_SOLVE = 0.05
+
+
+@dataclass
+class LitPixels:
+    ys: np.ndarray
+    xs: np.ndarray
+    pos: np.ndarray
+    row_ptr: np.ndarray
+    in_view: np.ndarray
+    interior: np.ndarray | None = None
+
+
+def bands(lit: LitPixels, band: int, every: int) -> LitPixels:
+    """Every ``every``-th band of ``band`` lit rows (the PSF needs samples from the whole field,
+    not from every row); ``interior`` marks the sources two or more rows inside their band, whose
+    neighbours are all in the solve."""
+    nrows = len(lit.row_ptr) - 1
+    j = np.arange(nrows)
+    keep_row = (j // band) % every == 0
+    if every <= 1 or keep_row.sum() < 3 * band:
+        return LitPixels(lit.ys, lit.xs, lit.pos, lit.row_ptr, lit.in_view, np.ones(len(lit.ys), bool))
+    inner_row = keep_row & (j % band >= 2) & (j % band < band - 2) & (j >= 2) & (j < nrows - 2)
+    counts = np.diff(lit.row_ptr)
+    row_of = np.repeat(j, counts)
+    sel = keep_row[row_of]
+    rp = np.concatenate([[0], np.cumsum(counts[keep_row])]).astype(np.int64)
+    return LitPixels(lit.ys[sel], lit.xs[sel], lit.pos[sel], rp, lit.in_view[sel], inner_row[row_of][sel])
+
+
+def lit_pixels(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> LitPixels:
+    """The lit panel pixels of frame (DY, DX) whose window can reach the frame, row by row."""
+    H, W = geo.camera_shape
+    mx = geo.map_x[DY::S, DX::S]
+    my = geo.map_y[DY::S, DX::S]
+    with np.errstate(invalid="ignore"):
+        sel = geo.valid[DY::S, DX::S] & (mx > -R - 0.5) & (mx < W + R - 0.5) & (my > -R - 0.5) & (
+            my < H + R - 0.5)
+    jj, ii = np.nonzero(sel)
+    counts = np.bincount(jj, minlength=sel.shape[0])
+    row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    ys = DY + S * jj
+    xs = DX + S * ii
+    pos = np.stack([mx[jj, ii], my[jj, ii]], axis=1)
+    return LitPixels(ys, xs, pos, row_ptr, geo.in_view[ys, xs])
+
+
+# --------------------------------------------------------------------------------- the solve
+
+
+def pcg(apply_A: Any, b: np.ndarray, x: np.ndarray, P: np.ndarray, n_iter: int,
+         tol: float, *, r: np.ndarray | None = None) -> tuple[np.ndarray, int, float]:
+    """Preconditioned conjugate gradients for ``A x = b`` (``A`` symmetric positive definite,
+    ``apply_A(v) -> A v``, ``P`` the inverse of its diagonal, 0 for unknowns held at ``x``), from
+    ``x`` until the residual is ``tol`` of ``|b|``: ``(x, iterations, relative residual)``.
+    ``r``: the residual ``b − A x`` when the caller has it (saves a matvec)."""
+    x = x.copy()
+    r = (b - apply_A(x)) if r is None else r.copy()
+    r[P == 0] = 0.0
+    z = P * r
+    p = z.copy()
+    rz = float(r @ z)
+    bn = float(np.sqrt(b @ b)) or 1.0
+    it = 0
+    res = float(np.sqrt(r @ r)) / bn
+    while it < n_iter and res > tol:
+        Ap = apply_A(p)
+        pAp = float(p @ Ap)
+        if not pAp > 0:
+            break
+        alpha = rz / pAp
+        x += alpha * p
+        r -= alpha * Ap
+        z = P * r
+        rz_new = float(r @ z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+        it += 1
+        res = float(np.sqrt(r @ r)) / bn
+    return x, it, res
+
+
+def normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int]) -> Any:
+    """``v -> Fᵀ W F v``: a splat into one reused image, then the weighted gather."""
+    img = np.zeros(shape, np.float32)
+
+    def A(v: np.ndarray) -> np.ndarray:
+        img.fill(0.0)
+        fp.splat(v, out=img)
+        out = np.empty(fp.n)
+        K.gather(fp.values, fp.origin, img, w, out)
+        return out
+
+    return A
+
+
+@dataclass
+class Solution:
+    flux: np.ndarray
+    diag: np.ndarray
+    model: np.ndarray
+    w: np.ndarray | None
+    use: np.ndarray
+    chi2_dof: float
+    change: float
+    cg_iterations: int = 0
+
+
+#: relative residual of the conjugate-gradient solves of a sparse frame (the unweighted first one
+#: to START_TOL: it only starts the weighted one), and their limit
+SOLVE_TOL = 1e-4
+START_TOL = 1e-2
+SOLVE_MAX_ITER = 200
+
+
+def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarray, *,
+           iterations: int, want_weights: bool = False) -> Solution:
+    """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``, solved jointly by
+    preconditioned conjugate gradients: first unweighted (weights from the noisy data would bias
+    it low, phase by phase), then up to ``iterations`` times re-weighted with the variance of the
+    current model (until a re-weighting leaves the solution within the tolerance). Where a wide
+    lens compresses the field, lit neighbours sit 2 camera px apart and their footprints overlap:
+    a solve that did not converge there (per-source sweeps) lost up to 13 % of their light, so
+    each weighted solve runs to a relative residual of ``SOLVE_TOL`` (the unweighted start to
+    ``START_TOL``)."""
+    H, W = frame.shape
+    gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
+    model = np.zeros((H, W), np.float32)
+    use = fp.inside >= MIN_SOLVE
+    w = np.empty((H, W), np.float32)
+    K.weights(model, flat, 0.0, 1.0, w)  # flat²: unweighted in the raw frame's units
+    flux = np.zeros(fp.n)
+    change = math.inf
+    its = 0
+    b, ax, diag = np.empty(fp.n), np.empty(fp.n), np.empty(fp.n)
+    for k in range(int(iterations) + 1):
+        if k:  # the previous fluxes' model gives the new weights
+            model.fill(0.0)
+            fp.splat(flux, out=model)
+            K.weights(model, flat, gain, read2, w)
+        # b = Fᵀ W c, A x (from the model just splatted: no matvec of its own) and diag(A)
+        K.gather_normal(fp.values, fp.origin, frame, model, w, b, ax, diag)
+        P = np.where(use & (diag > 0), 1.0 / np.where(diag > 0, diag, 1.0), 0.0)
+        b[P == 0] = 0.0
+        # the unweighted solve only starts the weighted one: to START_TOL
+        tol = SOLVE_TOL if (k or not iterations) else START_TOL
+        new, it, _ = pcg(normal_operator(fp, w, (H, W)), b, flux, P, SOLVE_MAX_ITER, tol, r=b - ax)
+        its += it
+        ok = use & np.isfinite(new) & (np.abs(flux) > 0)
+        change = (float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok])))
+                  if (k and ok.any()) else math.inf)
+        flux = new
+        if k and it == 0:  # the new weights left the solution within the tolerance: converged
+            break
+    if want_weights or not iterations:  # the model of the final fluxes (else: of the last
+        model.fill(0.0)                  # re-weighting's input, within its tolerance; χ² only)
+        fp.splat(flux, out=model)
+    s, cnt = K.chi2(frame, model, flat, gain, read2)
+    chi2 = float(s) / max(cnt - int(use.sum()), 1)
+    out_w = None
+    if want_weights:
+        out_w = np.empty((H, W), np.float32)
+        K.weights(model, flat, gain, read2, out_w)
+    flux = np.where(use & (diag > 0), flux, np.nan)
+    return Solution(flux, diag, model, out_w, use, chi2, change, its)
+
+
+# --------------------------------------------------------------------------------- the PSF

@@ -15,6 +15,7 @@ MODULES = [
     "panelrectify.simulate",
     "panelrectify.simulate.geometry",
     "panelrectify.simulate.render",
+    "panelrectify.simulate.camera",
     "panelrectify.simulate.defects",
     "panelrectify.simulate.panel",
     "panelrectify.simulate.frames",

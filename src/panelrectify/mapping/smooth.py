@@ -299,11 +299,10 @@ class SmoothMap(SmoothMapUncertainty, PanelToCamera):
 
     def filled(self) -> np.ndarray:
         """``(rows, cols)`` bool: missing dots (rejected, occluded) where the model's prediction is
-        kept: inside the grid (a measured dot within ``FILL_REACH`` steps, :mod:`.smooth_uncertainty`,
-        on both sides along their row or column; never beyond the last dots towards the frame
-        edge) and with a
-        predicted σ (:meth:`map_uncertainty`, the fill term included) of at most
-        :attr:`fill_limit` panel px per axis."""
+        kept: inside the grid (a measured dot within ``FILL_REACH`` steps of
+        :mod:`.smooth_uncertainty` on both sides along their row or column; never beyond the last
+        dots towards the frame edge) and with a predicted σ (:meth:`map_uncertainty`, the fill
+        term included) of at most :attr:`fill_limit` panel px per axis."""
         return self.support() & ~self.measured
 
     def support(self) -> np.ndarray:

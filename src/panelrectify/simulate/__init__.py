@@ -9,7 +9,8 @@
 >>> cap.image.shape, map_x.shape
 ((688, 1224), (540, 960))
 
-See :mod:`.geometry` for the lens and pose model, :mod:`.render` for the photometry and
+See :mod:`.geometry` for the lens and pose model, :mod:`.render` for the photometry (the camera:
+:mod:`.camera`) and
 :mod:`.defects` for what can be injected, :mod:`.lighting` for uneven light (glare, backlight
 steps, shadows) and :mod:`.optics` for the field-dependent coma-like PSF.
 """
@@ -20,14 +21,8 @@ from .defects import DEFECT_KEYS, Defects
 from .geometry import PRESETS, Rig, preset_rig
 from .lighting import LIGHTING_PRESETS, BacklightStep, GlareBand, Lighting, Shadow
 from .optics import ComaPSF
-from .render import (
-    Photometry,
-    SimCapture,
-    render_dot_capture,
-    render_irradiance,
-    simulate_capture,
-    vignetting_map,
-)
+from .camera import Photometry, vignetting_map
+from .render import SimCapture, render_dot_capture, render_irradiance, simulate_capture
 
 __all__ = [
     "BacklightStep",

@@ -2,7 +2,7 @@
 
 Darks are the lens capped (black level, dark current and hot pixels, read noise); flats a uniform
 source filling the view (vignetting × sensor dust × PRNU, shot and read noise) — never the panel.
-Every frame of one camera shares :func:`~panelrectify.simulate.render.sensor_pattern`.
+Every frame of one camera shares :func:`~panelrectify.simulate.camera.sensor_pattern`.
 :func:`simulate_measurement_set` makes a whole set (dot capture, ``S²`` sparse captures or one
 full-field capture, darks, flats, the :class:`~panelrectify.simulate.panel.PanelTruth`) and
 :func:`write_measurement_set` puts it on disk; the levels are chosen so that the lit pixels are
@@ -23,7 +23,8 @@ from ..errors import InvalidInputError
 from ..io import check_sparse_step
 from .geometry import Rig
 from .panel import PanelTruth, make_panel_truth
-from .render import Photometry, SimCapture, expose, render_irradiance, simulate_capture, vignetting_map
+from .camera import Photometry, expose, vignetting_map
+from .render import SimCapture, render_irradiance, simulate_capture
 
 __all__ = [
     "MeasurementSet",

@@ -42,3 +42,16 @@ def test_forked_child_gets_its_own_pool():
         os._exit(0 if ok else 1)
     _, status = os.waitpid(pid, 0)
     assert os.WEXITSTATUS(status) == 0
+
+
+def _pair(a, scale):
+    # a kernel with two item-major outputs
+    return a * scale, np.stack([a, a + 1.0], axis=1)
+
+
+def test_split_concatenates_each_output_of_a_tuple():
+    a = np.random.default_rng(7).random(1000)
+    x, y = split_run(_pair, len(a), (a, 2.0), (0,), min_items=16)
+    wx, wy = _pair(a, 2.0)
+    np.testing.assert_array_equal(x, wx)
+    np.testing.assert_array_equal(y, wy)

@@ -1,11 +1,22 @@
-"""Per-item numba kernels run on every core from Python threads: :func:`split_run`.
+"""numba's threading rule, in one place: which kernels may use ``parallel=True``, and how the
+others are spread over the cores (:func:`split_run`).
 
-The detection's window kernels are serial ``nogil`` loops over independent windows. Splitting the
-windows over a small shared thread pool uses the second core without numba's ``parallel=True``,
-whose default threading layer (``workqueue`` where OpenMP/TBB are missing) aborts when two
-threads enter parallel regions at once, as the calibration's threads do
-(:func:`panelrectify.uncertainty.measure_systematics`). Outputs are identical: each window is
-computed by the same code whichever thread runs it.
+What: numba's default threading layer where OpenMP and TBB are missing, ``workqueue``, aborts the
+process when two Python threads are inside ``parallel=True`` kernels at once. Hence:
+
+1. A kernel that may run while another thread runs one is a serial ``@njit(nogil=True)`` loop
+   over independent items, split over the cores by :func:`split_run`. These are the detection's
+   window kernels (centroids, acceptance, ePSF, background, dirt): the calibration measures a
+   perturbed capture in a second thread while it fits the map
+   (:func:`panelrectify.calibrate.uncertainty.measure_systematics`).
+2. ``parallel=True`` (``prange``) only in kernels that one thread per process enters at a time:
+   resampling (its compute step holds :data:`PARALLEL_LOCK`, so threads that read and write
+   files around it stay safe), the flux estimator and the simulator (run in the caller's
+   thread). A batch's workers are processes of one task thread each, with
+   ``NUMBA_NUM_THREADS = cores // workers`` (:mod:`panelrectify.batch.run`).
+
+Outputs are identical either way: each item is computed by the same code whichever thread runs it,
+and :func:`split_run` concatenates the parts in order.
 """
 
 from __future__ import annotations
@@ -18,7 +29,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available_cores", "n_parts", "split_run"]
+__all__ = ["PARALLEL_LOCK", "available_cores", "n_parts", "split_run"]
+
+#: held around a call of ``parallel=True`` kernels that another thread of the process might also
+#: make (rule 2 of the module docstring)
+PARALLEL_LOCK = threading.Lock()
 
 _POOL: ThreadPoolExecutor | None = None
 _LOCK = threading.Lock()
@@ -54,12 +69,12 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
-def split_run(fn: Callable[..., np.ndarray], n: int, args: tuple[Any, ...],
-              sliced: tuple[int, ...], *, min_items: int = 64) -> np.ndarray:
+def split_run(fn: Callable[..., Any], n: int, args: tuple[Any, ...],
+              sliced: tuple[int, ...], *, min_items: int = 64) -> Any:
     """``fn(*args)`` with the arguments at positions ``sliced`` (arrays of ``n`` items along axis
-    0) cut into contiguous parts run in parallel, the results (item-major arrays) concatenated
-    along axis 0. Serial below ``2 min_items`` items, on one CPU, and from inside a pool thread
-    (no nested waits)."""
+    0) cut into contiguous parts run in parallel, the results (item-major arrays, or a tuple of
+    them) concatenated along axis 0. Serial below ``2 min_items`` items, on one CPU, and from
+    inside a pool thread (no nested waits)."""
     parts = min(n_parts(), n // min_items)
     if parts < 2 or threading.current_thread().name.startswith("panelrectify"):
         return fn(*args)
@@ -71,4 +86,7 @@ def split_run(fn: Callable[..., np.ndarray], n: int, args: tuple[Any, ...],
     pool = _pool()
     futs = [pool.submit(fn, *part(lo, hi)) for lo, hi in zip(edges[1:-1], edges[2:])]
     first = fn(*part(edges[0], edges[1]))  # this thread does a part too
-    return np.concatenate([first] + [f.result() for f in futs], axis=0)
+    parts_out = [first] + [f.result() for f in futs]
+    if isinstance(first, tuple):
+        return tuple(np.concatenate(col, axis=0) for col in zip(*parts_out))
+    return np.concatenate(parts_out, axis=0)

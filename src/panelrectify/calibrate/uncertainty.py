@@ -455,30 +455,8 @@ def measure_systematics(
             notes.append(f"illumination-gradient bias not estimated: the perturbed capture was "
                          f"not measured ({exc})")
         if beta is not None:
-            bok = np.isfinite(beta).all(axis=2) & ~spec.fiducial_mask()
-            if bok.sum() < 20:
-                notes.append("illumination-gradient bias not estimated: fewer than 20 dots were "
-                             "found in the perturbed capture")
-            else:
-                b_med = np.median(beta[bok], axis=0)
-                # the irradiance gradient: the flux gradient less that of the images' area
-                g = panel_to_camera_gradient(spec, field, model.jacobian)
-                fid = spec.fiducial_mask()
-                fok = fid & np.isfinite(beta).all(axis=2)
-                # the enlarged fiducial dots are measured with a wider estimator: their own β
-                b_fid = np.median(beta[fok], axis=0) if fok.any() else b_med
-                b_dot = np.where(fid[:, :, None], b_fid[None, None, :], b_med[None, None, :])
-                correction = np.where(found[:, :, None], b_dot * g, 0.0)
-                grad_ok = True
-                p10, p90 = np.percentile(beta[bok], [10, 90], axis=0)
-                summary["gradient"] = {
-                    "beta_px2": b_med.tolist(), "beta_p10_p90_px2": [p10.tolist(), p90.tolist()],
-                    "beta_fiducial_px2": b_fid.tolist(),
-                    "log_flux_gradient_rms_per_px": float(np.sqrt(np.mean(g[found] ** 2))),
-                    "correction_rms_px": float(np.sqrt(np.mean(correction[found] ** 2))),
-                    "correction_max_px": float(np.abs(correction[found]).max()),
-                    "corrected": bool(correct),
-                }
+            grad_ok = _gradient_bias(spec, beta, field, model, found, correct, correction,
+                                     summary, notes)
     shape = np.where(found[:, :, None], dot_shape_offset(spec, getattr(model, "lens", model)), 0.0)
     summary["dot_shape"] = {"offset_rms_px": float(np.sqrt(np.mean(shape[found] ** 2))),
                             "offset_max_px": float(np.abs(shape[found]).max()) if found.any() else 0.0,
@@ -492,6 +470,54 @@ def measure_systematics(
     resid[use] = used_xy[use] - model(src[use])
     lens_resid = np.full((rows, cols, 2), np.nan)
     lens_resid[use] = used_xy[use] - model.lens(src[use])
+    phase_sig, noise_rel, gap = _residual_terms(model, resid, lens_resid, used_xy, use, summary,
+                                                notes)
+    grad_sig = np.abs(correction) * (CORRECTION_REL_SIGMA if correct else 1.0)
+    sig_sys = np.sqrt(grad_sig**2 + phase_sig[None, None, :] ** 2)
+    summary["notes"] = notes
+    return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
+                                       np.asarray(gap["field"]), noise_rel, summary)
+
+
+def _gradient_bias(spec: DotGridSpec, beta: np.ndarray, field: np.ndarray, model: Any,
+                   found: np.ndarray, correct: bool, correction: np.ndarray,
+                   summary: dict[str, Any], notes: list[str]) -> bool:
+    """The illumination-gradient bias of each found dot from the estimator's response ``beta``
+    and the irradiance field, into ``correction`` (and ``summary["gradient"]``); False (and a
+    note) where too few dots were found in the perturbed capture."""
+    bok = np.isfinite(beta).all(axis=2) & ~spec.fiducial_mask()
+    if bok.sum() < 20:
+        notes.append("illumination-gradient bias not estimated: fewer than 20 dots were "
+                     "found in the perturbed capture")
+        return False
+    b_med = np.median(beta[bok], axis=0)
+    # the irradiance gradient: the flux gradient less that of the images' area
+    g = panel_to_camera_gradient(spec, field, model.jacobian)
+    fid = spec.fiducial_mask()
+    fok = fid & np.isfinite(beta).all(axis=2)
+    # the enlarged fiducial dots are measured with a wider estimator: their own β
+    b_fid = np.median(beta[fok], axis=0) if fok.any() else b_med
+    b_dot = np.where(fid[:, :, None], b_fid[None, None, :], b_med[None, None, :])
+    correction[...] = np.where(found[:, :, None], b_dot * g, 0.0)
+    p10, p90 = np.percentile(beta[bok], [10, 90], axis=0)
+    summary["gradient"] = {
+        "beta_px2": b_med.tolist(), "beta_p10_p90_px2": [p10.tolist(), p90.tolist()],
+        "beta_fiducial_px2": b_fid.tolist(),
+        "log_flux_gradient_rms_per_px": float(np.sqrt(np.mean(g[found] ** 2))),
+        "correction_rms_px": float(np.sqrt(np.mean(correction[found] ** 2))),
+        "correction_max_px": float(np.abs(correction[found]).max()),
+        "corrected": bool(correct),
+    }
+    return True
+
+
+def _residual_terms(model: Any, resid: np.ndarray, lens_resid: np.ndarray, used_xy: np.ndarray,
+                    use: np.ndarray, summary: dict[str, Any], notes: list[str]
+                    ) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """What the final fit's residuals say: the dots' noise (and its relative level per dot), the
+    pixel-phase S-curve and the model term; ``(phase 1-σ per axis, noise_rel or None, the model
+    gap)``, with their summaries and notes."""
+    rows, cols = use.shape
     sig_d, local_var, m = difference_noise(lens_resid, use)
     summary["noise"] = {"difference_sigma_px": sig_d, "differences": m,
                         "sigma_hat_px": float(model.sigma_hat)}
@@ -518,11 +544,7 @@ def measure_systematics(
             f"{gap['gap_estimate']:.2g} px² per axis, within {MODEL_DETECT_SE:g} standard errors "
             f"({MODEL_DETECT_SE * gap['se']:.2g} px²), so the smoother's bias is below "
             f"{math.sqrt(max(MODEL_DETECT_SE * gap['se'], 0.0)):.2g} camera px and not in the σ map")
-    grad_sig = np.abs(correction) * (CORRECTION_REL_SIGMA if correct else 1.0)
-    sig_sys = np.sqrt(grad_sig**2 + phase_sig[None, None, :] ** 2)
-    summary["notes"] = notes
-    return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
-                                       np.asarray(gap["field"]), noise_rel, summary)
+    return phase_sig, noise_rel, gap
 
 
 def sigma_summary(model: Any, *, nodes: int = 64) -> dict[str, dict[str, float]]:

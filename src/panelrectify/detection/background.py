@@ -14,6 +14,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from ..threads import split_run
+
 __all__ = ["N_COEF", "eval_background", "fit_ring", "flux_variance_factor", "window_background"]
 
 N_COEF = 6
@@ -101,11 +103,14 @@ def ring_fit_stack(s, q, X, Y, V, coef):  # pragma: no cover - compiled
     return fit_ring(X, Y, V, m, coef)
 
 
-@numba.njit(cache=True, parallel=True)
-def _stack_kernel(s, out, noise):  # pragma: no cover - compiled
+@numba.njit(cache=True, nogil=True)
+def _stack_kernel(s):  # pragma: no cover - compiled
+    """Per window: the fitted background surface and the noise, ``((N, w, w), (N,))``."""
     n, w, _ = s.shape
     h = (w - 1) / 2.0
-    for q in numba.prange(n):
+    out = np.empty_like(s)
+    noise = np.empty(n)
+    for q in range(n):
         X = np.empty(4 * (w - 1))
         Y = np.empty(4 * (w - 1))
         V = np.empty(4 * (w - 1))
@@ -114,6 +119,7 @@ def _stack_kernel(s, out, noise):  # pragma: no cover - compiled
         for yy in range(w):
             for xx in range(w):
                 out[q, yy, xx] = eval_background(coef, (xx - h) / h, (yy - h) / h)
+    return out, noise
 
 
 def window_background(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -132,11 +138,9 @@ def window_background(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s = np.ascontiguousarray(np.asarray(stack, dtype=np.float64))
     if s.ndim == 2:
         s = s[None]
-    out = np.empty_like(s)
-    noise = np.empty(len(s))
-    if len(s):
-        _stack_kernel(s, out, noise)
-    return out, noise
+    if not len(s):
+        return np.empty_like(s), np.empty(0)
+    return split_run(_stack_kernel, len(s), (s,), (0,))
 
 
 def flux_variance_factor(w: int) -> float:

@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 from ..records import RejectedDot
+from ..threads import split_run
 from .acceptance import ratio_text
 from .centroid import window_stack
 from .centroid_kernels import window_ring
@@ -41,14 +42,14 @@ def saturated_dots(found: np.ndarray, peak: np.ndarray, fidmask: np.ndarray, xy:
     return clip
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, nogil=True)
 def _spike_kernel(stack, off, flux, min_snr, min_rel):  # type: ignore[no-untyped-def]
-    """Per window: the largest pull ``E r / flux`` of a spike (see :func:`_spike_pull`)."""
+    """Per window: the largest pull ``E r / flux`` of a spike (see :func:`spike_pull`)."""
     n, w = stack.shape[0], stack.shape[1]
     pm = np.zeros(n)
     e_at = np.zeros(n)
     r_at = np.zeros(n)
-    for d in numba.prange(n):
+    for d in range(n):
         ring = window_ring(stack, d, np.empty(4 * w - 4))
         bg = np.median(ring)
         noise = max(1.4826 * np.median(np.abs(ring - bg)), 0.5)
@@ -99,7 +100,8 @@ def spike_pull(
     if stack.shape[1] < 5:
         return np.zeros(0, np.int64)
     off = np.ascontiguousarray(xy - origin, dtype=np.float64)  # the centre in window coordinates
-    pm, e_at, r_at = _spike_kernel(stack, off, np.asarray(flux, np.float64), min_snr, min_rel)
+    pm, e_at, r_at = split_run(_spike_kernel, len(stack), (
+        stack, off, np.ascontiguousarray(flux, np.float64), min_snr, min_rel), (0, 1, 2))
     bad = np.flatnonzero(inside & np.isfinite(pm) & (pm > max_pull))
     for q in bad:
         j_, i_ = divmod(int(k_flat[q]), cols)

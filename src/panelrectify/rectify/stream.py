@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import sys
-import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -21,6 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..io import check_capture_header, read_capture, write_image
+from ..threads import PARALLEL_LOCK
 from .backends import get_backend
 from .checks import as_fill, as_out_dtype
 from .remapper import BackendName, Remapper
@@ -39,9 +39,10 @@ __all__ = [
     "rectify_files",
 ]
 
-# numba's workqueue threading layer aborts the process when two threads launch parallel kernels
-# at once; rectify_file serialises its compute step on this lock (its reads and writes overlap).
-_COMPUTE_LOCK = threading.Lock()
+_CAPTURE_DTYPES = (np.uint8, np.uint16, np.float32)
+# rectify_file serialises its compute step (parallel kernels) on this lock: the rule of
+# panelrectify.threads; its reads and writes overlap.
+_COMPUTE_LOCK = PARALLEL_LOCK
 
 
 def output_path(src: str | os.PathLike[str], outdir: str | os.PathLike[str]) -> Path:

@@ -20,12 +20,15 @@ See ``docs/backends.md`` for OpenCV's measured limits.
 from __future__ import annotations
 
 import importlib
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..errors import InvalidInputError
 from . import device
+
+if TYPE_CHECKING:
+    from .remapper import Remapper
 
 __all__ = [
     "Backend",
@@ -40,17 +43,16 @@ __all__ = [
 class Backend(Protocol):
     """What a backend provides.
 
-    ``prepare`` is called once per :class:`~panelrectify.rectify.Remapper` (its result is cached
-    on the remapper); ``remap`` fills ``out`` at every valid panel pixel (what it writes at invalid
-    pixels does not matter: the remapper overwrites them with the fill value afterwards). The
-    remapper is typed ``Any`` here: it imports this module, not the other way round.
+    ``prepare`` is called once per :class:`Remapper` (its result is cached on the remapper);
+    ``remap`` fills ``out`` at every valid panel pixel (what it writes at invalid pixels does not
+    matter: the remapper overwrites them with the fill value afterwards).
     """
 
     name: str
 
-    def prepare(self, remapper: Any) -> Any: ...
+    def prepare(self, remapper: Remapper) -> Any: ...
 
-    def remap(self, remapper: Any, state: Any, image: np.ndarray, out: np.ndarray) -> None: ...
+    def remap(self, remapper: Remapper, state: Any, image: np.ndarray, out: np.ndarray) -> None: ...
 
 
 # name -> (module, class); modules are imported only when the backend is first requested.
@@ -77,8 +79,9 @@ def available_backends() -> list[str]:
 def resolve_backend_name(name: str, *, compact: bool = False) -> str:
     """Turn ``"auto"`` into a concrete name.
 
-    For a compact map (``compact=True``): ``"cuda"`` where :func:`~panelrectify.rectify.device.gpu_available`
-    (the ``gpu`` extra, a real GPU, not the simulator); otherwise, and for dense maps: ``"numba"``
+    For a compact map (``compact=True``): ``"cuda"`` where
+    :func:`~panelrectify.rectify.device.gpu_available` (the ``gpu`` extra, a real GPU, not the
+    simulator); otherwise, and for dense maps: ``"numba"``
     if numba imports, else ``"reference"``. ``"auto"`` never picks ``"opencv"``: it is fast but
     not the exact path (see module docs).
     """
@@ -133,10 +136,10 @@ class ReferenceBackend:
     name = "reference"
     rows_per_block = 128
 
-    def prepare(self, remapper: Any) -> None:
+    def prepare(self, remapper: Remapper) -> None:
         return None
 
-    def remap(self, remapper: Any, state: Any, image: np.ndarray, out: np.ndarray) -> None:
+    def remap(self, remapper: Remapper, state: Any, image: np.ndarray, out: np.ndarray) -> None:
         hc, wc = remapper.camera_shape
         nch = 1 if image.ndim == 2 else image.shape[2]
         flat = image.reshape(hc * wc, nch)

@@ -2,7 +2,8 @@
 
 Each takes an ``(N, w, w)`` stack of windows and returns one row of numbers per window
 (:func:`kernel_columns` names them). They are serial ``nogil`` loops over independent windows,
-split over the cores by :func:`panelrectify.threads.split_run` (the rule: :mod:`panelrectify.threads`).
+split over the cores by :func:`~panelrectify.threads.split_run` (the rule:
+:mod:`panelrectify.threads`).
 """
 
 from __future__ import annotations
@@ -108,7 +109,8 @@ def threshold_kernel(s, k):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _subtract_background(s, k, quadratic, G, a, hw, ring, RX, RY, RV, coef):  # pragma: no cover
-    """Window ``k`` less its background into ``G``: ``(bg, noise, peak above it, raw peak, flux)``."""
+    """Window ``k`` less its background into ``G``: ``(bg, noise, peak above it, raw peak,
+    flux)``."""
     w = s.shape[1]
     if quadratic:
         noise = ring_fit_stack(s, k, RX, RY, RV, coef)

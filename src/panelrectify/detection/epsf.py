@@ -362,8 +362,8 @@ class EPSFCentroid:
                                                              centroid=weighted)
         good = m0.ok
         if model is not None:
-            sig, origin, inside, _ = signal_windows(np.asarray(image), np.where(good[:, None], m0.xy, np.nan),
-                                             half_window)
+            sig, origin, inside, _ = signal_windows(
+                np.asarray(image), np.where(good[:, None], m0.xy, np.nan), half_window)
             fitted, _ = _fit(model.data, model.ref, model.centres_x, model.centres_y,
                              model.oversampling, sig, origin,
                              np.where((good & inside)[:, None], m0.xy, np.nan), half_window)

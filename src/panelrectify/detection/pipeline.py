@@ -121,8 +121,8 @@ def detect_grid(
         weighted centres refined by a fit with the dots' own effective PSF (kept as
         ``GridDetection.epsf``; the enlarged dots keep their weighted centres); "auto": the
         weighted centres, refitted with the ePSF only where their offsets from the dots' light
-        centres form a field (:func:`~panelrectify.detection.asymmetry.psf_asymmetry`; what was chosen
-        and why in ``stats["centroid_choice"]``); or any object with ``measure(stack)`` (or a
+        centres form a field (:func:`~panelrectify.detection.asymmetry.psf_asymmetry`; what was
+        chosen and why in ``stats["centroid_choice"]``); or any object with ``measure(stack)`` (or a
         callable ``patch -> (x, y)``). A ``WeightedCentroid`` passed in measures the enlarged dots with
         its width scaled by ``fiducial_size / dot_size``.
     k : float
@@ -437,8 +437,8 @@ def _choose_centroid(cap: _Capture, spec: DotGridSpec, k_ord: np.ndarray, xy0: n
                      cen: WeightedCentroid, hw: int, epsf: EPSFCentroid
                      ) -> tuple[DotMeasurement, EPSFCentroid | None, dict[str, Any]]:
     """``centroid="auto"``: the ordinary dots' weighted centres, and the ePSF where their offsets
-    from the dots' light centres are a field (:func:`~.asymmetry.psf_asymmetry`); returns ``(weighted
-    measurement, the ePSF estimator or None, what was chosen and why)``."""
+    from the dots' light centres are a field (:func:`~.asymmetry.psf_asymmetry`); returns
+    ``(weighted measurement, the ePSF estimator or None, what was chosen and why)``."""
     first = measure_windows(cap.work, xy0, half_window=hw, centroid=cen)
     grid = np.full((spec.n_dots, 2), np.nan)
     grid[k_ord] = np.where(first.ok[:, None], first.xy, np.nan)

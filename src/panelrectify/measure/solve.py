@@ -15,8 +15,8 @@ from . import _kernels as K
 from .footprint import Footprints, PanelGeometry
 from .noise import NoiseModel
 
-__all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "START_TOL", "Solution", "bands",
-           "lit_pixels", "normal_operator", "pcg", "solve_frame"]
+__all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "START_TOL", "Solution",
+           "bands", "lit_pixels", "normal_operator", "pcg", "solve_frame"]
 
 #: ... and one keeping less than this is left out of the solve
 MIN_SOLVE = 0.05
@@ -24,6 +24,10 @@ MIN_SOLVE = 0.05
 
 @dataclass
 class LitPixels:
+    """The panel pixels one sparse frame lights, row by row: panel ``ys``, ``xs``, camera
+    positions ``pos`` ``(N, 2)`` (x, y), ``row_ptr`` into them per lit row, ``in_view``, and
+    ``interior`` (set by :func:`bands`)."""
+
     ys: np.ndarray
     xs: np.ndarray
     pos: np.ndarray
@@ -40,13 +44,15 @@ def bands(lit: LitPixels, band: int, every: int) -> LitPixels:
     j = np.arange(nrows)
     keep_row = (j // band) % every == 0
     if every <= 1 or keep_row.sum() < 3 * band:
-        return LitPixels(lit.ys, lit.xs, lit.pos, lit.row_ptr, lit.in_view, np.ones(len(lit.ys), bool))
+        return LitPixels(lit.ys, lit.xs, lit.pos, lit.row_ptr, lit.in_view,
+                         np.ones(len(lit.ys), bool))
     inner_row = keep_row & (j % band >= 2) & (j % band < band - 2) & (j >= 2) & (j < nrows - 2)
     counts = np.diff(lit.row_ptr)
     row_of = np.repeat(j, counts)
     sel = keep_row[row_of]
     rp = np.concatenate([[0], np.cumsum(counts[keep_row])]).astype(np.int64)
-    return LitPixels(lit.ys[sel], lit.xs[sel], lit.pos[sel], rp, lit.in_view[sel], inner_row[row_of][sel])
+    return LitPixels(lit.ys[sel], lit.xs[sel], lit.pos[sel], rp, lit.in_view[sel],
+                     inner_row[row_of][sel])
 
 
 def lit_pixels(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> LitPixels:
@@ -117,6 +123,10 @@ def normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int]) -> An
 
 @dataclass
 class Solution:
+    """One frame's solve (:func:`solve_frame`): fluxes (NaN where not solved), the normal
+    matrix's diagonal, the model frame, its weights (when asked for), the sources solved, χ² per
+    degree of freedom, the last re-weighting's relative change and the CG iterations."""
+
     flux: np.ndarray
     diag: np.ndarray
     model: np.ndarray

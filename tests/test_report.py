@@ -324,7 +324,7 @@ def test_rejected_dots_use_a_stored_position_else_the_prediction():
     r, d = rejected_dots(dataclasses.replace(calib, report=rep))
     assert (r.i, r.j, r.stage, r.position) == (3, 2, "model", "predicted")
     # an older file's records carry no reason code: it is read from how the reason begins
-    assert (r.code, d.code) == ("residual", "unspecified")
+    assert (r.code, d.code) == ("residual", "no-signal")
     assert r.category == "residual against the smooth map over the rejection threshold"
     assert (d.i, d.stage, d.position) == (4, "detection", "recorded")
 

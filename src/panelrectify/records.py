@@ -16,7 +16,7 @@ __all__ = ["RejectedDot", "REJECTION_CODES"]
 #: The kinds of rejection: what a report groups by (the text carries the numbers).
 REJECTION_CODES: tuple[str, ...] = (
     "saturated", "hot-pixel", "dust", "fiducial-dust", "centroid-failed", "off-lattice", "flux",
-    "area", "window", "no-blob", "shared-blob", "residual", "unspecified",
+    "area", "window", "no-signal", "no-blob", "shared-blob", "residual", "unspecified",
 )
 
 

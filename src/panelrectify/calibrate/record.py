@@ -31,6 +31,7 @@ REJECTION_LABELS: dict[str, str] = {
     "flux": "flux off its neighbours'",
     "area": "area off its neighbours'",
     "window": "the window's blob is not a clean dot (edge, several blobs, far, spike)",
+    "no-signal": "no dot: peak under 5x the noise",
     "no-blob": "no blob near the prediction",
     "shared-blob": "blob claimed by two dots",
     "residual": "residual against the smooth map over the rejection threshold",
@@ -43,7 +44,7 @@ _LEGACY_PREFIXES = (
     ("saturated", "saturated"), ("a single-pixel spike pulls", "hot-pixel"),
     ("fiducial flux", "fiducial-dust"), ("centroid failed", "centroid-failed"),
     ("its neighbours predict it", "off-lattice"), ("residual", "residual"),
-    ("no blob near", "no-blob"), ("blob claimed by two", "shared-blob"), ("area ", "area"),
+    ("no dot", "no-signal"), ("no blob near", "no-blob"), ("blob claimed by two", "shared-blob"), ("area ", "area"),
     ("blob touches", "window"), ("more than one blob", "window"), ("blob far from", "window"),
     ("a single-pixel spike in", "window"),
 )

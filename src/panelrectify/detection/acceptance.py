@@ -26,7 +26,7 @@ __all__ = ["Measure", "check_seed_exposure", "guided_acceptance", "inspect_windo
            "local_acceptance", "ratio_text"]
 
 #: ``measure(pred (n, 2), pitch (n,), ref_flux (n,), ref_area (n,), ij (n, 2)) -> (accept (n,),
-#: xy (n, 2), flux, area, peak, reasons (list of str), outside (n,))``
+#: xy (n, 2), flux, area, peak, reasons (list of (code, text) pairs), outside (n,))``
 Measure = Callable[..., tuple[Any, ...]]
 
 
@@ -199,7 +199,7 @@ def guided_acceptance(img: np.ndarray, half: int, half_min: int, min_snr: float 
         radius = np.clip(0.42 * np.where(np.isfinite(pitch), pitch, 2 * half), 2.0, half)
         r = inspect_windows(img, p, radius, half, half_min)
         n = len(p)
-        reasons = [""] * n
+        reasons = [("", "")] * n
         acc = np.ones(n, bool)
         outside = ~r["inside"]
         off = np.hypot(*(r["xy"] - p).T)
@@ -210,25 +210,25 @@ def guided_acceptance(img: np.ndarray, half: int, half_min: int, min_snr: float 
         seen = np.concatenate(spikes) if spikes else np.zeros(0)
         ref = float(np.percentile(seen, 95)) if len(seen) >= 20 else 0.6
         checks = [
-            (outside, "window leaves the image"),
-            (r["snr"] < min_snr, "no dot: peak under 5x the noise"),
-            (r["edge"], "blob touches the window edge (neighbour or stray light)"),
-            (r["spread"] > 2.0 * r["area"] / (2 * np.pi) + 1.0, "more than one blob in the window"),
-            (~(off <= 0.3 * np.where(np.isfinite(pitch), pitch, np.inf)), "blob far from prediction"),
-            ((sratio > ref + 0.15) & (r["spike"] > 10 * r["noise"]),
+            (outside, "window", "window leaves the image"),
+            (r["snr"] < min_snr, "no-signal", "no dot: peak under 5x the noise"),
+            (r["edge"], "window", "blob touches the window edge (neighbour or stray light)"),
+            (r["spread"] > 2.0 * r["area"] / (2 * np.pi) + 1.0, "window", "more than one blob in the window"),
+            (~(off <= 0.3 * np.where(np.isfinite(pitch), pitch, np.inf)), "window", "blob far from prediction"),
+            ((sratio > ref + 0.15) & (r["spike"] > 10 * r["noise"]), "window",
              "a single-pixel spike in the window (hot pixel?)"),
-            (np.isfinite(fr) & ((fr < 1 / 3) | (fr > 3)), "flux"),
-            (np.isfinite(arr) & ((arr < 1 / 3) | (arr > 3)), "area"),
+            (np.isfinite(fr) & ((fr < 1 / 3) | (fr > 3)), "flux", ""),
+            (np.isfinite(arr) & ((arr < 1 / 3) | (arr > 3)), "area", ""),
         ]
-        for bad, text in checks:
+        for bad, code, text in checks:
             new = bad & acc
             for k in np.flatnonzero(new):
-                if text == "flux":
-                    reasons[k] = f"flux {ratio_text(fr[k])} its neighbours'"
-                elif text == "area":
-                    reasons[k] = f"area {ratio_text(arr[k])} its neighbours'"
+                if code == "flux":
+                    reasons[k] = (code, f"flux {ratio_text(fr[k])} its neighbours'")
+                elif code == "area":
+                    reasons[k] = (code, f"area {ratio_text(arr[k])} its neighbours'")
                 else:
-                    reasons[k] = text
+                    reasons[k] = (code, text)
             acc &= ~bad
         spikes.append(sratio[acc & np.isfinite(sratio)])
         return acc, r["xy"], r["flux"], r["area"], r["raw_peak"], reasons, outside
@@ -248,18 +248,18 @@ def local_acceptance(blobs: Blobs, shape: tuple[int, int]) -> Measure:
         d, k = tree.query(p)
         lim = 0.3 * np.where(np.isfinite(pitch), pitch, np.inf)
         acc = (d <= lim) & ~outside
-        reasons = ["no blob near the prediction" if not a else "" for a in acc]
+        reasons = [("no-blob", "no blob near the prediction") if not a else ("", "") for a in acc]
         with np.errstate(invalid="ignore", divide="ignore"):
             fr = blobs.flux[k] / rf
         badf = acc & np.isfinite(fr) & ((fr < 1 / 3) | (fr > 3))
         for q in np.flatnonzero(badf):
-            reasons[q] = f"flux {ratio_text(fr[q])} its neighbours'"
+            reasons[q] = ("flux", f"flux {ratio_text(fr[q])} its neighbours'")
         acc &= ~badf
         # one blob per dot: a blob claimed twice goes to neither
         kk = np.where(acc, k, -1)
         dup = acc & (taken[np.maximum(kk, 0)] | (np.bincount(kk[acc], minlength=len(taken))[np.maximum(kk, 0)] > 1))
         for q in np.flatnonzero(dup):
-            reasons[q] = "blob claimed by two dots"
+            reasons[q] = ("shared-blob", "blob claimed by two dots")
         acc &= ~dup
         taken[k[acc]] = True
         xy = blobs.xy[k]

@@ -38,7 +38,7 @@ def saturated_dots(found: np.ndarray, peak: np.ndarray, fidmask: np.ndarray, xy:
     for j, i in np.argwhere(clip):
         x, y = xy[j, i]
         rejected.append(RejectedDot(int(i), int(j), float(x), float(y),
-                                    f"saturated: its peak reaches {saturation:.0f} DN"))
+                                    f"saturated: its peak reaches {saturation:.0f} DN", code="saturated"))
     return clip
 
 
@@ -108,7 +108,7 @@ def spike_pull(
         rejected.append(RejectedDot(i_, j_, float(xy[q, 0]), float(xy[q, 1]),
                                     f"a single-pixel spike pulls the centre (hot pixel?): "
                                     f"{e_at[q]:.0f} DN at {r_at[q]:.1f} px from it pulls it by "
-                                    f"~{pm[q]:.2f} px"))
+                                    f"~{pm[q]:.2f} px", code="hot-pixel"))
     return k_flat[bad]
 
 
@@ -161,7 +161,7 @@ def dim_dots(
         x, y = xy[jj[q], ii[q]]
         rejected.append(RejectedDot(int(ii[q]), int(jj[q]), float(x), float(y),
                                     f"flux {ratio_text(float(ratio[q]))} its neighbours' (dust on "
-                                    f"the sensor?)"))
+                                    f"the sensor?)", code="dust"))
     out = list((jj[bad] * cols + ii[bad]).astype(np.int64))
     # the enlarged dots, against each other, each over the median of the ordinary found dots
     # around it: the fiducials can sit far enough apart for vignetting and the size of their images
@@ -181,6 +181,6 @@ def dim_dots(
                 x, y = xy[fj[q], fi[q]]
                 rejected.append(RejectedDot(int(fi[q]), int(fj[q]), float(x), float(y),
                                             f"fiducial flux {ratio_text(ff[q] / ref)} the other "
-                                            f"fiducials' (dust on the sensor?)"))
+                                            f"fiducials' (dust on the sensor?)", code="fiducial-dust"))
                 out.append(int(fj[q] * cols + fi[q]))
     return np.array(out, dtype=np.int64)

@@ -203,8 +203,9 @@ def grow_rings(
         st.area[jj[acc], ii[acc]] = ar[acc]
         st.peak[jj[acc], ii[acc]] = pk[acc]
         for k in np.flatnonzero(~acc & ~outside):
+            code, text = reasons[k]
             st.rejected.append(RejectedDot(int(ii[k]), int(jj[k]), float(p[k, 0]), float(p[k, 1]),
-                                           reasons[k]))
+                                           text, code=code))
 
 
 def check_spec_extent(spec: DotGridSpec, st: GrowthState, blobs: Blobs, shape: tuple[int, int]) -> None:
@@ -392,7 +393,7 @@ def verify(lat: IndexedLattice, xy: np.ndarray, *, tol: float) -> list[RejectedD
             x, y = xy[lat.blob[j, i]]
             dropped.append(RejectedDot(int(i), int(j), float(x), float(y),
                                        f"its neighbours predict it {off:.2f} px away, more than "
-                                       f"{tol:g} of the local pitch ({pmin:.1f} px)"))
+                                       f"{tol:g} of the local pitch ({pmin:.1f} px)", code="off-lattice"))
             lat.blob[j, i] = -1
     return dropped
 

@@ -401,7 +401,7 @@ def _centroids(st: GrowthState, cap: _Capture, spec: DotGridSpec, centroid: Any,
             st.n_outside += 1
         else:
             st.rejected.append(RejectedDot(i, j, float(xy0[q, 0]), float(xy0[q, 1]),
-                                           f"centroid failed: {REASONS[int(code[kk])]}"))
+                                           f"centroid failed: {REASONS[int(code[kk])]}", code="centroid-failed"))
     flat[k_flat[code[k_flat] != OK]] = np.nan
     # the dust test's flux: the aperture flux where the estimator gives one, else the window's
     # sum above its border's mean (a thresholded flux keeps only the pixels over the threshold, a

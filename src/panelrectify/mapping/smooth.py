@@ -222,7 +222,7 @@ class SmoothMap(SmoothMapUncertainty, PanelToCamera):
     def rejected(self) -> tuple[RejectedDot, ...]:
         """The dots left out by their residual (index, camera position, residual, reason)."""
         return tuple(RejectedDot(int(i), int(j), float(x), float(y), _rejection_reason(r, t),
-                                 residual=float(r))
+                                 residual=float(r), code="residual")
                      for i, j, _, r, t, x, y in self.rejections)
 
     # ------------------------------------------------------------------ evaluation

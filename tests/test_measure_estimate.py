@@ -181,8 +181,10 @@ def test_bad_input_is_refused():
     nan[4][10, 10] = np.nan
     with pytest.raises(InvalidInputError, match=r"frames\[4\] holds 1 NaN"):
         measure_sparse(calib, nan, 3, nm)
-    with pytest.raises(InvalidInputError, match="S must be an int >= 2"):
+    with pytest.raises(InvalidInputError, match="S must be an int in 2..16"):
         measure_sparse(calib, frames, 1, nm)
+    with pytest.raises(InvalidInputError, match="S must be an int in 2..16"):  # the CLI's rule too
+        measure_sparse(calib, frames, 20, nm)
     with pytest.raises(InvalidInputError, match="noise must be a NoiseModel"):
         measure_sparse(calib, frames, 3, {"gain": 1})
     with pytest.raises(InvalidInputError, match="calib must be a Calibration"):

@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..io import check_sparse_step
 from .noise import NoiseModel
 from .psf import PixelPSF
 
-__all__ = ["camera_shape", "check_frame", "check_frames", "check_noise", "check_psf",
-           "check_sparse_step"]
+__all__ = ["camera_shape", "check_frame", "check_frames", "check_noise", "check_psf"]
 
 
 def camera_shape(calib: Any) -> tuple[int, int]:
@@ -45,12 +45,6 @@ def check_frame(fr: Any, i: int | None, shape: tuple[int, int]) -> np.ndarray:
         bad = int((~np.isfinite(a)).sum())
         raise InvalidInputError(f"{what} holds {bad} NaN or infinite pixels; correct the frame first")
     return a
-
-
-def check_sparse_step(S: Any) -> int:
-    if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or S < 2:
-        raise InvalidInputError(f"S must be an int >= 2 (the sparse pattern's step), got {S!r}")
-    return int(S)
 
 
 def check_frames(frames: Any, S: Any, calib: Any) -> list[np.ndarray]:

@@ -159,21 +159,9 @@ class DotGridSpec:
         if dot_value is None:
             dot_value = 255 if bit_depth == 8 else 65535
         return cls(
-            cols=cols,
-            rows=rows,
-            pitch_x=px,
-            pitch_y=py,
-            origin_x=ox,
-            origin_y=oy,
-            dot_size=dot,
-            unit="px",
-            width=width,
-            height=height,
-            polarity=polarity,
-            dot_value=dot_value,
-            bit_depth=bit_depth,
-            fiducials=default_fiducials(cols, rows),
-            fiducial_size=fiducial_size,
+            cols=cols, rows=rows, pitch_x=px, pitch_y=py, origin_x=ox, origin_y=oy, dot_size=dot,
+            unit="px", width=width, height=height, polarity=polarity, dot_value=dot_value,
+            bit_depth=bit_depth, fiducials=default_fiducials(cols, rows), fiducial_size=fiducial_size,
             name=name,
         )
 

@@ -174,18 +174,10 @@ def detect_grid(
     if getattr(st, "centroid_choice", None) is not None:
         stats["centroid_choice"] = st.centroid_choice
     return GridDetection(
-        spec=spec,
-        camera_xy=st.xy,
-        found=st.found,
-        rejected=sorted(st.rejected, key=lambda r: (r.j, r.i)),
-        H_cam_panel=H_cam_panel,
-        orientation_deg=orientation,
-        pitch_px=pitch_cam,
-        stats=stats,
-        measurement=measurement,
-        blobs=blobs,
-        epsf=getattr(st, "epsf", None),
-        windows=getattr(st, "windows", None),
+        spec=spec, camera_xy=st.xy, found=st.found,
+        rejected=sorted(st.rejected, key=lambda r: (r.j, r.i)), H_cam_panel=H_cam_panel,
+        orientation_deg=orientation, pitch_px=pitch_cam, stats=stats, measurement=measurement,
+        blobs=blobs, epsf=getattr(st, "epsf", None), windows=getattr(st, "windows", None),
     )
 
 

@@ -26,17 +26,8 @@ def ucl_laparoscope_spec() -> DotGridSpec:
     refuses them rather than index them wrongly.
     """
     return DotGridSpec(
-        cols=25,
-        rows=18,
-        pitch_x=5.0,
-        pitch_y=5.0,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=2.5,
-        unit="mm",
-        polarity="dark",
-        fiducials=((7, 5), (17, 5), (7, 12), (17, 12)),
-        fiducial_size=4.9,
+        cols=25, rows=18, pitch_x=5.0, pitch_y=5.0, origin_x=0.0, origin_y=0.0, dot_size=2.5, unit="mm",
+        polarity="dark", fiducials=((7, 5), (17, 5), (7, 12), (17, 12)), fiducial_size=4.9,
         name="UCL laparoscope dot grid (scikit-surgeryimage circles-25x18)",
     )
 
@@ -52,16 +43,8 @@ def boofcv_circle_regular_spec() -> DotGridSpec:
     (80, 2.5, ())
     """
     return DotGridSpec(
-        cols=10,
-        rows=8,
-        pitch_x=2.5,
-        pitch_y=2.5,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=1.5,
-        unit="cm",
-        polarity="dark",
-        fiducials=(),
+        cols=10, rows=8, pitch_x=2.5, pitch_y=2.5, origin_x=0.0, origin_y=0.0, dot_size=1.5, unit="cm",
+        polarity="dark", fiducials=(),
         name="BoofCV CIRCLE_GRID 8x10, diameter 1.5 cm, centre distance 2.5 cm",
     )
 
@@ -84,16 +67,7 @@ def ucl_photographed_spec() -> DotGridSpec:
     (((8, 5), (16, 5), (8, 12), (16, 12)), True)
     """
     return DotGridSpec(
-        cols=25,
-        rows=18,
-        pitch_x=5.0,
-        pitch_y=5.0,
-        origin_x=0.0,
-        origin_y=0.0,
-        dot_size=1.9,
-        unit="mm",
-        polarity="dark",
-        fiducials=((8, 5), (16, 5), (8, 12), (16, 12)),
-        fiducial_size=5.7,
+        cols=25, rows=18, pitch_x=5.0, pitch_y=5.0, origin_x=0.0, origin_y=0.0, dot_size=1.9, unit="mm",
+        polarity="dark", fiducials=((8, 5), (16, 5), (8, 12), (16, 12)), fiducial_size=5.7,
         name="UCL laparoscope dot grid as photographed (fiducials 133, 141, 308, 316)",
     )

@@ -329,18 +329,8 @@ def simulate_capture(
     hot_idx, hot_dn = hot_pixels(rig.camera_shape, df, rngs["hot_pixels"], report)
     image, expected = expose(e, ph, rngs["noise"], noise=noise, hot_idx=hot_idx, hot_dn=hot_dn)
     return SimCapture(
-        image=image,
-        rig=rig,
-        photometry=ph,
-        defects=df,
-        defects_applied=report,
-        expected=expected,
-        seed=int(seed),
-        noise=bool(noise),
-        spec=spec,
-        subsamples=m,
-        lighting=light,
-        psf=psf,
+        image=image, rig=rig, photometry=ph, defects=df, defects_applied=report, expected=expected,
+        seed=int(seed), noise=bool(noise), spec=spec, subsamples=m, lighting=light, psf=psf,
     )
 
 

@@ -8,16 +8,11 @@ import math
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import bench_module
 
 
 def _guard():
-    key = "panelrectify_bench_guard"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / "guard.py")
-        sys.modules[key] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[key])
-    return sys.modules[key]
+    return bench_module("guard")
 
 
 def test_compare_flags_only_regressions_beyond_the_threshold():

@@ -18,21 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT, bench_module
 
-
-def _bench_module(name: str):
-    """Import ``bench/<name>.py`` (not a package: loaded by path, registered for dataclasses)."""
-    key = f"panelrectify_bench_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / f"{name}.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[key] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[key]
-
-
-acc = _bench_module("bench_accuracy")
+acc = bench_module("bench_accuracy")
 EXPECTED = acc.load_expected()
 TOL = EXPECTED["tolerance"]
 

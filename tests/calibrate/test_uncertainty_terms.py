@@ -25,20 +25,9 @@ from panelrectify.mapping import SmoothMap
 from panelrectify.simulate import Photometry, preset_rig, render_dot_capture
 from panelrectify.calibrate.uncertainty import difference_noise, model_gap, phase_curve
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import bench_module
 
-
-def _bench():
-    key = "panelrectify_bench_bench_uncertainty"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / "bench_uncertainty.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[key] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[key]
-
-
-B = _bench()
+B = bench_module("bench_uncertainty")
 
 
 @functools.lru_cache(maxsize=4)

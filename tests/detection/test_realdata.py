@@ -33,7 +33,8 @@ from panelrectify.mapping import Homography, LensPlaneModel
 from panelrectify.detection import ucl_laparoscope_spec
 from panelrectify.pattern import DotGridSpec
 
-REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+from helpers import REALDATA
+
 UCL = REALDATA / "ucl_laparoscope_dotgrid"
 BOOF = REALDATA / "boofcv_circle_regular"
 

@@ -24,7 +24,8 @@ from panelrectify.errors import InvalidInputError
 from panelrectify.rectify import backends, gpu, rectify_many
 from panelrectify.rectify.checks import check_device_apply
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
+
 BOUND_DN = 1e-3  # the exactness target against the CPU backend
 
 

@@ -550,7 +550,7 @@ def test_chromium_loads_every_image_and_the_page_is_not_blank(files, tmp_path):
 
 
 # ------------------------------------------------------------------------------ a real photograph
-REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+from helpers import REALDATA  # noqa: E402
 
 
 @pytest.mark.realdata

@@ -17,7 +17,7 @@ from panelrectify import Calibration, DotGridSpec
 from panelrectify.detection import detect_grid
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
-from panelrectify.mapping import grid as _grid
+from panelrectify.mapping import grid as map_grid
 from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
 
 
@@ -65,7 +65,7 @@ def test_saturated_band_is_filled_with_an_honest_sigma():
     assert hole.valid_points(p).mean() < 0.97  # measured 0.934
     fil = m.filled()
     cell_f = fil[:-1, :-1] | fil[:-1, 1:] | fil[1:, :-1] | fil[1:, 1:]
-    in_fill = _grid.points_valid(spec, cell_f, p)
+    in_fill = map_grid.points_valid(spec, cell_f, p)
     e = _truth_errors(m, cap.rig, spec, p[in_fill])
     real = math.sqrt(np.mean((e**2).sum(axis=1)))
     assert real <= 0.004, real  # the bound (RMS, Euclidean, panel px)
@@ -96,7 +96,7 @@ def test_fill_term_grows_in_a_hole_where_the_residual_field_is_rough():
     assert 0 < fil.sum() < (~m.measured).sum()
     # inside the grid, filled exactly where the σ is within the limit
     dots = spec.dot_centers().reshape(spec.rows, spec.cols, 2)
-    inside = m._fill_candidates
+    inside = m.fill_candidates
     s_in = m.map_uncertainty(dots[inside])
     assert np.array_equal(fil[inside], s_in <= m.fill_limit) and (s_in > m.fill_limit).any()
     # the fill part is largest inside the hole, 0 far from it

@@ -27,7 +27,7 @@ from panelrectify.mapping import (
     ParametricMap,
     SmoothMap,
 )
-from panelrectify.mapping import grid as _grid
+from panelrectify.mapping import grid as map_grid
 from panelrectify.pattern import DotGridSpec
 from panelrectify.records import RejectedDot
 from panelrectify.simulate import preset_rig
@@ -469,7 +469,7 @@ def test_support_mask_rules():
     m[2, 3] = False  # interior: bracketed
     m[0, :] = False  # whole border row: not fillable
     m[5, 7] = False  # lone corner with measured neighbours: fillable
-    s = _grid.support_mask(m)
+    s = map_grid.support_mask(m)
     assert s[2, 3] and s[5, 7] and not s[0].any()
 
 

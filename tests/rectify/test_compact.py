@@ -245,13 +245,18 @@ def test_out_argument_inputs_unchanged_and_errors(barrel_smooth):
 # ---------------------------------------------------------------- through the calibration
 
 
-def test_calibration_rectify_uses_the_compact_map():
+def test_calibration_rectify_uses_the_compact_map(monkeypatch):
     rig, m = fitted("fisheye", "smooth")
     cal = Calibration(spec=SPEC, method="smooth", camera_shape=rig.camera_shape, model=m,
                       H_cam_panel=Homography(np.eye(3)), camera_xy=np.full((SPEC.rows, SPEC.cols, 2), np.nan))
     img = image(rig.camera_shape, seed=11)
-    res = cal.rectify(img)
-    assert cal._remapper is None  # no dense tables were built to rectify
+
+    def no_dense_tables(self):
+        raise AssertionError("Calibration.rectify built the dense tables (Calibration.remapper)")
+
+    with monkeypatch.context() as mp:  # no dense tables are built to rectify
+        mp.setattr(Calibration, "remapper", no_dense_tables)
+        res = cal.rectify(img)
     assert np.array_equal(res, cal.compact_map().apply(img), equal_nan=True)
     # the dense export is the same map: float32 rounding of the patches, the model's valid
     d = cal.dense_map()

@@ -299,8 +299,7 @@ def test_ptx_has_no_fused_multiply_add(monkeypatch):
             compute_capability = (9, 0)
 
         monkeypatch.setattr(dispatcher, "get_current_device", lambda: Hopper())
-    from panelrectify.rectify import _cuda_kernels as k
-
+    kernel = gpu.rectify_kernel()
     a = types.Array
     f64, i64 = types.float64, types.int64
     for image_t in (types.uint8, types.uint16, types.float32):  # every dtype compiles (the
@@ -308,7 +307,7 @@ def test_ptx_has_no_fused_multiply_add(monkeypatch):
             sig = (a(image_t, 2, "C"), i64, i64, a(f64, 5, "C"), a(f64, 1, "C"), a(f64, 1, "C"),
                    a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 1, "C"), a(i64, 2, "C"), a(out_t, 3, "C"),
                    f64, types.boolean)
-            ptx, _ = cuda.compile_ptx(k.rectify.py_func, sig, cc=(9, 0))
+            ptx, _ = cuda.compile_ptx(kernel.py_func, sig, cc=(9, 0))
             assert "fma." not in ptx, (image_t, out_t)
             # measured 60 mul.rn.f64 each (numba-cuda 0.30.4, NVVM 12.9): 30 for the position, 3 per
             # blend, the channel loop unrolled; at least the 33 of one channel must be there
@@ -337,7 +336,9 @@ def test_cuda_backend_without_a_device_is_a_clear_error(monkeypatch, tiny, tmp_p
     from panelrectify import cli
 
     monkeypatch.setattr(cuda, "is_available", lambda: False)
-    monkeypatch.delitem(backends._INSTANCES, "cuda", raising=False)
+    # registering again drops the backend made before, so that it is made anew here (a later
+    # test makes a fresh one, as on first use)
+    backends.register_backend("cuda", "panelrectify.rectify.gpu", "CudaBackend")
     with pytest.raises(InvalidInputError, match=r"backend='cuda' cannot be used: .* backend='numba'"):
         backends.get_backend("cuda")
     calib, img = tiny

@@ -335,7 +335,7 @@ def test_sigma_parts_each_get_a_figure_and_a_row():
     parts = [dataclasses.replace(noise, name=n, sigma=noise.sigma * s)
              for n, s in (("noise", 1.0), ("systematic", 3.0), ("model", 2.0))]
     f3 = dataclasses.replace(f, sigma_parts=parts, sigma_note="three parts")
-    body = S._sigma(f3)  # the σ section alone (the whole page draws every figure)
+    body = S.calibration_section(f3, "sigma")  # the σ section alone (the whole page draws every figure)
     for n in ("noise", "systematic", "model"):
         assert f'id="fig-sigma-{n}"' in body
         assert f'data-key="sigma_part.{n}.rms"' in body
@@ -353,7 +353,7 @@ def test_sigma_note_says_what_was_measured_and_what_was_not(files):
 
 
 def test_report_without_capture_draws_the_dots_alone():
-    text = S._capture(_findings())
+    text = S.calibration_section(_findings(), "dots")
     p = _parse(text)
     assert 'id="fig-capture"' in text and "no capture given" in text
     assert not any(k.startswith("rejected dot") for k in _pngs(p))
@@ -361,7 +361,8 @@ def test_report_without_capture_draws_the_dots_alone():
 
 def test_global_report_says_sigma_is_not_estimated_and_distortion_is_zero():
     f = _findings("global")
-    text = S._summary(f, {}, "x") + S._distortion(f) + S._sigma(f)
+    text = (S.calibration_section(f, "summary", sources={}, version="x")
+            + S.calibration_section(f, "distortion") + S.calibration_section(f, "sigma"))
     assert "predicts no map uncertainty" in text and 'id="fig-sigma' not in text
     assert "zero by construction" in text
     keys = _parse(text).keys

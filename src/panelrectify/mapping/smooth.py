@@ -306,6 +306,14 @@ class SmoothMap(PanelToCamera):
         :attr:`fill_limit` panel px per axis."""
         return self.support() & ~self.measured
 
+    @property
+    def fill_candidates(self) -> np.ndarray:
+        """``(rows, cols)`` bool: the missing dots that :meth:`filled` considers, those with a
+        measured dot within ``FILL_REACH`` steps on both sides along their row or column (each is
+        filled where its σ is at most :attr:`fill_limit`)."""
+        self._fill_var()
+        return self._fill_candidates
+
     def support(self) -> np.ndarray:
         """``(rows, cols)`` bool: the measured dots and those :meth:`filled` (cached)."""
         if self._support is None:

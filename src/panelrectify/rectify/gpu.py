@@ -27,7 +27,7 @@ from numpy.typing import DTypeLike
 from ..errors import InvalidInputError
 from .checks import as_fill, as_out_dtype, check_camera_image
 
-__all__ = ["CudaBackend", "gpu_available", "rectify_many"]
+__all__ = ["CudaBackend", "gpu_available", "rectify_kernel", "rectify_many"]
 
 
 @functools.lru_cache(maxsize=1)
@@ -47,6 +47,17 @@ def gpu_available() -> bool:
         return bool(cuda.is_available())
     except Exception:  # a broken driver or toolkit is no GPU for "auto"; "cuda" says why
         return False
+
+
+def rectify_kernel() -> Any:
+    """The rectify kernel, a numba ``cuda.jit`` dispatcher (imports numba.cuda).
+
+    Its ``py_func`` is the Python source that :func:`numba.cuda.compile_ptx` compiles, e.g. to
+    check the PTX for fused multiply-adds without a GPU.
+    """
+    from . import _cuda_kernels as k
+
+    return k.rectify
 
 
 class CudaBackend:

@@ -13,12 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InvalidInputError
 from ..stats import error_stats
 from . import figures as F
 from .collect import CalibrationFindings
 from .html import esc, figure, fmt, kv_table, note, num, table, thumbs
 
-__all__ = ["calibration_sections", "MAX_TABLE_ROWS"]
+__all__ = ["calibration_section", "calibration_sections", "MAX_TABLE_ROWS", "SECTION_IDS"]
 
 #: tables list at most this many rows (and say how many were left out)
 MAX_TABLE_ROWS = 1000
@@ -215,14 +216,31 @@ def _rejected_table(f: CalibrationFindings) -> str:
     return summ + more + f'<div class="scroll">{tab}</div>'
 
 
+#: the ids of the report's sections, in reading order
+SECTION_IDS = ("summary", "dots", "distortion", "residuals", "sigma", "rejected")
+
+
+def calibration_section(f: CalibrationFindings, section_id: str, *,
+                        sources: dict[str, str] | None = None, version: str = "") -> str:
+    """The html of one section of :func:`calibration_sections`, drawing its own figures only.
+
+    ``section_id`` is one of :data:`SECTION_IDS`; ``sources`` and ``version`` are the summary's
+    (the input files and the library version it lists).
+    """
+    if section_id == "summary":
+        return _summary(f, {} if sources is None else sources, version)
+    builders = {"dots": _capture, "distortion": _distortion, "residuals": _residuals,
+                "sigma": _sigma, "rejected": _rejected_table}
+    if section_id not in builders:
+        raise InvalidInputError(f"section_id={section_id!r} is not a report section; use one of "
+                                f"{', '.join(repr(s) for s in SECTION_IDS)}")
+    return builders[section_id](f)
+
+
 def calibration_sections(f: CalibrationFindings, *, sources: dict[str, str],
                          version: str) -> Sequence[tuple[str, str, str]]:
     """The sections of a calibration report, summary first."""
-    return [
-        ("summary", "Summary", _summary(f, sources, version)),
-        ("dots", "Dots in the capture", _capture(f)),
-        ("distortion", "Distortion over the panel", _distortion(f)),
-        ("residuals", "Residuals at the dots", _residuals(f)),
-        ("sigma", "Predicted map uncertainty (σ)", _sigma(f)),
-        ("rejected", f"Rejected dots ({len(f.rejected)})", _rejected_table(f)),
-    ]
+    titles = ("Summary", "Dots in the capture", "Distortion over the panel", "Residuals at the dots",
+              "Predicted map uncertainty (σ)", f"Rejected dots ({len(f.rejected)})")
+    return [(sid, title, calibration_section(f, sid, sources=sources, version=version))
+            for sid, title in zip(SECTION_IDS, titles)]

@@ -39,7 +39,7 @@ print(f"gpu-check: {cuda.get_current_device().name} with numba-cuda", importlib.
 EOF
 
 echo "gpu-check: the gpu tests on the device"
-"$PY" -m pytest -m gpu -q -p no:cacheprovider tests/test_rectify_gpu.py
+"$PY" -m pytest -m gpu -q -p no:cacheprovider tests/rectify/test_gpu.py
 tests=$?
 echo "gpu-check: the table"
 "$PY" bench/gpu_check.py "$@"

@@ -53,7 +53,6 @@ def dot_spec(rig: Any, *, pitch: int = 20, dot: int = 3) -> DotGridSpec:
     return DotGridSpec.for_panel(width=w, height=h, pitch=pitch, dot=dot)
 
 
-@functools.lru_cache(maxsize=32)
 def dot_capture(lens: str, scale: float, seed: int = 0, *, pitch: int = 20, **kw: Any):
     """``(rig, spec, capture)``: the dot pattern of :func:`dot_spec` on ``preset_rig(lens,
     scale=scale)``, rendered by :func:`~panelrectify.simulate.render_dot_capture` with ``seed``.
@@ -62,6 +61,15 @@ def dot_capture(lens: str, scale: float, seed: int = 0, *, pitch: int = 20, **kw
     (``photometry``, ``defects``, ``noise``, ``lighting``, ``psf``) go to it; the others are the
     rig's overrides (``rotation_deg=180.0``, ``shift_x=...``). Cached for the process: read-only.
     """
+    # the defaults (None, noise=True) are left out, so that a call that spells them out shares
+    # the cache entry of one that does not
+    kw = {k: v for k, v in kw.items() if v is not None and not (k == "noise" and v is True)}
+    return _dot_capture(lens, float(scale), int(seed), pitch, tuple(sorted(kw.items())))
+
+
+@functools.lru_cache(maxsize=32)
+def _dot_capture(lens: str, scale: float, seed: int, pitch: int, kw: tuple[tuple[str, Any], ...]):
+    kw = dict(kw)
     capture_keys = {"photometry", "defects", "noise", "lighting", "psf"}
     cap_kw = {k: v for k, v in kw.items() if k in capture_keys}
     rig = preset_rig(lens, scale=scale, **{k: v for k, v in kw.items() if k not in capture_keys})

@@ -2,32 +2,23 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 
-from panelrectify import DotGridSpec, render_pattern
+from panelrectify import DotGridSpec
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError, PatternNotFoundError
 from panelrectify.evaluation.paper import grid_region, truth_error_panel_px
 from panelrectify.io import write_image
-from panelrectify.simulate import preset_rig, simulate_capture
+
+from helpers import dot_capture, nanrms
 
 SCALE = 0.5  # 2448x1376 camera, 1920x1080 panel, 96x54 dots at pitch 20: the full-size layout, halved
 
 
-def _spec(rig) -> DotGridSpec:
-    h, w = rig.panel_shape
-    return DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-
-
-@functools.lru_cache(maxsize=8)
 def _capture(lens: str, seed: int = 0, **overrides):
-    rig = preset_rig(lens, scale=SCALE, **dict(overrides))
-    spec = _spec(rig)
-    return rig, spec, simulate_capture(render_pattern(spec), rig, seed=seed)
+    return dot_capture(lens, SCALE, seed, **overrides)
 
 
 def _truth_error(calib: Calibration, rig, spec) -> np.ndarray:
@@ -35,10 +26,6 @@ def _truth_error(calib: Calibration, rig, spec) -> np.ndarray:
     d = calib.dense_map()
     ys, xs = grid_region(spec, spec.panel_shape)
     return truth_error_panel_px(d.map_x[ys, xs], d.map_y[ys, xs], tx[ys, xs], ty[ys, xs])
-
-
-def _rms(e: np.ndarray) -> float:
-    return float(np.sqrt(np.nanmean(e**2)))
 
 
 @pytest.mark.parametrize("lens", ["paper", "barrel"])
@@ -51,7 +38,7 @@ def test_smooth_default_meets_accuracy_targets(lens):
     # issue 5 targets, inside the dot grid, panel px: paper RMS 0.004 / max 0.02, others 0.008 / 0.04
     rms_tol, max_tol = (0.004, 0.02) if lens == "paper" else (0.008, 0.04)
     assert np.isfinite(e).mean() == 1.0
-    assert _rms(e) <= rms_tol and np.nanmax(e) <= max_tol
+    assert nanrms(e) <= rms_tol and np.nanmax(e) <= max_tol
 
 
 def test_paper_methods_rank_as_expected():
@@ -59,7 +46,7 @@ def test_paper_methods_rank_as_expected():
     errs = {}
     for method, centroid in (("global", None), ("local", None), ("guided", None), ("guided", "weighted")):
         c = Calibration.from_capture(cap.image, spec, method=method, centroid=centroid)
-        errs[(method, centroid)] = _rms(_truth_error(c, rig, spec))
+        errs[(method, centroid)] = nanrms(_truth_error(c, rig, spec))
     # a homography cannot follow the lens (paper-like: ~6 camera px at the corners)
     assert errs[("global", None)] > 0.2
     # per-cell bilinear follows it; guided beats unguided; the unbiased centroid beats eq. (3)-(5)
@@ -135,7 +122,7 @@ def test_cli_pipeline_and_refusals(tmp_path, capsys):
     calib = Calibration.load(calib_path)
     assert calib.method == "smooth"
     e = _truth_error(calib, rig, spec)
-    assert _rms(e) <= 0.004  # the loaded file gives the same accuracy
+    assert nanrms(e) <= 0.004  # the loaded file gives the same accuracy
     assert main(["rectify", str(calib_path), str(tmp_path / "capture.tiff"), "-o", str(tmp_path / "r")]) == 0
     import tifffile
 

@@ -25,11 +25,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import PatternNotFoundError
 from panelrectify.evaluation.paper import grid_region, truth_error_panel_px
-from panelrectify.simulate import Defects, Photometry, preset_rig, simulate_capture
+from panelrectify.simulate import Defects, Photometry
+
+from helpers import dot_capture, nanrms
 
 SCALE = 0.5
 DIRT = Defects(missing_dots=0.05, dust=40, hot_pixels=500, particles=50, saturated_dots=20)
@@ -41,18 +42,10 @@ MAX_TARGET = 0.5
 COVERAGE_TARGET = 0.97
 
 
-def _spec(rig) -> DotGridSpec:
-    h, w = rig.panel_shape
-    return DotGridSpec.for_panel(width=w, height=h, pitch=round(40 * rig.panel_width / 3840), dot=3)
-
-
-@functools.lru_cache(maxsize=16)
 def _capture(lens: str, scale: float, dirt: bool, seed: int = 0, **overrides):
-    rig = preset_rig(lens, scale=scale, **dict(overrides))
-    spec = _spec(rig)
     kw = dict(photometry=LOW_LIGHT, defects=DIRT) if dirt else {}
-    cap = simulate_capture(render_pattern(spec), rig, seed=seed, spec=spec, **kw)
-    return rig, spec, cap
+    # the full-size pitch, 40 panel px, scaled with the panel (20 at scale 0.5)
+    return dot_capture(lens, scale, seed, pitch=round(40 * scale), **kw, **overrides)
 
 
 @functools.lru_cache(maxsize=6)
@@ -72,10 +65,6 @@ def _map_error(calib: Calibration, rig, spec, *, region: str = "grid") -> tuple[
     e = truth_error_panel_px(d.map_x[ys, xs], d.map_y[ys, xs], tx[ys, xs], ty[ys, xs])
     v = d.valid[ys, xs]
     return np.where(v, e, np.nan), v
-
-
-def _rms(e: np.ndarray) -> float:
-    return float(np.sqrt(np.nanmean(e**2)))
 
 
 def _accepted(calib: Calibration) -> np.ndarray:
@@ -131,11 +120,11 @@ def _check_dirt(lens: str, scale: float, seed: int = 0) -> None:
     # paper RMS 0.0019 / max 0.0047, barrel 0.0025 / 0.0078, coverage 99.9-100 %; full size paper
     # 0.0019 / 0.0093, barrel 0.0014 / 0.0034
     assert v.mean() >= COVERAGE_TARGET
-    assert _rms(e) <= RMS_TARGET
+    assert nanrms(e) <= RMS_TARGET
     assert np.nanmax(e) <= MAX_TARGET
     # regression guard, ~5x what is measured: a bad dot left in the fit bends the spline by
     # ~0.1-0.3 panel px around it
-    assert _rms(e) <= 0.01 and np.nanmax(e) <= 0.05
+    assert nanrms(e) <= 0.01 and np.nanmax(e) <= 0.05
     # the whole panel, not only the grid's hull: nothing valid is off (no wild extrapolation)
     ef, _ = _map_error(calib, rig, spec, region="panel")
     assert np.nanmax(ef) <= MAX_TARGET
@@ -257,8 +246,8 @@ def _check_placement(rig, spec, cap, calib) -> dict[str, float]:
     # the dense map: accurate wherever valid, inside the grid and on the whole panel
     e, v = _map_error(calib, rig, spec)
     ef, vf = _map_error(calib, rig, spec, region="panel")
-    assert _rms(e) <= RMS_TARGET and np.nanmax(e) <= MAX_TARGET and np.nanmax(ef) <= MAX_TARGET
-    assert _rms(e) <= 0.005 and np.nanmax(ef) <= 0.05  # regression guard: measured <= 0.0045
+    assert nanrms(e) <= RMS_TARGET and np.nanmax(e) <= MAX_TARGET and np.nanmax(ef) <= MAX_TARGET
+    assert nanrms(e) <= 0.005 and np.nanmax(ef) <= 0.05  # regression guard: measured <= 0.0045
     # valid only where the found dots support it: within half a cell diagonal of a found dot
     # (the map is cell-wise; no extrapolation past the last dots towards the frame edge)
     tree = cKDTree(spec.dot_centers()[found.ravel()])
@@ -274,7 +263,7 @@ def _check_placement(rig, spec, cap, calib) -> dict[str, float]:
     in_frame = (tx >= -0.5) & (tx <= w - 0.5) & (ty >= -0.5) & (ty <= h - 0.5)
     cov = float(v[in_frame].mean())
     assert cov >= 0.95
-    return {"found": int(found.sum()), "rms": _rms(e), "max": float(np.nanmax(e)), "coverage": cov}
+    return {"found": int(found.sum()), "rms": nanrms(e), "max": float(np.nanmax(e)), "coverage": cov}
 
 
 @pytest.mark.parametrize("name", list(PLACEMENTS))
@@ -299,7 +288,7 @@ def test_placement_under_dirt(name):
     assert np.nanmax(np.where(acc, err, np.nan)) < 0.2
     e, v = _map_error(calib, rig, spec)
     ef, _ = _map_error(calib, rig, spec, region="panel")
-    assert _rms(e) <= RMS_TARGET and np.nanmax(ef) <= MAX_TARGET
+    assert nanrms(e) <= RMS_TARGET and np.nanmax(ef) <= MAX_TARGET
 
 
 @pytest.mark.parametrize("overrides", [

@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panelrectify import DotGridSpec, render_pattern
+from panelrectify import render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.simulate import preset_rig, simulate_capture
 
+from helpers import dot_capture, dot_spec
+
 
 def test_predicted_uncertainty_matches_monte_carlo_within_30_percent():
     rig = preset_rig("paper", scale=0.5)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
+    spec = dot_spec(rig)
     img = render_pattern(spec)
     rng = np.random.default_rng(5)
     x0, y0, x1, y1 = spec.grid_bounds()
@@ -38,10 +39,9 @@ def test_predicted_uncertainty_matches_monte_carlo_within_30_percent():
 
 
 def test_export_map_writes_uncertainty(tmp_path):
-    rig = preset_rig("paper", scale=0.5)
+    rig, spec, cap = dot_capture("paper", 0.5, seed=1)
     h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    c = Calibration.from_capture(simulate_capture(render_pattern(spec), rig, seed=1).image, spec)
+    c = Calibration.from_capture(cap.image, spec)
     c.save(tmp_path / "c.npz")
     assert main(["export-map", str(tmp_path / "c.npz"), "-o", str(tmp_path / "m.npz"), "--uncertainty"]) == 0
     with np.load(tmp_path / "m.npz", allow_pickle=False) as z:
@@ -69,10 +69,9 @@ def test_export_map_writes_uncertainty(tmp_path):
 def test_uncertainty_parts_equal_map_uncertainty_part_by_part():
     # the calibration's summary evaluates every part once on a grid: the same numbers as
     # map_uncertainty(part=...) at those points (measured: within 4e-16 relative)
-    rig = preset_rig("barrel", scale=0.5)
+    rig, spec, cap = dot_capture("barrel", 0.5, seed=2)
     h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    c = Calibration.from_capture(simulate_capture(render_pattern(spec), rig, seed=2).image, spec)
+    c = Calibration.from_capture(cap.image, spec)
     m = c.model
     assert set(m.error_terms) >= {"noise", "systematic"}
     xs, ys = np.linspace(30.0, w - 40.0, 17), np.linspace(25.0, h - 30.0, 9)

@@ -10,10 +10,7 @@ repeats), the gradient correction against the noise-free centre error, and each 
 from __future__ import annotations
 
 import functools
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,10 +19,10 @@ from panelrectify import DotGridSpec
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
-from panelrectify.simulate import Photometry, preset_rig, render_dot_capture
+from panelrectify.simulate import Photometry, preset_rig
 from panelrectify.calibrate.uncertainty import difference_noise, model_gap, phase_curve
 
-from helpers import bench_module
+from helpers import bench_module, dot_capture
 
 B = bench_module("bench_uncertainty")
 
@@ -80,12 +77,9 @@ def test_noise_alone_understates_and_the_correction_cuts_the_error():
 @pytest.mark.parametrize("centroid", ["weighted", "threshold"])
 def test_gradient_correction_against_the_noise_free_centre_error(centroid):
     """The correction is measured for whichever estimator found the dots: against its own bias."""
-    rig = preset_rig("paper", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
     ph = Photometry(vignetting=0.85)
-    cap = render_dot_capture(spec, rig, seed=0, photometry=ph)
-    quiet = render_dot_capture(spec, rig, seed=0, photometry=ph, noise=False)
+    rig, spec, cap = dot_capture("paper", 0.25, photometry=ph)
+    _, _, quiet = dot_capture("paper", 0.25, photometry=ph, noise=False)
     c = Calibration.from_capture(cap.image, spec, centroid=centroid, systematics="measure")
     c0 = Calibration.from_capture(quiet.image, spec, centroid=centroid, systematics="off")
     truth = quiet.dot_truth().reshape(spec.rows, spec.cols, 2)

@@ -22,16 +22,17 @@ from panelrectify.cli import main
 from panelrectify.io import read_image, write_image
 from panelrectify.simulate import preset_rig, render_dot_capture, simulate_capture
 
+from helpers import dot_capture, dot_spec
+
 SCALE = 0.25  # 1224x688 camera, 960x540 panel; 48x27 dots at pitch 20 (3x3 px dots, as at full size)
 
 
 @functools.lru_cache(maxsize=1)
 def _scene():
     """(spec, dot capture, later capture of a textured panel) for the paper lens at SCALE."""
-    rig = preset_rig("paper", scale=SCALE)
+    rig, spec, cap = dot_capture("paper", SCALE)
     h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    dots = simulate_capture(render_pattern(spec), rig, seed=0).image
+    dots = cap.image
     yy, xx = np.mgrid[0:h, 0:w]
     panel = 0.5 + 0.3 * np.sin(xx / 3.1) * np.cos(yy / 4.3)  # drive 0.2..0.8, edges every few px
     later = simulate_capture(panel, rig, seed=1).image
@@ -82,8 +83,7 @@ def test_demo_at_a_small_scale_prints_the_tables_it_writes(tmp_path, capsys):
 # ---------------------------------------------------------------------------------- simulate
 def test_simulate_through_main_equals_the_library(tmp_path, capsys):
     rig = preset_rig("fisheye", scale=SCALE)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
+    spec = dot_spec(rig)
     spec.save(tmp_path / "pattern.json")
     argv = ["simulate", "--pattern", str(tmp_path / "pattern.json"), "-o", str(tmp_path / "c.tiff"),
             "--truth", str(tmp_path / "t.npz"), "--lens", "fisheye", "--scale", str(SCALE),

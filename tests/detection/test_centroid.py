@@ -16,8 +16,9 @@ from panelrectify.detection import (
     measure_dots,
 )
 from panelrectify.errors import InvalidInputError
-from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Photometry, preset_rig, render_dot_capture
+
+from helpers import dot_capture
 
 
 # ----------------------------------------------------------------------------- synthetic dots
@@ -214,10 +215,8 @@ def test_large_coordinates():
 # ----------------------------------------------------------------------------- simulator truth
 @pytest.fixture(scope="module")
 def sim_paper():
-    rig = preset_rig("paper", scale=0.5)
-    spec = DotGridSpec.for_panel(width=1920, height=1080, pitch=40, dot=3)
-    clean = render_dot_capture(spec, rig, noise=False)
-    noisy = [render_dot_capture(spec, rig, seed=s).image for s in (1, 2)]
+    rig, spec, clean = dot_capture("paper", 0.5, pitch=40, noise=False)  # 1920x1080 panel
+    noisy = [dot_capture("paper", 0.5, s, pitch=40)[2].image for s in (1, 2)]
     fm = spec.fiducial_mask().ravel()
     truth = clean.dot_truth()[~fm]
     pred = truth + np.random.default_rng(5).uniform(-0.5, 0.5, truth.shape)

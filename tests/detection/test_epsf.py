@@ -12,7 +12,9 @@ from panelrectify.detection.background import flux_variance_factor, window_backg
 from panelrectify.detection.epsf import EPSFCentroid, EPSFModel, build_epsf
 from panelrectify.errors import InvalidInputError
 from panelrectify.pattern import DotGridSpec
-from panelrectify.simulate import ComaPSF, preset_rig, render_dot_capture
+from panelrectify.simulate import ComaPSF
+
+from helpers import dot_capture
 
 from .test_centroid import synthetic_patch
 
@@ -47,10 +49,8 @@ def test_background_is_robust_to_a_bright_pixel_on_the_border():
 # --------------------------------------------------------------------------------- the ePSF
 @pytest.fixture(scope="module")
 def coma_capture():
-    rig = preset_rig("paper", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    return spec, render_dot_capture(spec, rig, seed=0, psf=ComaPSF(split=1.5))
+    _, spec, cap = dot_capture("paper", 0.25, psf=ComaPSF(split=1.5))
+    return spec, cap
 
 
 def _errors(det, cap, spec):
@@ -81,13 +81,10 @@ def test_epsf_centres_follow_the_centre_of_light_under_coma(coma_capture):
     assert m.ref[0, 0, 0] < -0.03 and m.ref[0, -1, 0] > 0.03
 
 
-def test_epsf_is_no_worse_than_weighted_on_a_symmetric_blur():
+def test_epsf_is_no_worse_than_weighted_on_a_symmetric_blur(paper_quarter):
     """The simulator's default blur (symmetric): ePSF RMS error 0.0090 px against the weighted
     centroid's 0.0097 (scale 0.25, measured); noise-free, both are below 2e-3 px of bias."""
-    rig = preset_rig("paper", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = render_dot_capture(spec, rig, seed=0)
+    rig, spec, cap = paper_quarter
     ew = _errors(detect_grid(cap.image, spec, centroid="weighted"), cap, spec)
     ee = _errors(detect_grid(cap.image, spec, centroid="epsf"), cap, spec)
     assert np.sqrt(np.nanmean((ee**2).sum(1))) <= 1.05 * np.sqrt(np.nanmean((ew**2).sum(1)))
@@ -117,7 +114,8 @@ def test_epsf_round_trips_through_the_calibration_file(tmp_path, coma_capture):
         Calibration.load(tmp_path / "bad.npz")
 
 
-def test_auto_fits_the_epsf_under_coma_and_keeps_the_weighted_centres_otherwise(coma_capture):
+def test_auto_fits_the_epsf_under_coma_and_keeps_the_weighted_centres_otherwise(coma_capture,
+                                                                               paper_quarter):
     """``centroid="auto"`` (the smooth method's default) measures the weighted centres' offsets
     from the dots' light centres over 4 x 6 blocks of the grid: under the coma (split 1.5 px)
     measured 0.040 camera px RMS, 21 standard errors; on the symmetric default blur 0.0010 px,
@@ -128,8 +126,7 @@ def test_auto_fits_the_epsf_under_coma_and_keeps_the_weighted_centres_otherwise(
     assert ch["chosen"] == "epsf" and ch["rms_px"] > 0.02 and ch["rms_px"] > 10 * ch["se_rms_px"]
     assert "asymmetric PSF" in ch["reason"] and isinstance(a.epsf, EPSFModel)
     np.testing.assert_array_equal(a.camera_xy, detect_grid(cap.image, spec, centroid="epsf").camera_xy)
-    rig = preset_rig("paper", scale=0.25)
-    plain = render_dot_capture(spec, rig, seed=0)
+    rig, _, plain = paper_quarter
     b = detect_grid(plain.image, spec, centroid="auto")
     ch = b.stats["centroid_choice"]
     assert ch["chosen"] == "weighted" and ch["rms_px"] < 2 * ch["se_rms_px"] and b.epsf is None

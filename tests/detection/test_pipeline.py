@@ -12,21 +12,15 @@ from panelrectify.detection import GridDetection, detect_grid, find_blobs, remea
 from panelrectify.pattern import DotGridSpec
 from panelrectify.simulate import Defects, Photometry, preset_rig, render_dot_capture, simulate_capture
 
-_CACHE: dict = {}
-
+from helpers import dot_capture
 
 def capture(name: str, scale: float = 0.5, *, seed: int = 0, noise: bool = True,
             defects: Defects | None = None, photometry: Photometry | None = None, **overrides):
-    """(spec, capture, truth (rows, cols, 2)) for a preset rig, cached for the module."""
-    key = (name, scale, seed, noise, defects, photometry, tuple(sorted(overrides.items())))
-    if key not in _CACHE:
-        rig = preset_rig(name, scale=scale, **overrides)
-        h, w = rig.panel_shape
-        spec = DotGridSpec.for_panel(width=w, height=h, pitch=40, dot=3)
-        cap = render_dot_capture(spec, rig, seed=seed, noise=noise, defects=defects,
-                                 photometry=photometry)
-        _CACHE[key] = (spec, cap, cap.dot_truth().reshape(spec.rows, spec.cols, 2))
-    return _CACHE[key]
+    """(spec, capture, truth (rows, cols, 2)) for a preset rig, dots at pitch 40 (the capture
+    cached for the process: tests/helpers.py)."""
+    _, spec, cap = dot_capture(name, scale, seed, pitch=40, noise=noise, defects=defects,
+                               photometry=photometry, **overrides)
+    return spec, cap, cap.dot_truth().reshape(spec.rows, spec.cols, 2)
 
 
 def errors(det: GridDetection, truth: np.ndarray) -> np.ndarray:

@@ -18,7 +18,9 @@ from panelrectify.detection import detect_grid
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
 from panelrectify.mapping import grid as map_grid
-from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
+from panelrectify.simulate import LIGHTING_PRESETS
+
+from helpers import dot_capture
 
 
 def _truth_errors(model, rig, spec, pts):
@@ -37,10 +39,7 @@ def _grid_pixels(spec, step=2):
 
 @functools.lru_cache(maxsize=2)
 def _glare():
-    rig = preset_rig("paper", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = render_dot_capture(spec, rig, seed=0, lighting=LIGHTING_PRESETS["saturating-glare"])
+    _, spec, cap = dot_capture("paper", 0.25, lighting=LIGHTING_PRESETS["saturating-glare"])
     return spec, cap, Calibration.from_capture(cap.image, spec)
 
 
@@ -81,10 +80,7 @@ def test_fill_term_grows_in_a_hole_where_the_residual_field_is_rough():
     grid's is the fill term; in the pixels it makes valid the real error (per axis, measured RMS
     0.0088 panel px) and the σ (0.0089) agree; the dots whose σ exceeds 0.01 px stay invalid
     (measured: 97 of the 120 filled)."""
-    rig = preset_rig("mustache", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = render_dot_capture(spec, rig, seed=0)
+    rig, spec, cap = dot_capture("mustache", 0.25)
     xy = detect_grid(cap.image, spec, centroid="weighted").camera_xy.copy()
     j0 = spec.rows // 2 - 1
     xy[j0:j0 + 3, spec.cols // 4: spec.cols // 4 + 16] = np.nan

@@ -22,8 +22,9 @@ from panelrectify.evaluation.footprints import exact_footprints
 from panelrectify.measure.floor import noise_floor
 from panelrectify.measure.noise import NoiseModel
 from panelrectify.measure.psf import PixelPSF, estimate_pixel_psf
-from panelrectify.pattern import DotGridSpec
-from panelrectify.simulate import Photometry, preset_rig, render_dot_capture, simulate_capture, vignetting_map
+from panelrectify.simulate import Photometry, simulate_capture, vignetting_map
+
+from helpers import dot_capture
 
 SCALE = 0.2
 FLOOR_STEP = 12
@@ -31,10 +32,9 @@ FLOOR_STEP = 12
 
 @functools.lru_cache(maxsize=4)
 def _set(lens: str, S: int):
-    rig = preset_rig(lens, scale=SCALE)
+    rig, spec, cap = dot_capture(lens, SCALE, seed=1)
     H, W = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=W, height=H, pitch=20, dot=3)
-    calib = Calibration.from_capture(render_dot_capture(spec, rig, seed=1).image, spec)
+    calib = Calibration.from_capture(cap.image, spec)
     ph = Photometry()
     V = vignetting_map(rig, ph)
     flat = (V / V.mean()).astype(np.float32)

@@ -13,7 +13,6 @@ so the outputs are expected to be bit-identical; the issue's bound is 1e-3 DN, a
 from __future__ import annotations
 
 import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -23,7 +23,6 @@ import cv2
 import numpy as np
 import pytest
 
-from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
@@ -36,7 +35,9 @@ from panelrectify.report import sections as S
 from panelrectify.report.html import fmt
 from panelrectify.calibrate.residuals import held_out_residuals, in_sample_residuals
 from panelrectify.stats import error_stats
-from panelrectify.simulate import Defects, preset_rig, simulate_capture
+from panelrectify.simulate import Defects
+
+from helpers import dot_capture
 
 SCALE = 0.25
 DIRT = Defects(missing_dots=0.02, dust=4, hot_pixels=60, saturated_dots=3)
@@ -44,11 +45,7 @@ DIRT = Defects(missing_dots=0.02, dust=4, hot_pixels=60, saturated_dots=3)
 
 @functools.lru_cache(maxsize=2)
 def _sim(seed: int = 3):
-    rig = preset_rig("barrel", scale=SCALE)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = simulate_capture(render_pattern(spec), rig, seed=seed, spec=spec, defects=DIRT)
-    return rig, spec, cap
+    return dot_capture("barrel", SCALE, seed, defects=DIRT)
 
 
 def _calib(method: str = "smooth") -> Calibration:

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from panelrectify.errors import InvalidInputError, PatternSpecError
+from panelrectify.errors import InvalidInputError
 from panelrectify.pattern import DotGridSpec, render_pattern
 from panelrectify.simulate import (
     DEFECT_KEYS,

@@ -45,7 +45,7 @@ def warm_detect() -> None:
     Calibration.from_capture(img, spec, method="guided", centroid="weighted")
     for other in (img.astype(np.float32), img.astype(np.float64), (img >> 4).astype(np.uint8)):
         Calibration.from_capture(other, spec, method="guided")
-    evaluate(lens="barrel", scale=0.5)  # the demo (full size) and tests/test_evaluate.py
+    evaluate(lens="barrel", scale=0.5)  # the demo (full size) and tests/evaluation/test_paper.py
 
 
 def warm_rectify() -> None:

@@ -116,7 +116,7 @@ def test_dense_map_and_serialisation(model):
     pts = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(np.float64)
     ref = model(pts)
     # float32 maps of the exact evaluation: float32 rounding at ~100 px is 3.8e-6 (measured max
-    # 3.82e-6; the grid models interpolate a coarse exact grid, see test_mapping.py)
+    # 3.82e-6; the grid models interpolate a coarse exact grid, see test_models.py)
     assert np.abs(mx[20:, 20:].ravel() - ref[:, 0]).max() < 8e-6
     assert np.abs(my[20:, 20:].ravel() - ref[:, 1]).max() < 8e-6
     again = type(model).from_arrays(model.to_arrays(), model.params(), SPEC)

@@ -3,7 +3,7 @@ kernel against the float64 reference, valid spans, fill, dtypes, the point evalu
 
 Models are fitted to the simulator's exact dot positions plus 0.02 camera px noise on rigs at
 ``scale=0.25`` (panel 960×540, 24×13 dots at pitch 40; camera 1224×688), the layout of
-tests/test_mapping.py; the full-size figures are in bench/bench_rectify.py.
+tests/mapping/test_models.py; the full-size figures are in bench/bench_rectify.py.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ MODELS = {"smooth": SmoothMap, "parametric": ParametricMap, "bilinear": CellBili
 
 
 def rig_for(lens: str):
-    extra = {"ripple_period": 700.0} if lens == "mustache" else {}  # as tests/test_mapping.py
+    extra = {"ripple_period": 700.0} if lens == "mustache" else {}  # as tests/mapping/test_models.py
     return preset_rig(lens, scale=0.25, **extra)
 
 

@@ -99,7 +99,7 @@ def test_backend_registry_names_working_backends(rig):
     assert {"reference", "numba", "opencv", "cuda"} <= set(names)
     img = smooth_image(seed=4)
     truth = truth_bilinear(img, mx, my)
-    for name in set(names) - {"cuda"}:  # cuda: compact maps only, tests/test_rectify_gpu.py
+    for name in set(names) - {"cuda"}:  # cuda: compact maps only, tests/rectify/test_gpu.py
         assert get_backend(name).name == name
         assert max_err(r.apply(img, backend=name), truth, r.valid) <= EXACT_DN, name
     assert get_backend("auto") is get_backend("numba")

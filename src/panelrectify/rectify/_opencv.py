@@ -8,7 +8,7 @@ OpenCV rounds.
 
 Its measured limits (quantisation, rounding, the 32767 px size limit, edges, threads) are in
 ``docs/backends.md`` (code: ``bench/bench_rectify.py::opencv_limits``; pinned by
-``tests/test_rectify.py``).
+``tests/rectify/test_rectify.py``).
 """
 
 from __future__ import annotations

@@ -355,7 +355,7 @@ def test_smooth_rejects_outliers():
     assert all(isinstance(r, RejectedDot) and (r.x, r.y) == tuple(bad[r.j, r.i]) and r.residual > 1.0
                for r in m.rejected)
     d = m.rejected[0].to_dict()  # the JSON report form
-    assert set(d) == {"i", "j", "x", "y", "residual", "reason"} and "exceeds" in d["reason"]
+    assert set(d) == {"i", "j", "x", "y", "residual", "reason", "code"} and "exceeds" in d["reason"]
     json.dumps(d)
     P, inside = sample_points(SMALL, 5, 0.5)
     # after rejection the map is as good as without the outliers

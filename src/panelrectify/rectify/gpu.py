@@ -25,7 +25,18 @@ from numpy.typing import DTypeLike
 from ..errors import InvalidInputError
 from .checks import as_fill, as_out_dtype, check_camera_image
 
-__all__ = ["CudaBackend", "rectify_many"]
+__all__ = ["CudaBackend", "rectify_kernel", "rectify_many"]
+
+
+def rectify_kernel() -> Any:
+    """The rectify kernel, a numba ``cuda.jit`` dispatcher (imports numba.cuda).
+
+    Its ``py_func`` is the Python source that :func:`numba.cuda.compile_ptx` compiles, e.g. to
+    check the PTX for fused multiply-adds without a GPU.
+    """
+    from . import _cuda_kernels as k
+
+    return k.rectify
 
 
 class CudaBackend:

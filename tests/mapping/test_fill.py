@@ -17,8 +17,10 @@ from panelrectify import Calibration, DotGridSpec
 from panelrectify.detection import detect_grid
 from panelrectify.errors import InvalidInputError
 from panelrectify.mapping import SmoothMap
-from panelrectify.mapping import grid as _grid
-from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
+from panelrectify.mapping import grid as map_grid
+from panelrectify.simulate import LIGHTING_PRESETS
+
+from helpers import dot_capture
 
 
 def _truth_errors(model, rig, spec, pts):
@@ -37,10 +39,7 @@ def _grid_pixels(spec, step=2):
 
 @functools.lru_cache(maxsize=2)
 def _glare():
-    rig = preset_rig("paper", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = render_dot_capture(spec, rig, seed=0, lighting=LIGHTING_PRESETS["saturating-glare"])
+    _, spec, cap = dot_capture("paper", 0.25, lighting=LIGHTING_PRESETS["saturating-glare"])
     return spec, cap, Calibration.from_capture(cap.image, spec)
 
 
@@ -65,7 +64,7 @@ def test_saturated_band_is_filled_with_an_honest_sigma():
     assert hole.valid_points(p).mean() < 0.97  # measured 0.934
     fil = m.filled()
     cell_f = fil[:-1, :-1] | fil[:-1, 1:] | fil[1:, :-1] | fil[1:, 1:]
-    in_fill = _grid.points_valid(spec, cell_f, p)
+    in_fill = map_grid.points_valid(spec, cell_f, p)
     e = _truth_errors(m, cap.rig, spec, p[in_fill])
     real = math.sqrt(np.mean((e**2).sum(axis=1)))
     assert real <= 0.004, real  # the issue's bound (RMS, Euclidean, panel px)
@@ -81,10 +80,7 @@ def test_fill_term_grows_in_a_hole_where_the_residual_field_is_rough():
     grid's is the fill term; in the pixels it makes valid the real error (per axis, measured RMS
     0.0088 panel px) and the σ (0.0089) agree; the dots whose σ exceeds 0.01 px stay invalid
     (measured: 97 of the 120 filled)."""
-    rig = preset_rig("mustache", scale=0.25)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = render_dot_capture(spec, rig, seed=0)
+    rig, spec, cap = dot_capture("mustache", 0.25)
     xy = detect_grid(cap.image, spec, centroid="weighted").camera_xy.copy()
     j0 = spec.rows // 2 - 1
     xy[j0:j0 + 3, spec.cols // 4: spec.cols // 4 + 16] = np.nan
@@ -96,7 +92,7 @@ def test_fill_term_grows_in_a_hole_where_the_residual_field_is_rough():
     assert 0 < fil.sum() < (~m.measured).sum()
     # inside the grid, filled exactly where the σ is within the limit
     dots = spec.dot_centers().reshape(spec.rows, spec.cols, 2)
-    inside = m._fill_candidates
+    inside = m.fill_candidates
     s_in = m.map_uncertainty(dots[inside])
     assert np.array_equal(fil[inside], s_in <= m.fill_limit) and (s_in > m.fill_limit).any()
     # the fill part is largest inside the hole, 0 far from it

@@ -3,7 +3,7 @@ kernel against the float64 reference, valid spans, fill, dtypes, the point evalu
 
 Models are fitted to the simulator's exact dot positions plus 0.02 camera px noise on rigs at
 ``scale=0.25`` (panel 960×540, 24×13 dots at pitch 40; camera 1224×688), the layout of
-tests/test_mapping.py; the full-size figures are in bench/bench_rectify.py.
+tests/mapping/test_models.py; the full-size figures are in bench/bench_rectify.py.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ MODELS = {"smooth": SmoothMap, "parametric": ParametricMap, "bilinear": CellBili
 
 
 def rig_for(lens: str):
-    extra = {"ripple_period": 700.0} if lens == "mustache" else {}  # as tests/test_mapping.py
+    extra = {"ripple_period": 700.0} if lens == "mustache" else {}  # as tests/mapping/test_models.py
     return preset_rig(lens, scale=0.25, **extra)
 
 
@@ -245,13 +245,18 @@ def test_out_argument_inputs_unchanged_and_errors(barrel_smooth):
 # ---------------------------------------------------------------- through the calibration
 
 
-def test_calibration_rectify_uses_the_compact_map():
+def test_calibration_rectify_uses_the_compact_map(monkeypatch):
     rig, m = fitted("fisheye", "smooth")
     cal = Calibration(spec=SPEC, method="smooth", camera_shape=rig.camera_shape, model=m,
                       H_cam_panel=Homography(np.eye(3)), camera_xy=np.full((SPEC.rows, SPEC.cols, 2), np.nan))
     img = image(rig.camera_shape, seed=11)
-    res = cal.rectify(img)
-    assert cal._remapper is None  # no dense tables were built to rectify
+
+    def no_dense_tables(self):
+        raise AssertionError("Calibration.rectify built the dense tables (Calibration.remapper)")
+
+    with monkeypatch.context() as mp:  # no dense tables are built to rectify
+        mp.setattr(Calibration, "remapper", no_dense_tables)
+        res = cal.rectify(img)
     assert np.array_equal(res, cal.compact_map().apply(img), equal_nan=True)
     # the dense export is the same map: float32 rounding of the patches, the model's valid
     d = cal.dense_map()

@@ -23,7 +23,6 @@ import cv2
 import numpy as np
 import pytest
 
-from panelrectify import DotGridSpec, render_pattern
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.cli import main
 from panelrectify.errors import InvalidInputError
@@ -36,7 +35,9 @@ from panelrectify.report import sections as S
 from panelrectify.report.html import fmt
 from panelrectify.calibrate.residuals import held_out_residuals, in_sample_residuals
 from panelrectify.stats import error_stats
-from panelrectify.simulate import Defects, preset_rig, simulate_capture
+from panelrectify.simulate import Defects
+
+from helpers import dot_capture
 
 SCALE = 0.25
 DIRT = Defects(missing_dots=0.02, dust=4, hot_pixels=60, saturated_dots=3)
@@ -44,11 +45,7 @@ DIRT = Defects(missing_dots=0.02, dust=4, hot_pixels=60, saturated_dots=3)
 
 @functools.lru_cache(maxsize=2)
 def _sim(seed: int = 3):
-    rig = preset_rig("barrel", scale=SCALE)
-    h, w = rig.panel_shape
-    spec = DotGridSpec.for_panel(width=w, height=h, pitch=20, dot=3)
-    cap = simulate_capture(render_pattern(spec), rig, seed=seed, spec=spec, defects=DIRT)
-    return rig, spec, cap
+    return dot_capture("barrel", SCALE, seed, defects=DIRT)
 
 
 def _calib(method: str = "smooth") -> Calibration:
@@ -335,7 +332,7 @@ def test_sigma_parts_each_get_a_figure_and_a_row():
     parts = [dataclasses.replace(noise, name=n, sigma=noise.sigma * s)
              for n, s in (("noise", 1.0), ("systematic", 3.0), ("model", 2.0))]
     f3 = dataclasses.replace(f, sigma_parts=parts, sigma_note="three parts")
-    body = S._sigma(f3)  # the σ section alone (the whole page draws every figure)
+    body = S.calibration_section(f3, "sigma")  # the σ section alone (the whole page draws every figure)
     for n in ("noise", "systematic", "model"):
         assert f'id="fig-sigma-{n}"' in body
         assert f'data-key="sigma_part.{n}.rms"' in body
@@ -353,7 +350,7 @@ def test_sigma_note_says_what_was_measured_and_what_was_not(files):
 
 
 def test_report_without_capture_draws_the_dots_alone():
-    text = S._capture(_findings())
+    text = S.calibration_section(_findings(), "dots")
     p = _parse(text)
     assert 'id="fig-capture"' in text and "no capture given" in text
     assert not any(k.startswith("rejected dot") for k in _pngs(p))
@@ -361,7 +358,8 @@ def test_report_without_capture_draws_the_dots_alone():
 
 def test_global_report_says_sigma_is_not_estimated_and_distortion_is_zero():
     f = _findings("global")
-    text = S._summary(f, {}, "x") + S._distortion(f) + S._sigma(f)
+    text = (S.calibration_section(f, "summary", sources={}, version="x")
+            + S.calibration_section(f, "distortion") + S.calibration_section(f, "sigma"))
     assert "predicts no map uncertainty" in text and 'id="fig-sigma' not in text
     assert "zero by construction" in text
     keys = _parse(text).keys
@@ -550,7 +548,7 @@ def test_chromium_loads_every_image_and_the_page_is_not_blank(files, tmp_path):
 
 
 # ------------------------------------------------------------------------------ a real photograph
-REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+from helpers import REALDATA  # noqa: E402
 
 
 @pytest.mark.realdata

@@ -67,20 +67,28 @@ def check_image(
     image: object,
     *,
     name: str = "image",
-    dtypes: tuple[type, ...] = (np.uint8, np.uint16, np.float32, np.float64),
+    dtypes: tuple[type, ...] | None = (np.uint8, np.uint16, np.float32, np.float64),
     shape: tuple[int, int] | None = None,
     allow_color: bool = False,
+    finite: bool = True,
 ) -> np.ndarray:
-    """Validate an image array and return it as a numpy array (never copied unless needed).
+    """The one image check: validate an array and return it (never copied).
 
-    Raises :class:`InvalidInputError` naming the problem: not an array, wrong dtype, wrong number of
-    dimensions, wrong size, NaN or inf pixels.
+    ``dtypes``: the allowed dtypes (None: any integer or float). ``shape``: the required
+    ``(H, W)``. ``allow_color``: ``(H, W, C)`` with C in 1, 3, 4 is accepted too. ``finite``:
+    refuse NaN and inf pixels (float images; one pass over the pixels). Raises
+    :class:`InvalidInputError` naming ``name`` and the problem: not an array, wrong dtype, wrong
+    number of dimensions, too small, wrong size, NaN or inf pixels (where the first one is).
     """
     if not isinstance(image, np.ndarray):
         raise InvalidInputError(f"{name} must be a numpy array, got {type(image).__name__}")
-    if image.dtype.type not in dtypes:
-        allowed = ", ".join(np.dtype(d).name for d in dtypes)
-        raise InvalidInputError(f"{name} has dtype {image.dtype}, expected one of {allowed}")
+    if (image.dtype.kind not in "iuf") if dtypes is None else (image.dtype.type not in dtypes):
+        names = [np.dtype(d).name for d in (dtypes or ())]
+        allowed = ("an integer or float dtype" if dtypes is None else
+                   names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1])
+        hint = ("; convert it with image.astype(np.float32)"
+                if dtypes is not None and np.float32 in dtypes and image.dtype.kind in "fiu" else "")
+        raise InvalidInputError(f"{name} has dtype {image.dtype}, expected {allowed}{hint}")
     if image.ndim == 3 and allow_color and image.shape[2] in (1, 3, 4):
         pass
     elif image.ndim != 2:
@@ -94,9 +102,12 @@ def check_image(
             f"{name} is {image.shape[1]}x{image.shape[0]} px (width x height), expected "
             f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
         )
-    if image.dtype.kind == "f" and not np.isfinite(image).all():
-        n = int((~np.isfinite(image)).sum())
-        raise InvalidInputError(f"{name} has {n} NaN or inf pixels; replace them before use")
+    if finite and image.dtype.kind == "f" and not np.isfinite(image).all():
+        bad = ~np.isfinite(image)
+        ys, xs = np.nonzero(bad if bad.ndim == 2 else bad.any(axis=2))
+        raise InvalidInputError(
+            f"{name} has {int(bad.sum())} NaN or inf pixel(s) (first at camera x={xs[0]}, y={ys[0]}); "
+            f"replace them (e.g. by the raw value) before use")
     return image
 
 

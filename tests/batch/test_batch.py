@@ -179,7 +179,7 @@ def test_failing_inputs_are_recorded_and_the_rest_succeed(data, client, tmp_path
     assert all(recs[n]["status"] == "failed" and recs[n]["bytes"] is None for n in errors)
     assert "cannot decode image" in errors["truncated.tiff"]
     assert "is 490x274 px (width x height), expected 490x275 px" in errors["small.tiff"]
-    assert "has dtype float64, expected one of uint8, uint16, float32" in errors["float64.npy"]
+    assert "has dtype float64, expected uint8, uint16 or float32" in errors["float64.npy"]
     assert "does not exist" in errors["missing.tiff"]
     assert all("\n" not in e for e in errors.values())
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [

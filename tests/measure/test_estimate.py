@@ -179,7 +179,7 @@ def test_bad_input_is_refused():
     nan = list(frames)
     nan[4] = frames[4].copy()
     nan[4][10, 10] = np.nan
-    with pytest.raises(InvalidInputError, match=r"frames\[4\] holds 1 NaN"):
+    with pytest.raises(InvalidInputError, match=r"frames\[4\] has 1 NaN"):
         measure_sparse(calib, nan, 3, nm)
     with pytest.raises(InvalidInputError, match="S must be an int in 2..16"):
         measure_sparse(calib, frames, 1, nm)

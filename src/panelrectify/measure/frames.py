@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..io import CAPTURE_DTYPES, check_sparse_step
+from ..io import CAPTURE_DTYPES, check_image, check_sparse_step
 
 from .noise import NoiseModel
 
@@ -210,17 +210,9 @@ def check_frame_set(roles: Sequence[tuple[str, Sequence[Any]]], camera_shape: tu
     ref_dtype = None
     for role, lst in roles:
         for k, a in enumerate(lst):
-            if not isinstance(a, np.ndarray) or a.ndim != 2:
-                raise InvalidInputError(f"{name(role, k)} must be a mono (H, W) image")
+            check_image(a, name=name(role, k), dtypes=CAPTURE_DTYPES, shape=shape)
             if shape is None:
                 shape = a.shape
-            if a.shape != shape:
-                raise InvalidInputError(
-                    f"{name(role, k)} is {a.shape[1]}x{a.shape[0]} px (width x height), expected "
-                    f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
-                )
-            if a.dtype.type not in CAPTURE_DTYPES:
-                raise InvalidInputError(f"{name(role, k)} has dtype {a.dtype}, expected uint8, uint16 or float32")
             if ref_dtype is None:
                 ref_dtype = a.dtype
             elif a.dtype != ref_dtype:
@@ -228,14 +220,6 @@ def check_frame_set(roles: Sequence[tuple[str, Sequence[Any]]], camera_shape: tu
                     f"{name(role, k)} is {a.dtype} but the other frames are {ref_dtype}; all frames "
                     f"must come from one camera in one format"
                 )
-            if a.dtype.kind == "f":
-                bad = ~np.isfinite(a)
-                if bad.any():
-                    ys, xs = np.nonzero(bad)
-                    raise InvalidInputError(
-                        f"{name(role, k)} has {len(xs)} NaN or inf pixel(s) (first at camera x={xs[0]}, "
-                        f"y={ys[0]}); replace them (e.g. by the raw value) before measuring"
-                    )
     return shape
 
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..io import check_sparse_step
+from ..io import check_image, check_sparse_step
 from .noise import NoiseModel
 from .psf import PixelPSF
 
@@ -27,24 +27,10 @@ def camera_shape(calib: Any) -> tuple[int, int]:
 
 
 def check_frame(fr: Any, i: int | None, shape: tuple[int, int]) -> np.ndarray:
+    """One flat-divided frame of the calibration's camera size (:func:`panelrectify.io.check_image`:
+    any integer or float dtype, finite), as C-contiguous float32."""
     what = "frame" if i is None else f"frames[{i}]"
-    if not isinstance(fr, np.ndarray) or fr.ndim != 2:
-        raise InvalidInputError(
-            f"{what} must be a 2-D (H_cam, W_cam) float array, got {type(fr).__name__} of shape "
-            f"{getattr(fr, 'shape', '?')}"
-        )
-    if fr.shape != shape:
-        raise InvalidInputError(
-            f"{what} is {fr.shape[1]}x{fr.shape[0]} px (width x height) but the calibration's camera "
-            f"is {shape[1]}x{shape[0]} px; use captures of the calibrated camera"
-        )
-    if fr.dtype.kind not in "fiu":
-        raise InvalidInputError(f"{what} must hold numbers, got dtype {fr.dtype}")
-    a = np.ascontiguousarray(fr, dtype=np.float32)
-    if not np.isfinite(a).all():
-        bad = int((~np.isfinite(a)).sum())
-        raise InvalidInputError(f"{what} holds {bad} NaN or infinite pixels; correct the frame first")
-    return a
+    return np.ascontiguousarray(check_image(fr, name=what, dtypes=None, shape=tuple(shape)), dtype=np.float32)
 
 
 def check_frames(frames: Any, S: Any, calib: Any) -> list[np.ndarray]:

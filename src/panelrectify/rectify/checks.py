@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import DTypeLike
 
 from ..errors import InvalidInputError
-from ..io import CAPTURE_DTYPES
+from ..io import CAPTURE_DTYPES, check_image
 
 __all__ = ["as_fill", "as_out_dtype", "check_apply", "check_camera_image",
            "check_device_apply", "check_out", "is_device_array"]
@@ -69,27 +69,12 @@ def check_out(out: object, shape: tuple[int, ...], dt: np.dtype, image: np.ndarr
 
 
 def check_camera_image(image: object, camera_shape: tuple[int, int], *, what: str) -> np.ndarray:
-    """A mono ``(H, W)`` or colour ``(H, W, C)`` uint8/uint16/float32 image of ``camera_shape``,
-    C-contiguous (a non-contiguous view is copied once)."""
-    if not isinstance(image, np.ndarray):
-        raise InvalidInputError(f"image must be a numpy array, got {type(image).__name__}")
-    if image.dtype.type not in CAPTURE_DTYPES:
-        hint = "; convert it with image.astype(np.float32)" if image.dtype.kind in "fiu" else ""
-        raise InvalidInputError(
-            f"image has dtype {image.dtype}, expected uint8, uint16 or float32{hint}"
-        )
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] < 1):
-        raise InvalidInputError(
-            f"image has shape {image.shape}, expected a mono (H, W) or a colour (H, W, C) image"
-        )
-    hc, wc = camera_shape
-    if image.shape[:2] != (hc, wc):
-        raise InvalidInputError(
-            f"image is {image.shape[1]}x{image.shape[0]} px (width x height), expected "
-            f"{wc}x{hc} px, the camera_shape of this {what}; is it from the same camera as "
-            f"the map?"
-        )
-    return np.ascontiguousarray(image)
+    """A mono ``(H, W)`` or colour ``(H, W, C)`` uint8/uint16/float32 image of ``camera_shape``
+    (:func:`panelrectify.io.check_image`, without the pass over the pixels for NaN: a NaN pixel
+    gives NaN where it is sampled), C-contiguous (a non-contiguous view is copied once). ``what``
+    names the map it is for (kept for the callers; the message names the calibration)."""
+    return np.ascontiguousarray(check_image(image, name="image", dtypes=CAPTURE_DTYPES,
+                                            shape=tuple(camera_shape), allow_color=True, finite=False))
 
 
 def check_apply(image: object, out: np.ndarray | None, fill: float | None, dtype: DTypeLike, *,

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import InvalidInputError, PatternSpecError
 
 __all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image",
-           "read_capture", "check_capture_header", "read_json", "check_sparse_step", "CAPTURE_DTYPES", "SPARSE_STEPS",
+           "read_capture", "check_capture_header", "read_json", "check_known_keys", "check_sparse_step", "CAPTURE_DTYPES", "SPARSE_STEPS",
            "whole_number", "finite_number"]
 
 #: What a camera capture may be, for every reader of captures (rectify, measure, batch, report):
@@ -291,3 +291,11 @@ def check_capture_header(path: str | os.PathLike[str], shape: tuple[int, int]) -
                 f"image {str(path)!r} is {found[1]}x{found[0]} px (width x height), expected "
                 f"{shape[1]}x{shape[0]} px; is it from the same camera as the calibration?"
             )
+
+
+def check_known_keys(found: Any, known: Any, what: str, *, error: type[Exception] = InvalidInputError) -> None:
+    """Refuse keys of ``found`` outside ``known``, naming them, ``what`` they are in and the known ones."""
+    unknown = sorted(set(found) - set(known))
+    if unknown:
+        raise error(f"unknown key(s) {', '.join(map(repr, unknown))} in {what}; known keys are "
+                    f"{', '.join(sorted(known))}")

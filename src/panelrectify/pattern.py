@@ -28,10 +28,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .errors import PatternSpecError
-from .io import finite_number, read_json, whole_number
+from .errors import InvalidInputError, PatternSpecError
+from .io import check_known_keys, finite_number, read_json, whole_number
 
-__all__ = ["PATTERN_SCHEMA_VERSION", "DotGridSpec", "default_fiducials", "render_pattern"]
+__all__ = ["PATTERN_SCHEMA_VERSION", "DotGridSpec", "check_spec", "default_fiducials", "render_pattern"]
 
 PATTERN_SCHEMA_VERSION = 1
 
@@ -357,13 +357,7 @@ class DotGridSpec:
         kind = d.pop("kind", "dot_grid")
         if kind != "dot_grid":
             raise PatternSpecError(f"pattern kind {kind!r} is not supported; expected 'dot_grid'")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise PatternSpecError(
-                f"unknown key(s) {', '.join(map(repr, unknown))} in the pattern spec; known keys are "
-                f"{', '.join(sorted(known))}"
-            )
+        check_known_keys(d, {f.name for f in dataclasses.fields(cls)}, "the pattern spec", error=PatternSpecError)
         missing = [k for k in _FIELDS_REQUIRED if k not in d]
         if missing:
             raise PatternSpecError(f"the pattern spec lacks required key(s) {', '.join(missing)}")
@@ -402,6 +396,13 @@ class DotGridSpec:
             return cls.from_dict(d)
         except PatternSpecError as exc:
             raise PatternSpecError(f"{p}: {exc}") from None
+
+
+def check_spec(spec: object) -> "DotGridSpec":
+    """``spec`` if it is a :class:`DotGridSpec`, else :class:`~panelrectify.errors.InvalidInputError`."""
+    if not isinstance(spec, DotGridSpec):
+        raise InvalidInputError(f"spec must be a panelrectify.pattern.DotGridSpec, got {type(spec).__name__}")
+    return spec
 
 
 def default_fiducials(cols: int, rows: int) -> tuple[tuple[int, int], ...]:

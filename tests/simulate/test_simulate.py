@@ -192,7 +192,7 @@ def test_inverse_outside_fisheye_is_nan():
 def test_rig_validation():
     with pytest.raises(InvalidInputError, match="unknown rig preset 'wide'"):
         preset_rig("wide")
-    with pytest.raises(InvalidInputError, match="unknown Rig field.*k9"):
+    with pytest.raises(InvalidInputError, match="unknown key.*k9.*Rig"):
         preset_rig("paper", k9=0.1)
     with pytest.raises(InvalidInputError, match="projection must be"):
         preset_rig("paper", projection="stereographic")

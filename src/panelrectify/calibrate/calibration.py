@@ -42,7 +42,7 @@ from threadpoolctl import threadpool_limits
 from ..errors import CalibrationFileError, EstimationError, InvalidInputError
 from ..io import CAPTURE_DTYPES, as_points, atomic_path, check_image
 from ..mapping import Homography
-from ..pattern import DotGridSpec
+from ..pattern import DotGridSpec, check_spec
 from ..stats import error_stats
 from .record import CalibrationReport, jsonable
 
@@ -539,8 +539,7 @@ def _check_options(method: str, spec: Any, centroid: str | None, systematics: st
     """``from_capture``'s options checked, and the defaults of ``centroid`` and ``systematics`` resolved."""
     if method not in METHODS:
         raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    if not isinstance(spec, DotGridSpec):
-        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    check_spec(spec)
     if centroid not in (None, "threshold", "weighted", "epsf", "auto"):
         raise InvalidInputError(
             f"centroid must be 'threshold', 'weighted', 'epsf' or 'auto', got {centroid!r}")

@@ -45,27 +45,27 @@ def _lazy(module: str, fn: str) -> Callable[..., object]:
     return call
 
 
+# command: (its module in this package, the function that adds its options, the one that runs it, help)
+_TABLE = {
+    "pattern": (".pattern", "add_arguments", "run", "write the dot-grid pattern image and its JSON spec"),
+    "simulate": (".simulate", "add_arguments", "run",
+                 "render a simulated 16-bit camera capture and its exact truth map"),
+    "calibrate": (".calibrate", "add_calibrate", "run_calibrate",
+                  "fit the panel -> camera map from one capture of the dot pattern"),
+    "export-map": (".calibrate", "add_export", "run_export",
+                   "write the dense map (OpenCV remap convention) of a calibration"),
+    "rectify": (".calibrate", "add_rectify", "run_rectify", "resample captures onto the panel pixel grid"),
+    "batch": (".batch", "add_batch", "run_batch_command",
+              "rectify many captures, many calibrations, on a Dask cluster (resumable)"),
+    "report": (".report", "add_arguments", "run", "write a calibration report: one HTML file to open in a browser"),
+    "evaluate": (".evaluate", "add_arguments", "run", "reproduce the paper's tables on simulated captures"),
+    "measure": (".measure", "add_arguments", "run",
+                "measure the luminance of every panel pixel (sparse or full-field captures, darks, flats)"),
+    "demo": (".evaluate", "add_demo_arguments", "run_demo",
+             "simulate the paper's rig, calibrate, rectify, evaluate, print the tables"),
+}
 COMMANDS: dict[str, tuple[str, Callable[..., object], Callable[..., object]]] = {
-    "pattern": ("write the dot-grid pattern image and its JSON spec",
-                _lazy(".pattern", "add_arguments"), _lazy(".pattern", "run")),
-    "simulate": ("render a simulated 16-bit camera capture and its exact truth map",
-                 _lazy(".simulate", "add_arguments"), _lazy(".simulate", "run")),
-    "calibrate": ("fit the panel -> camera map from one capture of the dot pattern",
-                  _lazy(".calibrate", "add_calibrate"), _lazy(".calibrate", "run_calibrate")),
-    "export-map": ("write the dense map (OpenCV remap convention) of a calibration",
-                   _lazy(".calibrate", "add_export"), _lazy(".calibrate", "run_export")),
-    "rectify": ("resample captures onto the panel pixel grid",
-                _lazy(".calibrate", "add_rectify"), _lazy(".calibrate", "run_rectify")),
-    "batch": ("rectify many captures, many calibrations, on a Dask cluster (resumable)",
-              _lazy(".batch", "add_batch"), _lazy(".batch", "run_batch_command")),
-    "report": ("write a calibration report: one HTML file to open in a browser",
-               _lazy(".report", "add_arguments"), _lazy(".report", "run")),
-    "evaluate": ("reproduce the paper's tables on simulated captures",
-                 _lazy(".evaluate", "add_arguments"), _lazy(".evaluate", "run")),
-    "measure": ("measure the luminance of every panel pixel (sparse or full-field captures, darks, flats)",
-                _lazy(".measure", "add_arguments"), _lazy(".measure", "run")),
-    "demo": ("simulate the paper's rig, calibrate, rectify, evaluate, print the tables",
-             _lazy(".evaluate", "add_demo_arguments"), _lazy(".evaluate", "run_demo")),
+    name: (text, _lazy(module, add), _lazy(module, run)) for name, (module, add, run, text) in _TABLE.items()
 }
 
 

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from .calibrate import add_output_options
+from .measure import add_scale_options
 from ..errors import InvalidInputError
 
 __all__ = ["add_batch", "run_batch_command"]
@@ -51,12 +52,7 @@ def add_batch(p: argparse.ArgumentParser) -> None:
                    help="flat frames, at least 2 (CALIB IMAGE... form)")
     m.add_argument("--flat-dark", type=Path, nargs="+", default=None, metavar="D",
                    help="darks at the flats' exposure (default: the --dark frames)")
-    m.add_argument("--exposure", type=float, default=None, metavar="T",
-                   help="the captures' exposure time, as in `measure` (default: the flats')")
-    m.add_argument("--flat-exposure", type=float, default=None, metavar="T",
-                   help="the flats' exposure time (default: the captures')")
-    m.add_argument("--flat-luminance", type=float, default=None, metavar="CD",
-                   help="the flat source's luminance, cd/m^2 (default: the map is relative to it)")
+    add_scale_options(m)
     add_output_options(p)
 
 

@@ -8,8 +8,22 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 __all__ = ["add_arguments", "run"]
+
+
+def add_scale_options(g: Any) -> None:
+    """``--exposure``, ``--flat-exposure``, ``--flat-luminance``: the photometric scale, for
+    ``measure`` and ``batch --measure``."""
+    g.add_argument("--exposure", type=float, default=None, metavar="T",
+                   help="the captures' exposure time (any unit, the same as --flat-exposure); "
+                        "default: the flats'")
+    g.add_argument("--flat-exposure", type=float, default=None, metavar="T",
+                   help="the flats' exposure time; default: the same as --exposure")
+    g.add_argument("--flat-luminance", type=float, default=None, metavar="CD",
+                   help="luminance of the flat source, cd/m^2: the map is then in cd/m^2 "
+                        "(default: relative to the flat source)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,15 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="float32 (H_panel, W_panel) luminance per panel pixel (its light over the "
                         "area of its image), relative to the flat source or in cd/m^2 with "
                         "--flat-luminance; NaN where not measured")
-    ph = p.add_argument_group("photometric scale (one scale for maps taken at other exposures)")
-    ph.add_argument("--exposure", type=float, default=None, metavar="T",
-                    help="the captures' exposure time (any unit, the same as --flat-exposure); "
-                         "default: the flats'")
-    ph.add_argument("--flat-exposure", type=float, default=None, metavar="T",
-                    help="the flats' exposure time; default: the same as --exposure")
-    ph.add_argument("--flat-luminance", type=float, default=None, metavar="CD",
-                    help="luminance of the flat source, cd/m^2: the map is then in cd/m^2 "
-                         "(default: relative to the flat source)")
+    add_scale_options(p.add_argument_group("photometric scale (one scale for maps taken at other exposures)"))
     p.add_argument("--sigma", metavar="sigma.tiff", help="float32 1-sigma of the luminance")
     p.add_argument("--mura", metavar="mura.tiff", help="float32 low-frequency map / panel mean")
     p.add_argument("--defects", metavar="defects.json", help="dead, dim and bright pixels (JSON list)")

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import InvalidInputError, PatternNotFoundError
 from ..io import check_image
 from ..mapping import Homography
-from ..pattern import DotGridSpec
+from ..pattern import DotGridSpec, check_spec
 from ..records import RejectedDot
 from .acceptance import Measure, check_seed_exposure, guided_acceptance, inspect_windows, local_acceptance
 from .blobs import Blobs, global_threshold_blobs, local_threshold_blobs
@@ -187,8 +187,7 @@ def _prepare(image: np.ndarray, spec: DotGridSpec, method: str, centroid: Any,
     """Check the capture (once) and the options; the working image and the priors of a
     frame-filling panel."""
     img = check_image(image)
-    if not isinstance(spec, DotGridSpec):
-        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    check_spec(spec)
     if not spec.fiducials:
         raise InvalidInputError(
             "spec has no fiducials; detect_grid needs enlarged dots to identify the lattice indices"

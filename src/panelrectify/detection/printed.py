@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InvalidInputError, PatternNotFoundError
 from ..mapping import Homography
-from ..pattern import DotGridSpec
+from ..pattern import DotGridSpec, check_spec
 from .blobs import Blobs, find_dark_blobs, refine_dark_centres, to_grey
 from .fiducial import local_dot_area, match_printed_fiducials
 from .lattice import (
@@ -152,8 +152,7 @@ def detect_printed_grid(
 
 def _check_options(spec: DotGridSpec, threshold: float, match_tol: float, verify_tol: float,
                    area_tol: float) -> None:
-    if not isinstance(spec, DotGridSpec):
-        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    check_spec(spec)
     if spec.polarity != "dark":
         raise InvalidInputError(
             f"detect_printed_grid finds dark dots on a bright background, but the spec's polarity "

@@ -14,6 +14,7 @@ from scipy.interpolate import BSpline, make_interp_spline
 
 from ..errors import InvalidInputError
 from ..pattern import DotGridSpec
+from ..pattern import check_spec as check_spec_type
 from ._kernels import rows_combine
 
 __all__ = [
@@ -34,11 +35,8 @@ __all__ = [
 
 # ---------------------------------------------------------------------------------- validation
 def check_spec(spec: object) -> DotGridSpec:
-    if not isinstance(spec, DotGridSpec):
-        raise InvalidInputError(
-            f"spec must be a panelrectify.pattern.DotGridSpec, got {type(spec).__name__}"
-        )
-    return spec
+    """:func:`panelrectify.pattern.check_spec`, then the checks a map needs."""
+    return check_spec_type(spec)
 
 
 def check_dot_grid(

@@ -35,7 +35,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..io import as_points
+from ..io import as_points, check_known_keys
 from . import _kernels as K
 
 __all__ = ["Rig", "preset_rig", "PRESETS", "FULL_CAMERA_SHAPE", "FULL_PANEL_SHAPE"]
@@ -340,12 +340,7 @@ class Rig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Rig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InvalidInputError(
-                f"unknown Rig field(s) {', '.join(unknown)}; known fields: {', '.join(sorted(known))}"
-            )
+        check_known_keys(d, {f.name for f in dataclasses.fields(cls)}, "the Rig")
         return cls(**d)
 
     def __repr__(self) -> str:
@@ -428,13 +423,7 @@ def preset_rig(
         )
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.01 <= scale <= 4:
         raise InvalidInputError(f"scale must be a number in 0.01..4, got {scale!r}")
-    known = {f.name for f in dataclasses.fields(Rig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise InvalidInputError(
-            f"unknown Rig field(s) {', '.join(unknown)} in preset_rig overrides; known fields: "
-            f"{', '.join(sorted(known - {'name'}))}"
-        )
+    check_known_keys(overrides, {f.name for f in dataclasses.fields(Rig)} - {"name"}, "preset_rig's Rig overrides")
     d: dict[str, Any] = dict(PRESETS[name])
     base = Rig()
     for k in _SCALED:

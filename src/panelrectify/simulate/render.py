@@ -346,10 +346,9 @@ def _check_optics(lighting: object, psf: object) -> "Lighting | None":
 
 
 def _check_spec(spec: object, rig: Rig) -> None:
-    from ..pattern import DotGridSpec
+    from ..pattern import check_spec
 
-    if not isinstance(spec, DotGridSpec):
-        raise InvalidInputError(f"spec must be a DotGridSpec, got {type(spec).__name__}")
+    check_spec(spec)
     if spec.unit != "px":
         raise InvalidInputError(
             f"spec is a printed target (unit {spec.unit!r}); the simulator shows display patterns "

@@ -1,8 +1,12 @@
-"""Reading and writing images and files, validated at the boundary.
+"""The boundary: what enters from outside is read and checked here, what leaves is written here.
 
-Every writer goes through :func:`atomic_write_bytes` or :func:`atomic_path`: the data is written to a
-temporary file in the target folder and renamed into place, so a failure never leaves a
-half-written file.
+:func:`check_image` is the one image check (dtype, shape, size, NaN); :func:`read_capture` reads a
+capture and checks it (:data:`CAPTURE_DTYPES`), :func:`check_capture_header` checks a file's
+size before it is read; :func:`read_json` reads every JSON file with one set of messages;
+:func:`check_sparse_step`, :func:`check_known_keys`, :func:`whole_number` and
+:func:`finite_number` check the numbers and keys of specs and options. Every writer goes through
+:func:`atomic_write_bytes` or :func:`atomic_path`: the data is written to a temporary file in the
+target folder and renamed into place, so a failure never leaves a half-written file.
 """
 
 from __future__ import annotations
@@ -21,8 +25,8 @@ import numpy as np
 from .errors import InvalidInputError, PatternSpecError
 
 __all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image",
-           "read_capture", "check_capture_header", "read_json", "check_known_keys", "check_sparse_step", "CAPTURE_DTYPES", "SPARSE_STEPS",
-           "whole_number", "finite_number"]
+           "read_capture", "check_capture_header", "read_json", "check_known_keys", "check_sparse_step",
+           "CAPTURE_DTYPES", "SPARSE_STEPS", "whole_number", "finite_number"]
 
 #: What a camera capture may be, for every reader of captures (rectify, measure, batch, report):
 #: 8- or 16-bit integers or float32 (detection also takes float64 arrays).

@@ -201,6 +201,18 @@ def check_counts(S: int | None, n_captures: int, n_darks: int) -> None:
         raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
 
 
+def frame_namer(names: dict[str, Sequence[str]] | None) -> Callable[[str, int], str]:
+    """``name(role, k)``: frame ``k`` of ``role`` (``"captures"``, ``"darks"``, ...) as the
+    messages name it: its file name where ``names`` has one, else e.g. ``"capture 3"``."""
+    names = names or {}
+
+    def name(role: str, k: int) -> str:
+        lst = names.get(role)
+        return repr(str(lst[k])) if lst is not None and k < len(lst) else f"{role[:-1]} {k}"
+
+    return name
+
+
 def check_frame_set(roles: Sequence[tuple[str, Sequence[Any]]], camera_shape: tuple[int, int] | None,
                     name: Callable[[str, int], str]) -> tuple[int, int]:
     """The one frame check of a measurement: every frame of every role mono, of one size (the
@@ -260,11 +272,7 @@ def prepare_frames(
         Wrong number of captures for ``S``; frames of another size, dtype or bit depth; NaN or
         inf pixels; a flat with zeros or saturated pixels; darks brighter than a capture.
     """
-    names = names or {}
-
-    def nm(role: str, k: int) -> str:
-        lst = names.get(role)
-        return repr(str(lst[k])) if lst is not None and k < len(lst) else f"{role[:-1]} {k}"
+    nm = frame_namer(names)
 
     captures, darks, flats = list(captures), list(darks), list(flats)
     fdarks = None if flat_darks is None else list(flat_darks)

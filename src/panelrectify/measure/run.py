@@ -78,7 +78,8 @@ def measure_arrays(
     exposure (default ``darks``).
     """
     from .estimate import measure_full, measure_sparse
-    from .frames import prepare_frames
+    from .checks import check_capture_set
+    from .frames import frame_namer, prepare_frames
     from .photometry import Exposures, area_summary, check_flat_darks, to_luminance
 
     th = DefectThresholds() if thresholds is None else thresholds
@@ -91,6 +92,8 @@ def measure_arrays(
     view = _view_mask(calib, cam_shape)
     corrected, noise, finfo = prepare_frames(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
                                              names=names, flat_darks=flat_darks)
+    checks = check_capture_set(corrected, {"captures": captures, "darks": darks, "flats": flats,
+                                            "flat_darks": flat_darks or []}, S, calib, frame_namer(names))
     t["prepare_s"] = time.perf_counter() - t0
     say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "
         f"{finfo['hot_pixels']} hot pixels")
@@ -136,7 +139,7 @@ def measure_arrays(
         "panel_shape": list(flux.shape),
         "camera_shape": list(cam_shape),
         "noise": {"gain_dn_per_e": noise.gain, "read_dn": noise.read_dn},
-        "frames": finfo,
+        "frames": {**finfo, "checks": checks},
         "psf": psf,
         "estimator_info": res.info,
         "coverage": {

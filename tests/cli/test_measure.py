@@ -28,7 +28,9 @@ def rigset(tmp_path_factory):
 
 
 def _argv(paths, out, *extra, captures=None, darks=None, flats=None):
-    return ["measure", paths["calib"], *(captures or paths["captures"]), "--sparse", "3",
+    sparse = [] if "--no-sparse" in extra else ["--sparse", "3"]  # --no-sparse: one full-field capture
+    extra = tuple(e for e in extra if e != "--no-sparse")
+    return ["measure", paths["calib"], *(captures or paths["captures"]), *sparse,
             "--dark", *(darks or paths["darks"]), "--flat", *(flats or paths["flats"]),
             "-o", str(out / "lum.tiff"), "--sigma", str(out / "sigma.tiff"),
             "--mura", str(out / "mura.tiff"), "--defects", str(out / "defects.json"),
@@ -113,6 +115,13 @@ def _bad_files(paths, tmp_path, what):
         flats = flats[:1]
     elif what == "bad-threshold":
         extra = ["--dim-below", "1.3"]
+    elif what == "swapped":  # sparse-3-0-1 and sparse-3-1-0 in each other's place
+        caps[1], caps[3] = caps[3], caps[1]
+    elif what == "twice":
+        caps[2] = caps[1]
+    elif what == "sparse-as-full":
+        caps = [caps[4]]
+        extra = ["--no-sparse"]
     return caps, darks, flats, extra
 
 
@@ -126,6 +135,10 @@ def _bad_files(paths, tmp_path, what):
     ("missing", "does not exist"),
     ("one-flat", "at least 2 flat frames"),
     ("bad-threshold", "dead < dim < 1 < bright"),
+    ("swapped", r"sparse-3-1-0.tiff' holds the light of sparse frame \(DY, DX\) = \(1, 0\), but its "
+                r"place in the set is frame \(0, 1\)"),
+    ("twice", "sparse-3-0-1.tiff' and .*sparse-3-0-1.tiff' are the same frame"),
+    ("sparse-as-full", r"lit on one panel pixel in 3x3 .* --sparse 3"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(rigset, tmp_path, capsys, what, match):
     _, paths = rigset

@@ -108,7 +108,7 @@ def _bad_files(paths, tmp_path, what):
         darks = [str(shutil.copy(caps[4], src / "d0.tiff")), str(shutil.copy(caps[4], src / "d1.tiff"))]
         a = tifffile.imread(darks[0]) + 300
         tifffile.imwrite(darks[0], a)
-        tifffile.imwrite(darks[1], a)
+        tifffile.imwrite(darks[1], a + 1)  # two distinct darks (one given twice is refused as such)
     elif what == "missing":
         darks = [str(src / "nope.tiff")]
     elif what == "one-flat":

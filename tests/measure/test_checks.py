@@ -33,8 +33,7 @@ def _check(lens, S, captures=None, calib=None, darks=None):
     drk = drk if darks is None else darks
     corrected, _, _ = prepare_frames(caps, drk, flt, S=S, flat_darks=fd)
     names = {"captures": [f"sparse-{k}.tiff" for k in range(len(caps))]}
-    return check_capture_set(corrected, {"captures": caps, "darks": drk, "flats": flt}, S,
-                             cal if calib is None else calib, frame_namer(names))
+    return check_capture_set(corrected, S, cal if calib is None else calib, frame_namer(names))
 
 
 @pytest.mark.parametrize("lens", ["barrel", "fisheye-wide"])
@@ -47,7 +46,7 @@ def test_a_good_set_passes_with_its_contrast_on_record(lens):
 def test_swapped_sparse_frames_are_refused_naming_the_file_and_the_phase():
     caps = list(_set("barrel", 3)[2])
     caps[1], caps[3] = caps[3], caps[1]  # (0, 1) and (1, 0) in each other's place
-    with pytest.raises(InvalidInputError, match=r"capture 'sparse-1.tiff' holds the light of sparse frame "
+    with pytest.raises(InvalidInputError, match=r"'sparse-1.tiff' holds the light of sparse frame "
                                                 r"\(DY, DX\) = \(1, 0\), but its place in the set is frame \(0, 1\)"):
         _check("barrel", 3, captures=caps)
 
@@ -55,7 +54,7 @@ def test_swapped_sparse_frames_are_refused_naming_the_file_and_the_phase():
 def test_a_frame_given_twice_is_refused():
     caps = list(_set("barrel", 3)[2])
     caps[5] = caps[4]
-    with pytest.raises(InvalidInputError, match="'sparse-4.tiff' and 'sparse-5.tiff' are the same frame"):
+    with pytest.raises(InvalidInputError, match="capture 4 and capture 5 are the same frame"):
         _check("barrel", 3, captures=caps)
     drk = _set("barrel", 3)[3]
     with pytest.raises(InvalidInputError, match="dark 0 and dark 1 are the same frame"):
@@ -81,3 +80,15 @@ def test_measure_refuses_before_the_estimator_and_keeps_its_report_of_the_checks
     with pytest.raises(InvalidInputError, match="holds the light of sparse frame"):
         measure_arrays(calib, swapped, drk, flt, S=3, flat_darks=fd)
     assert np.array_equal(swapped[1], caps[3])  # inputs untouched
+
+
+def test_darks_brighter_than_the_unlit_background_are_refused():
+    ms, calib, caps, drk, flt, fd = _set("barrel", 3)
+    _, noise, _ = prepare_frames(caps, drk, flt, S=3, flat_darks=fd)
+    # a few read-noise sigma: far too little for the mean test (darks brighter than a capture's mean)
+    off = int(np.ceil(5 * noise.read_dn))
+    brighter = [(d.astype(np.int64) + off).astype(d.dtype) for d in drk]
+    with pytest.raises(InvalidInputError, match=r"darks are brighter than the unlit background of capture 0 "):
+        prepare_frames(caps, brighter, flt, S=3, flat_darks=fd)
+    ok = [(d.astype(np.int64) + int(noise.read_dn)).astype(d.dtype) for d in drk]  # one sigma: accepted
+    prepare_frames(caps, ok, flt, S=3, flat_darks=fd)

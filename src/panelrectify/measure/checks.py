@@ -5,11 +5,12 @@
 map), over anchors spread across the panel. :func:`check_capture_set` refuses, naming the file:
 
 - a sparse frame whose light sits on another phase than its place in the set (frames swapped, a
-  frame given twice);
+  frame given in another's place);
 - captures whose light is on no phase where the calibration puts the panel's pixels (the
   calibration of another rig or lens);
-- a full-field capture lit on one pixel in ``S × S`` only (a sparse frame given as full field);
-- two darks, two flats or two captures that are the same frame.
+- a full-field capture lit on one pixel in ``S × S`` only (a sparse frame given as full field).
+
+(Frames given twice are refused earlier, by :func:`~panelrectify.measure.frames.check_distinct`.)
 """
 
 from __future__ import annotations
@@ -64,28 +65,13 @@ def lattice_light(frame: np.ndarray, points: np.ndarray) -> np.ndarray:
         return np.nanmean(vals.reshape(S, S, -1), axis=2)
 
 
-def _same_frames(frames: Sequence[np.ndarray], role: str, name: Callable[[str, int], str]) -> None:
-    seen: dict[bytes, int] = {}
-    for k, a in enumerate(frames):
-        key = a[:: max(1, a.shape[0] // 64), :: max(1, a.shape[1] // 64)].tobytes()
-        j = seen.get(key)
-        if j is not None and np.array_equal(frames[j], a):
-            raise InvalidInputError(
-                f"{name(role, j)} and {name(role, k)} are the same frame; give distinct {role}"
-                f" (each one an exposure of its own)")
-        seen[key] = k
-
-
-def check_capture_set(corrected: Sequence[np.ndarray], raw: dict[str, Sequence[np.ndarray]], S: int | None,
-                      calib: Any, name: Callable[[str, int], str]) -> dict[str, Any]:
+def check_capture_set(corrected: Sequence[np.ndarray], S: int | None, calib: Any,
+                      name: Callable[[str, int], str]) -> dict[str, Any]:
     """Refuse a capture set whose frames are not what their place in it says (module docstring).
 
-    ``corrected``: the dark-subtracted, flat-divided captures; ``raw``: the frames as given, per
-    role (``"captures"``, ``"darks"``, ``"flats"``), for the test of repeated frames. Returns what
-    was measured (per frame, the contrast of its own phase), for the report.
+    ``corrected``: the dark-subtracted, flat-divided captures. Returns what was measured (the
+    contrast of each frame's own phase; a full-field capture's least lit phase), for the report.
     """
-    for role in ("captures", "darks", "flats", "flat_darks"):
-        _same_frames(list(raw.get(role) or ()), role, name)
     if S is None:
         worst = (np.inf, 0)
         for s in (2, 3, 4):
@@ -95,7 +81,7 @@ def check_capture_set(corrected: Sequence[np.ndarray], raw: dict[str, Sequence[n
         if worst[0] < MIN_FULL_RATIO:
             s = worst[1]
             raise InvalidInputError(
-                f"the full-field capture {name('captures', 0)} is lit on one panel pixel in {s}x{s} "
+                f"{name('captures', 0)}, the full-field capture, is lit on one panel pixel in {s}x{s} "
                 f"(its least lit phase has {worst[0]:.2f} of the light of its most lit one): a sparse "
                 f"frame? give all {s * s} frames with --sparse {s}")
         return {"full_field_min_phase_ratio": worst[0]}
@@ -119,7 +105,7 @@ def check_capture_set(corrected: Sequence[np.ndarray], raw: dict[str, Sequence[n
         if c < MIN_CONTRAST and cb >= MIN_CONTRAST:
             want = divmod(k, S)
             raise InvalidInputError(
-                f"capture {name('captures', k)} holds the light of sparse frame (DY, DX) = {phase}, but "
+                f"{name('captures', k)} holds the light of sparse frame (DY, DX) = {phase}, but "
                 f"its place in the set is frame {want}: frames swapped or one given twice? give the "
                 f"{S * S} frames in the order of sparse.json (sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1})")
     return {"phase_contrast_min": float(min(contrast)), "phase_contrast_median": float(np.median(contrast))}

@@ -201,6 +201,46 @@ def check_counts(S: int | None, n_captures: int, n_darks: int) -> None:
         raise InvalidInputError("no dark frames given; take at least one with the lens capped (--dark)")
 
 
+#: A sparse capture's unlit background — its 2nd percentile of capture − dark (a sparse frame
+#: leaves a few % of its camera pixels unlit at S = 3) — may lie this many read-noise σ below 0
+#: (about 1.1–2.5 σ with the right darks: noise only, less where the percentile meets light).
+DARK_BACKGROUND_SIGMA = 4.0
+DARK_BACKGROUND_PERCENTILE = 2.0
+
+
+def check_dark_background(captures: Sequence[np.ndarray], dark: np.ndarray, sel: np.ndarray, read_dn: float,
+                          name: Callable[[str, int], str]) -> None:
+    """Refuse darks brighter than a sparse capture's unlit background: its 2nd percentile of
+    capture − dark (every 4th pixel in view, hot pixels left out) under −4 σ of the read noise."""
+    sub = sel[::4, ::4]
+    d = dark[::4, ::4][sub]
+    for k, c in enumerate(captures):
+        p = float(np.percentile(c[::4, ::4][sub].astype(np.float32) - d, DARK_BACKGROUND_PERCENTILE))
+        if p < -DARK_BACKGROUND_SIGMA * max(read_dn, 0.5):
+            raise InvalidInputError(
+                f"the darks are brighter than the unlit background of {name('captures', k)} (its "
+                f"2nd percentile of capture - dark is {p:.1f} DN, read noise {read_dn:.2f} DN); were "
+                f"the darks taken with the lens capped, at the captures' exposure and gain?")
+
+
+def check_distinct(roles: Sequence[tuple[str, Sequence[np.ndarray]]], name: Callable[[str, int], str]) -> None:
+    """Refuse two frames of one role that are the same frame (a file given twice, a copy)."""
+    for role, frames in roles:
+        _distinct(list(frames), role, name)
+
+
+def _distinct(frames: Sequence[np.ndarray], role: str, name: Callable[[str, int], str]) -> None:
+    seen: dict[bytes, int] = {}
+    for k, a in enumerate(frames):
+        key = a[:: max(1, a.shape[0] // 64), :: max(1, a.shape[1] // 64)].tobytes()
+        j = seen.get(key)
+        if j is not None and np.array_equal(frames[j], a):
+            raise InvalidInputError(
+                f"{name(role, j)} and {name(role, k)} are the same frame; give distinct {role}"
+                f" (each one an exposure of its own)")
+        seen[key] = k
+
+
 def frame_namer(names: dict[str, Sequence[str]] | None) -> Callable[[str, int], str]:
     """``name(role, k)``: frame ``k`` of ``role`` (``"captures"``, ``"darks"``, ...) as the
     messages name it: its file name where ``names`` has one, else e.g. ``"capture 3"``."""
@@ -279,8 +319,9 @@ def prepare_frames(
     check_counts(S, len(captures), len(darks))
     if not flats:
         raise InvalidInputError("no flat frames given; take at least two of a uniform source (--flat)")
-    shape = check_frame_set((("captures", captures), ("darks", darks), ("flats", flats),
-                             ("flat_darks", fdarks or [])), camera_shape, nm)
+    roles = (("captures", captures), ("darks", darks), ("flats", flats), ("flat_darks", fdarks or []))
+    shape = check_frame_set(roles, camera_shape, nm)
+    check_distinct(roles, nm)
     sat = saturation_level(captures + flats)  # the darks' own level does not clip the signal
     dark = average(darks)
     hot = hot_pixel_mask(dark)
@@ -318,6 +359,8 @@ def prepare_frames(
     flat = normalised_flat(flat_avg, fdark, view=sel, name="the mean of the flats",
                            hot=hot if fdarks is None else hot_pixel_mask(fdark))
     nm0 = estimate_noise(darks, flats, dark=fdark, hot=hot)
+    if S is not None:
+        check_dark_background(captures, dark, sel & ~hot, nm0.read_dn, nm)
     noise = NoiseModel(gain=nm0.gain, read_dn=nm0.read_dn, flat=flat)
     inv = (np.float32(1.0) / flat).astype(np.float32)
     corrected = [((c.astype(np.float32) - dark) * inv).astype(np.float32) for c in captures]

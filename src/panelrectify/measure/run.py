@@ -92,8 +92,7 @@ def measure_arrays(
     view = _view_mask(calib, cam_shape)
     corrected, noise, finfo = prepare_frames(captures, darks, flats, S=S, camera_shape=cam_shape, view=view,
                                              names=names, flat_darks=flat_darks)
-    checks = check_capture_set(corrected, {"captures": captures, "darks": darks, "flats": flats,
-                                            "flat_darks": flat_darks or []}, S, calib, frame_namer(names))
+    checks = check_capture_set(corrected, S, calib, frame_namer(names))
     t["prepare_s"] = time.perf_counter() - t0
     say(f"frames: gain {noise.gain:.4f} DN/e-, read noise {noise.read_dn:.2f} DN, "
         f"{finfo['hot_pixels']} hot pixels")

@@ -92,3 +92,12 @@ def test_darks_brighter_than_the_unlit_background_are_refused():
         prepare_frames(caps, brighter, flt, S=3, flat_darks=fd)
     ok = [(d.astype(np.int64) + int(noise.read_dn)).astype(d.dtype) for d in drk]  # one sigma: accepted
     prepare_frames(caps, ok, flt, S=3, flat_darks=fd)
+
+
+def test_a_dot_capture_or_the_panel_given_as_a_flat_is_refused():
+    ms, calib, caps, drk, flt, fd = _set("barrel", 3)
+    full = _set("barrel", None)[2][0]
+    with pytest.raises(InvalidInputError, match=r"flat 1 is not flat: .* dot or sparse capture"):
+        prepare_frames(caps, drk, [flt[0], ms.dots.image, *flt[2:]], S=3, flat_darks=fd)
+    with pytest.raises(InvalidInputError, match=r"flat 0 does not fill the view: .* image of the panel"):
+        prepare_frames(caps, drk, [full, *flt[1:]], S=3, flat_darks=fd)

@@ -241,6 +241,37 @@ def _distinct(frames: Sequence[np.ndarray], role: str, name: Callable[[str, int]
         seen[key] = k
 
 
+#: A flat's pixel-to-pixel variation (median |difference of horizontal neighbours| over its median
+#: level) may be at most this (a flat of a uniform source: 1.4 % on the simulator; a dot capture
+#: 600 %, a sparse frame 30–70 %).
+FLAT_MAX_ROUGHNESS = 0.10
+#: A flat's 1st percentile over its median level must be at least this: the source fills the view
+#: (0.68 at the 5th percentile under the simulator's vignetting; a panel's image leaves the frame
+#: around it dark: about 0).
+FLAT_MIN_FILL = 0.05
+
+
+def check_flats(flats: Sequence[np.ndarray], dark: np.ndarray, name: Callable[[str, int], str]) -> None:
+    """Refuse a flat that is not the image of a uniform source filling the view: too rough (a dot
+    capture, a sparse frame) or dark around (the panel itself). Every 4th pixel, dark subtracted."""
+    d = dark[::4, ::4]
+    for k, f in enumerate(flats):
+        g = f[::4, ::4].astype(np.float32) - d
+        level = float(np.median(g))
+        rough = float(np.median(np.abs(np.diff(g, axis=1)))) / level if level > 0 else np.inf
+        if rough > FLAT_MAX_ROUGHNESS:
+            raise InvalidInputError(
+                f"{name('flats', k)} is not flat: its pixels differ from their neighbours by "
+                f"{100 * rough:.0f} % of its level (a flat of a uniform source: a few %); is it a dot "
+                f"or sparse capture? take the flats of a uniform source (sphere, diffuser) filling the view")
+        fill = float(np.percentile(g, 1)) / level
+        if fill < FLAT_MIN_FILL:
+            raise InvalidInputError(
+                f"{name('flats', k)} does not fill the view: its darkest 1 % of pixels are at "
+                f"{100 * fill:.1f} % of its level; is it an image of the panel? a flat is a uniform source "
+                f"(sphere, diffuser) that fills the whole view")
+
+
 def frame_namer(names: dict[str, Sequence[str]] | None) -> Callable[[str, int], str]:
     """``name(role, k)``: frame ``k`` of ``role`` (``"captures"``, ``"darks"``, ...) as the
     messages name it: its file name where ``names`` has one, else e.g. ``"capture 3"``."""
@@ -356,6 +387,7 @@ def prepare_frames(
             )
     flat_avg = average(flats)
     fdark = dark if fdarks is None else average(fdarks)
+    check_flats(flats, fdark, nm)
     flat = normalised_flat(flat_avg, fdark, view=sel, name="the mean of the flats",
                            hot=hot if fdarks is None else hot_pixel_mask(fdark))
     nm0 = estimate_noise(darks, flats, dark=fdark, hot=hot)

@@ -101,3 +101,24 @@ def test_a_dot_capture_or_the_panel_given_as_a_flat_is_refused():
         prepare_frames(caps, drk, [flt[0], ms.dots.image, *flt[2:]], S=3, flat_darks=fd)
     with pytest.raises(InvalidInputError, match=r"flat 0 does not fill the view: .* image of the panel"):
         prepare_frames(caps, drk, [full, *flt[1:]], S=3, flat_darks=fd)
+
+
+def test_a_measurement_that_cannot_be_is_refused():
+    from panelrectify.measure.checks import MAX_DEFECT_SHARE, check_result
+
+    lum = np.full((40, 50), 0.8, np.float32)
+    lum[0, :5] = np.nan  # not measured
+    sigma = np.full_like(lum, 0.01)
+    check_result(lum, sigma, 0.97, int(MAX_DEFECT_SHARE * np.isfinite(lum).sum()))  # at the limit: kept
+    bad = sigma.copy()
+    bad[3, 4] = -0.002
+    with pytest.raises(InvalidInputError, match=r"cannot be right: 1 pixel\(s\) with a 1-sigma at or below 0"):
+        check_result(lum, bad, 0.97, 0)
+    with pytest.raises(InvalidInputError, match=r"uniformity \(min / max of the mura map\) of -0.1"):
+        check_result(lum, sigma, -0.1, 0)
+    with pytest.raises(InvalidInputError, match=r"median luminance of -0.8"):
+        check_result(-lum, sigma, 0.97, 0)
+    with pytest.raises(InvalidInputError, match=r"800 of 1995 measured pixels flagged as defects \(40.1 %"):
+        check_result(lum, sigma, 0.97, 800)
+    with pytest.raises(InvalidInputError, match="no panel pixel could be measured"):
+        check_result(np.full_like(lum, np.nan), sigma, 0.97, 0)

@@ -10,6 +10,9 @@ map), over anchors spread across the panel. :func:`check_capture_set` refuses, n
   calibration of another rig or lens);
 - a full-field capture lit on one pixel in ``S × S`` only (a sparse frame given as full field).
 
+:func:`check_result` refuses, after the estimator, a measurement that cannot be (σ ≤ 0,
+uniformity ≤ 0, more than a stated share of pixels flagged).
+
 (Frames given twice are refused earlier, by :func:`~panelrectify.measure.frames.check_distinct`.)
 """
 
@@ -24,7 +27,8 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["lattice_points", "lattice_light", "check_capture_set", "MIN_CONTRAST", "MIN_FULL_RATIO"]
+__all__ = ["lattice_points", "lattice_light", "check_capture_set", "check_result", "MIN_CONTRAST",
+           "MIN_FULL_RATIO", "MAX_DEFECT_SHARE"]
 
 #: A sparse frame's light on its own phase over the median of the other phases, at least
 #: (its own calibration gives 2.6–3.8 on the simulator's barrel, paper and fisheye-wide rigs at
@@ -33,6 +37,9 @@ MIN_CONTRAST = 1.8
 #: A full-field capture's least lit phase over its most lit one, at least (about 1 when lit
 #: everywhere; a sparse frame gives under 0.3).
 MIN_FULL_RATIO = 0.5
+#: At most this share of the measured pixels may be flagged as defects (the simulator's panels:
+#: 6 in 331,776; the mistakes of a mixed-up capture set flag 4–44 %).
+MAX_DEFECT_SHARE = 0.02
 _ANCHORS = 48  # anchors per panel side
 
 
@@ -109,3 +116,29 @@ def check_capture_set(corrected: Sequence[np.ndarray], S: int | None, calib: Any
                 f"its place in the set is frame {want}: frames swapped or one given twice? give the "
                 f"{S * S} frames in the order of sparse.json (sparse-{S}-0-0 … sparse-{S}-{S - 1}-{S - 1})")
     return {"phase_contrast_min": float(min(contrast)), "phase_contrast_median": float(np.median(contrast))}
+
+
+def check_result(lum: np.ndarray, sigma: np.ndarray, uniformity: float, n_defects: int) -> None:
+    """Refuse a measurement that cannot be: a luminance or a 1-σ at or below 0, a uniformity (min /
+    max of the mura map) at or below 0, or more than :data:`MAX_DEFECT_SHARE` of the measured
+    pixels flagged; the captures, darks, flats and calibration then do not belong together."""
+    measured = np.isfinite(lum)
+    n = int(measured.sum())
+    if n == 0:
+        raise InvalidInputError("no panel pixel could be measured; is the panel in the calibration's view?")
+    why = []
+    bad_sigma = int((~(sigma[measured] > 0)).sum())
+    if bad_sigma:
+        why.append(f"{bad_sigma} pixel(s) with a 1-sigma at or below 0")
+    med = float(np.median(lum[measured]))
+    if not med > 0:
+        why.append(f"a median luminance of {med:.3g}")
+    if not uniformity > 0:
+        why.append(f"a uniformity (min / max of the mura map) of {uniformity:.3g}")
+    if n_defects > MAX_DEFECT_SHARE * n:
+        why.append(f"{n_defects} of {n} measured pixels flagged as defects ({100 * n_defects / n:.1f} %, "
+                   f"more than {100 * MAX_DEFECT_SHARE:g} %)")
+    if why:
+        raise InvalidInputError(
+            "the measurement cannot be right: " + "; ".join(why) + "; do the captures, darks, flats and "
+            "calibration belong together (same rig, lens, exposure, in the order of sparse.json)?")

@@ -78,7 +78,7 @@ def measure_arrays(
     exposure (default ``darks``).
     """
     from .estimate import measure_full, measure_sparse
-    from .checks import check_capture_set
+    from .checks import check_capture_set, check_result
     from .frames import frame_namer, prepare_frames
     from .photometry import Exposures, area_summary, check_flat_darks, to_luminance
 
@@ -115,6 +115,7 @@ def measure_arrays(
     defects = find_defects(lum, thresholds=th, sigma=sigma)
     mura = mura_map(lum, defects=defects, window=th.window)
     mstats = mura_stats(lum, mura, defects=defects, window=th.window)
+    check_result(lum, sigma, float(mstats.get("uniformity", float("nan"))), len(defects))
     t["defects_mura_s"] = time.perf_counter() - t2
     in_view = calib.compact_map().spans.mask()
     measured = np.isfinite(lum)

@@ -15,8 +15,10 @@ import contextlib
 import json
 import math
 import os
+import signal
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +26,7 @@ import numpy as np
 
 from .errors import InvalidInputError, PatternSpecError
 
-__all__ = ["as_points", "atomic_path", "atomic_write_bytes", "read_image", "write_image", "check_image",
+__all__ = ["as_points", "atomic_path", "atomic_paths", "atomic_write_bytes", "read_image", "write_image", "check_image",
            "read_capture", "check_capture_header", "read_json", "check_known_keys", "check_sparse_step",
            "CAPTURE_DTYPES", "SPARSE_STEPS", "whole_number", "finite_number"]
 
@@ -38,10 +40,8 @@ SPARSE_STEPS = range(2, 17)
 _SUFFIXES = (".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".npy")
 
 
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it to ``path`` if the block succeeds."""
-    target = Path(path)
+def _temp_beside(target: Path) -> Path:
+    """A new empty file in ``target``'s folder, named after it, with the usual permissions."""
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise InvalidInputError(
@@ -49,16 +49,43 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         )
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part" + target.suffix, dir=folder)
     os.close(fd)
-    tmp_path = Path(tmp)
     umask = os.umask(0)
     os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual permissions
+    return Path(tmp)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it to ``path`` if the block succeeds."""
+    with atomic_paths([path]) as (tmp,):
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Sequence[str | os.PathLike[str]]) -> Iterator[list[Path]]:
+    """Several files as one transaction: a temporary path beside each of ``paths``, all renamed
+    into place when the block succeeds (Ctrl-C held off while they are), none when it fails or is
+    interrupted (the temporary files are removed and the previous files stay as they were)."""
+    targets = [Path(p) for p in paths]
+    tmps: list[Path] = []
     try:
-        yield tmp_path
-        os.replace(tmp_path, target)
+        for t in targets:
+            tmps.append(_temp_beside(t))
+        yield tmps
+        held = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
+        if held:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            for tmp, t in zip(tmps, targets):
+                os.replace(tmp, t)
+        finally:
+            if held:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        for tmp in tmps:
+            if tmp.exists():
+                tmp.unlink()
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:

@@ -212,3 +212,32 @@ def test_full_field_with_the_psf_of_a_sparse_report(rigset, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a PixelPSF" in err[0]
     assert list(out2.iterdir()) == []
+
+
+def test_an_interrupt_while_writing_keeps_the_previous_outputs_whole(rigset, tmp_path, capsys, monkeypatch):
+    """All outputs or none: Ctrl-C in the write phase leaves the previous run's files as they were
+    and no temporary file behind."""
+    import panelrectify.io as pio
+
+    _, paths = rigset
+    out = tmp_path / "out"
+    out.mkdir()
+    old = {n: f"previous {n}".encode() for n in ("lum.tiff", "sigma.tiff", "mura.tiff", "defects.json",
+                                                  "measure.json")}
+    for n, b in old.items():
+        (out / n).write_bytes(b)
+    real, calls = pio.write_image, []
+
+    def write_then_interrupt(path, image):
+        calls.append(path)
+        if len(calls) == 2:  # the second image: half of the set is written
+            raise KeyboardInterrupt
+        real(path, image)
+
+    monkeypatch.setattr(pio, "write_image", write_then_interrupt)
+    assert main(_argv(paths, out)) == 130
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == old
+    monkeypatch.setattr(pio, "write_image", real)
+    assert main(_argv(paths, out)) == 0  # and a run that completes replaces them all
+    assert all((out / n).read_bytes() != b for n, b in old.items())
+    assert sorted(p.name for p in out.iterdir()) == sorted(old)

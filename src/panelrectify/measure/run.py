@@ -245,7 +245,7 @@ def measure_files(
         brighter than the captures.
     """
     from ..calibrate.calibration import Calibration
-    from ..io import atomic_write_bytes, write_image
+    from ..io import atomic_paths, write_image
     from .frames import check_counts, load_frames
 
     t0 = time.perf_counter()
@@ -289,16 +289,18 @@ def measure_files(
     rep["outputs"] = {k: (str(v) if v is not None else None) for k, v in
                       dict(lum=output, sigma=sigma, mura=mura, defects=defects, report=report).items()}
     t1 = time.perf_counter()
-    write_image(output, out.luminance)
-    if sigma is not None:
-        write_image(sigma, out.sigma)
-    if mura is not None:
-        write_image(mura, out.mura)
-    if defects is not None:
-        atomic_write_bytes(defects, (json.dumps(list(out.defects), indent=1) + "\n").encode())
-    rep["timings"]["read_s"] = t_read
-    rep["timings"]["write_s"] = time.perf_counter() - t1
-    rep["timings"]["total_s"] = time.perf_counter() - t0
-    if report is not None:
-        atomic_write_bytes(report, (json.dumps(rep, indent=2, allow_nan=True) + "\n").encode())
+    targets = {k: v for k, v in dict(lum=output, sigma=sigma, mura=mura, defects=defects, report=report).items()
+               if v is not None}
+    with atomic_paths(list(targets.values())) as staged:  # all outputs or none, never a mixed set
+        tmp = dict(zip(targets, staged))
+        for key, arr in (("lum", out.luminance), ("sigma", out.sigma), ("mura", out.mura)):
+            if key in tmp:
+                write_image(tmp[key], arr)
+        if "defects" in tmp:
+            tmp["defects"].write_bytes((json.dumps(list(out.defects), indent=1) + "\n").encode())
+        rep["timings"]["read_s"] = t_read
+        rep["timings"]["write_s"] = time.perf_counter() - t1
+        rep["timings"]["total_s"] = time.perf_counter() - t0
+        if "report" in tmp:
+            tmp["report"].write_bytes((json.dumps(rep, indent=2, allow_nan=True) + "\n").encode())
     return rep

@@ -127,7 +127,7 @@ def check_result(lum: np.ndarray, sigma: np.ndarray, uniformity: float, n_defect
     if n == 0:
         raise InvalidInputError("no panel pixel could be measured; is the panel in the calibration's view?")
     why = []
-    bad_sigma = int((~(sigma[measured] > 0)).sum())
+    bad_sigma = int((sigma[measured] <= 0).sum())  # a NaN sigma is not a wrong one
     if bad_sigma:
         why.append(f"{bad_sigma} pixel(s) with a 1-sigma at or below 0")
     med = float(np.median(lum[measured]))

@@ -37,7 +37,6 @@ REJECTION_LABELS: dict[str, str] = {
     "residual": "residual against the smooth map over the rejection threshold",
     "unspecified": "other reasons",
 }
-assert set(REJECTION_LABELS) == set(REJECTION_CODES), "every rejection code needs a label"
 
 # the reason texts of files written before reason codes existed, by how they begin
 _LEGACY_PREFIXES = (

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..io import read_json
-from .defects import DefectThresholds, find_defects
+from .defects import DEFECT_KINDS, DefectThresholds, find_defects
 from .mura import mura_map, mura_stats
 from .result import Measurement
 
@@ -119,7 +119,7 @@ def measure_arrays(
     t["defects_mura_s"] = time.perf_counter() - t2
     in_view = calib.compact_map().spans.mask()
     measured = np.isfinite(lum)
-    counts = {k: sum(1 for d in defects if d["kind"] == k) for k in ("dead", "dim", "bright")}
+    counts = {k: sum(1 for d in defects if d["kind"] == k) for k in DEFECT_KINDS}
     psf = res.psf.to_dict()
     ok = measured & in_view
     report = {

@@ -68,22 +68,21 @@ def check_out(out: object, shape: tuple[int, ...], dt: np.dtype, image: np.ndarr
         raise InvalidInputError("out shares memory with image; pass a separate output array")
 
 
-def check_camera_image(image: object, camera_shape: tuple[int, int], *, what: str) -> np.ndarray:
+def check_camera_image(image: object, camera_shape: tuple[int, int]) -> np.ndarray:
     """A mono ``(H, W)`` or colour ``(H, W, C)`` uint8/uint16/float32 image of ``camera_shape``
     (:func:`panelrectify.io.check_image`, without the pass over the pixels for NaN: a NaN pixel
-    gives NaN where it is sampled), C-contiguous (a non-contiguous view is copied once). ``what``
-    names the map it is for (kept for the callers; the message names the calibration)."""
+    gives NaN where it is sampled), C-contiguous (a non-contiguous view is copied once)."""
     return np.ascontiguousarray(check_image(image, name="image", dtypes=CAPTURE_DTYPES,
                                             shape=tuple(camera_shape), allow_color=True, finite=False))
 
 
 def check_apply(image: object, out: np.ndarray | None, fill: float | None, dtype: DTypeLike, *,
-                camera_shape: tuple[int, int], panel_shape: tuple[int, int],
-                what: str) -> tuple[np.ndarray, np.ndarray, float | int]:
+                camera_shape: tuple[int, int],
+                panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float | int]:
     """The arguments of a resampler's ``apply``, checked: ``(image, out, fill)`` with ``image``
     C-contiguous, ``out`` allocated if None, ``fill`` defaulted for the output dtype."""
     out_dtype = as_out_dtype(dtype)
-    img = check_camera_image(image, camera_shape, what=what)
+    img = check_camera_image(image, camera_shape)
     fill_value = as_fill(fill, out_dtype)
     shape = tuple(panel_shape) + img.shape[2:]
     if out is None:

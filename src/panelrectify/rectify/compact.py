@@ -327,7 +327,7 @@ class CompactMap:
         if is_device_array(image) or is_device_array(out):
             return self._apply_device(image, out, fill, dtype, backend)
         img, out, fill_value = check_apply(image, out, fill, dtype, camera_shape=self.camera_shape,
-                                           panel_shape=self.panel_shape, what="CompactMap")
+                                           panel_shape=self.panel_shape)
         name = resolve_backend_name(backend, compact=True)
         impl = get_backend(name)
         if not hasattr(impl, "remap_compact"):

@@ -246,7 +246,7 @@ def _pipeline(backend: CudaBackend, cmap: Any, frames: Iterator[np.ndarray], out
 
     try:
         for k, frame in enumerate(frames):
-            img = check_camera_image(frame, cmap.camera_shape, what="CompactMap")
+            img = check_camera_image(frame, cmap.camera_shape)
             if first is None:
                 first = img
                 shape = tuple(cmap.panel_shape) + img.shape[2:]

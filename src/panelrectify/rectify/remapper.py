@@ -187,7 +187,7 @@ class Remapper:
             Wrong image type, dtype or size; bad ``out``, ``fill``, ``dtype`` or ``backend``.
         """
         img, out, fill_value = check_apply(image, out, fill, dtype, camera_shape=self.camera_shape,
-                                           panel_shape=self.panel_shape, what="Remapper")
+                                           panel_shape=self.panel_shape)
         name = resolve_backend_name(backend)
         impl = get_backend(name)
         if name not in self._states:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uint64
 
 __all__: list[str] = []
 
@@ -24,12 +24,14 @@ _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)
-def eval_footprints(px, py, poly, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
+def eval_footprints(px, py, poly, psum, tile, R, O, H, W, vals, org, inside):  # pragma: no cover
     """Footprints of sources at camera ``(px, py)`` from polyphase tile tables
-    ``poly[ty, tx, iy, ix, l, k] = T[l·O + iy, k·O + ix]`` (``(nty, ntx, O+1, O+1, K, K)``).
+    ``poly[ty, tx, iy, ix, l, k] = T[l·O + iy, k·O + ix]`` (``(nty, ntx, O+1, O+1, K, K)``) and
+    their block sums ``psum`` (``(nty, ntx, O+1, O+1)``).
 
     Bilinear in the sub-pixel phase (a blend of four contiguous K×K blocks), renormalised so that
-    each window sums to 1; ``inside`` is the fraction of that light inside the ``H × W`` frame.
+    each window sums to 1 (the blend of the block sums); ``inside`` is the fraction of that light
+    inside the ``H × W`` frame.
     """
     N = px.shape[0]
     K = 2 * R + 1
@@ -52,30 +54,31 @@ def eval_footprints(px, py, poly, tile, R, O, H, W, vals, org, inside):  # pragm
         w01 = (1.0 - fy) * fx
         w10 = fy * (1.0 - fx)
         w11 = fy * fx
+        s = (w00 * psum[ty, tx, iy, ix] + w01 * psum[ty, tx, iy, ix + 1]
+             + w10 * psum[ty, tx, iy + 1, ix] + w11 * psum[ty, tx, iy + 1, ix + 1])
+        inv = 1.0 / s if s > 0 else 0.0
+        a00 = np.float32(w00 * inv)
+        a01 = np.float32(w01 * inv)
+        a10 = np.float32(w10 * inv)
+        a11 = np.float32(w11 * inv)
         P00 = poly[ty, tx, iy, ix]
         P01 = poly[ty, tx, iy, ix + 1]
         P10 = poly[ty, tx, iy + 1, ix]
         P11 = poly[ty, tx, iy + 1, ix + 1]
-        s = 0.0
         for l in range(K):
             for k in range(K):
-                v = w00 * P00[l, k] + w01 * P01[l, k] + w10 * P10[l, k] + w11 * P11[l, k]
-                vals[i, l, k] = v
-                s += v
+                vals[i, l, k] = a00 * P00[l, k] + a01 * P01[l, k] + a10 * P10[l, k] + a11 * P11[l, k]
         x0 = int(cx) - R
         y0 = int(cy) - R
         org[i, 0] = x0
         org[i, 1] = y0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+            inside[i] = 1.0 if s > 0 else 0.0
+            continue
         ins = 0.0
-        inv = 1.0 / s if s > 0 else 0.0
-        for l in range(K):
-            yy = y0 + l
-            for k in range(K):
-                v = vals[i, l, k] * inv
-                vals[i, l, k] = v
-                xx = x0 + k
-                if 0 <= yy < H and 0 <= xx < W:
-                    ins += v
+        for l in range(max(-y0, 0), min(H - y0, K)):
+            for k in range(max(-x0, 0), min(W - x0, K)):
+                ins += vals[i, l, k]
         inside[i] = ins
 
 
@@ -93,6 +96,13 @@ def splat_blocks(vals, org, flux, starts, blocks, out):  # pragma: no cover
                 continue
             x0 = org[i, 0]
             y0 = org[i, 1]
+            if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:  # inside: unsigned indices
+                ux = uint64(x0)
+                for l in range(K):
+                    uy = uint64(y0 + l)
+                    for k in range(K):
+                        out[uy, ux + uint64(k)] += f * vals[i, l, k]
+                continue
             for l in range(K):
                 yy = y0 + l
                 if yy < 0 or yy >= H:
@@ -118,6 +128,70 @@ def weights(model, flat, gain, read2, out):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
+def weights_chi2(model, frame, flat, gain, read2, out):  # pragma: no cover
+    """:func:`weights` and, in the same pass, :func:`chi2` of ``frame`` against ``model``."""
+    H, W = model.shape
+    s = np.zeros(H)
+    c = np.zeros(H)
+    for y in prange(H):
+        a = 0.0
+        b = 0.0
+        for x in range(W):
+            m = model[y, x]
+            f = flat[y, x]
+            v = gain * max(m, 0.0) * f + read2
+            wt = f * f / v if v > 0 else 0.0
+            out[y, x] = wt
+            if m > 0:
+                d = frame[y, x] - m
+                a += d * d * wt
+                b += 1.0
+        s[y] = a
+        c[y] = b
+    return s.sum(), c.sum()
+
+
+@njit(cache=True, parallel=True)
+def zero(img):  # pragma: no cover
+    """``img[...] = 0``, rows in parallel."""
+    H, W = img.shape
+    for y in prange(H):
+        for x in range(W):
+            img[y, x] = 0.0
+
+
+@njit(cache=True, parallel=True)
+def add_scaled(img, a, other):  # pragma: no cover
+    """``img += a · other``, rows in parallel."""
+    H, W = img.shape
+    for y in prange(H):
+        for x in range(W):
+            img[y, x] += a * other[y, x]
+
+
+@njit(cache=True, parallel=True)
+def cg_step(alpha, x, r, p, Ap, P):  # pragma: no cover
+    """One conjugate-gradient update in one pass: ``x += α p``, ``r −= α Ap``; returns
+    ``(r · P r, r · r)``."""
+    rz = 0.0
+    rr = 0.0
+    for i in prange(x.shape[0]):
+        x[i] += alpha * p[i]
+        ri = r[i] - alpha * Ap[i]
+        r[i] = ri
+        rz += ri * P[i] * ri
+        rr += ri * ri
+    return rz, rr
+
+
+@njit(cache=True, parallel=True)
+def cg_direction(beta, p, r, P):  # pragma: no cover
+    """``p = P r + β p``, in place."""
+    for i in prange(p.shape[0]):
+        p[i] = P[i] * r[i] + beta * p[i]
+
+
+@njit(cache=True, parallel=True)
 def chi2(frame, model, flat, gain, read2):  # pragma: no cover
     """``(Σ w (c − M)², count)`` over the pixels where the model is positive (covered)."""
     H, W = frame.shape
@@ -138,7 +212,7 @@ def chi2(frame, model, flat, gain, read2):  # pragma: no cover
     return s.sum(), c.sum()
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=_FM)
 def gather(vals, org, img, w, out):  # pragma: no cover
     """``out[i] = Σ F_i w img`` (the transpose of the splat, weighted): the full-field matvec's half."""
     H, W = img.shape
@@ -148,6 +222,14 @@ def gather(vals, org, img, w, out):  # pragma: no cover
         x0 = org[i, 0]
         y0 = org[i, 1]
         s = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:  # inside: unsigned indices
+            ux = uint64(x0)
+            for l in range(K):
+                uy = uint64(y0 + l)
+                for k in range(K):
+                    s += vals[i, l, k] * w[uy, ux + uint64(k)] * img[uy, ux + uint64(k)]
+            out[i] = s
+            continue
         for l in range(K):
             yy = y0 + l
             if yy < 0 or yy >= H:
@@ -159,7 +241,7 @@ def gather(vals, org, img, w, out):  # pragma: no cover
         out[i] = s
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=_FM)
 def gather_normal(vals, org, frame, model, w, b, ax, diag):  # pragma: no cover
     """In one pass over the footprints: ``b = Fᵀ W frame`` (a solve's right-hand side), ``ax =
     Fᵀ W model`` (``A x`` for the fluxes the model was splatted from) and ``diag = Σ F² w`` (the
@@ -173,20 +255,62 @@ def gather_normal(vals, org, frame, model, w, b, ax, diag):  # pragma: no cover
         s = 0.0
         m = 0.0
         d = 0.0
-        for l in range(K):
-            yy = y0 + l
-            if yy < 0 or yy >= H:
-                continue
-            for k in range(K):
-                xx = x0 + k
-                if 0 <= xx < W:
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:  # inside: unsigned indices
+            ux = uint64(x0)
+            for l in range(K):
+                uy = uint64(y0 + l)
+                for k in range(K):
+                    xu = ux + uint64(k)
                     f = vals[i, l, k]
-                    fw = f * w[yy, xx]
-                    s += fw * frame[yy, xx]
-                    m += fw * model[yy, xx]
+                    fw = f * w[uy, xu]
+                    s += fw * frame[uy, xu]
+                    m += fw * model[uy, xu]
                     d += fw * f
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        f = vals[i, l, k]
+                        fw = f * w[yy, xx]
+                        s += fw * frame[yy, xx]
+                        m += fw * model[yy, xx]
+                        d += fw * f
         b[i] = s
         ax[i] = m
+        diag[i] = d
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def gather_diag(vals, org, w, diag):  # pragma: no cover
+    """``diag = Σ F² w`` per source (the normal equations' diagonal)."""
+    H, W = w.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        d = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:  # inside: unsigned indices
+            ux = uint64(x0)
+            for l in range(K):
+                uy = uint64(y0 + l)
+                for k in range(K):
+                    f = vals[i, l, k]
+                    d += f * f * w[uy, ux + uint64(k)]
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        f = vals[i, l, k]
+                        d += f * f * w[yy, xx]
         diag[i] = d
 
 

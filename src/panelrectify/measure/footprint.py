@@ -189,8 +189,8 @@ def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None =
     org = np.empty((N, 2), np.int64)
     inside = np.empty(N, np.float64)
     if N:
-        K.eval_footprints(p[:, 0].copy(), p[:, 1].copy(), psf.polyphase_tiles(tile), float(tile), R, O,
-                          H, W, vals, org, inside)
+        K.eval_footprints(p[:, 0].copy(), p[:, 1].copy(), psf.polyphase_tiles(tile),
+                          psf.polyphase_sums(tile), float(tile), R, O, H, W, vals, org, inside)
     if row_ptr is None:
         row_ptr = np.array([0, N], dtype=np.int64)
     row_ptr = np.ascontiguousarray(row_ptr, dtype=np.int64)

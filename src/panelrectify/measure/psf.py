@@ -158,6 +158,14 @@ class PixelPSF:
             self._cache[key] = np.ascontiguousarray(P, dtype=np.float32)
         return self._cache[key]
 
+    def polyphase_sums(self, tile: int = 128) -> np.ndarray:
+        """``(nty, ntx, O+1, O+1)`` float64: the light of each window of :meth:`polyphase_tiles`
+        (what a footprint is divided by to sum to 1; cached)."""
+        key = f"psum{tile}"
+        if key not in self._cache:
+            self._cache[key] = self.polyphase_tiles(tile).astype(np.float64).sum(axis=(-1, -2))
+        return self._cache[key]
+
     def light_outside(self, radius: int) -> float:
         """Largest fraction (over nodes and sub-pixel phases) of a window's light that falls
         outside the smaller window of half-width ``radius``."""

@@ -201,6 +201,30 @@ def anchor_offsets(frame, pos, valid, start, R, n_iter, out):  # pragma: no cove
             out[n, 5] = rms
 
 
+@numba.njit(cache=True, parallel=True)
+def _polynomial(p, cx, cy, norm, c, order, out):  # pragma: no cover
+    """``out[n] = c @ terms(((x, y) − centre) / norm)`` (``c`` ``(2, T)``, the monomials of
+    :func:`_terms` in its order) without the ``(N, T)`` matrix."""
+    for n in numba.prange(p.shape[0]):
+        u = (p[n, 0] - cx) / norm
+        v = (p[n, 1] - cy) / norm
+        dx = 0.0
+        dy = 0.0
+        t = 0
+        for d in range(order + 1):
+            for j in range(d + 1):
+                m = 1.0
+                for _ in range(d - j):
+                    m *= u
+                for _ in range(j):
+                    m *= v
+                dx += c[0, t] * m
+                dy += c[1, t] * m
+                t += 1
+        out[n, 0] = dx
+        out[n, 1] = dy
+
+
 def _terms(uv: np.ndarray, order: int) -> np.ndarray:
     """``(N, T)`` monomials ``u^i v^j`` (``i + j <= order``, 1 first, then u, v, …)."""
     u, v = uv[:, 0], uv[:, 1]
@@ -240,9 +264,11 @@ class Registration:
         return self._eval(self.coeffs[int(k)], xy)
 
     def _eval(self, c: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        p = np.asarray(xy, np.float64)
-        uv = (p - np.asarray(self.centre)) / self.norm
-        return _terms(uv, self.order) @ c.T
+        p = np.ascontiguousarray(xy, np.float64).reshape(-1, 2)
+        out = np.empty_like(p)
+        _polynomial(p, float(self.centre[0]), float(self.centre[1]), float(self.norm),
+                    np.ascontiguousarray(c, np.float64), int(self.order), out)
+        return out
 
     def warp(self, k: int, xy: np.ndarray) -> np.ndarray:
         """Camera positions of frame ``k``'s pixels: ``xy`` (the map's) plus the displacement."""

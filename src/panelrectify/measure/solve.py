@@ -15,7 +15,7 @@ from . import _kernels as K
 from .footprint import Footprints, PanelGeometry
 from .noise import NoiseModel
 
-__all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "START_TOL", "Solution",
+__all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "Solution",
            "bands", "lit_pixels", "normal_operator", "pcg", "solve_frame"]
 
 #: ... and one keeping less than this is left out of the solve
@@ -79,48 +79,51 @@ def lit_pixels(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> LitPixel
 
 
 def pcg(apply_A: Any, b: np.ndarray, x: np.ndarray, P: np.ndarray, n_iter: int,
-         tol: float, *, r: np.ndarray | None = None) -> tuple[np.ndarray, int, float]:
+         tol: float, *, r: np.ndarray | None = None,
+         on_step: Any = None) -> tuple[np.ndarray, int, float]:
     """Preconditioned conjugate gradients for ``A x = b`` (``A`` symmetric positive definite,
     ``apply_A(v) -> A v``, ``P`` the inverse of its diagonal, 0 for unknowns held at ``x``), from
     ``x`` until the residual is ``tol`` of ``|b|``: ``(x, iterations, relative residual)``.
-    ``r``: the residual ``b − A x`` when the caller has it (saves a matvec)."""
-    x = x.copy()
-    r = (b - apply_A(x)) if r is None else r.copy()
+    ``r``: the residual ``b − A x`` when the caller has it (saves a matvec); ``on_step(α)``:
+    called after each step ``x += α p`` (``p`` the vector of the last ``apply_A``)."""
+    x = np.array(x, np.float64)
+    r = (b - apply_A(x)) if r is None else np.array(r, np.float64)
+    P = np.ascontiguousarray(P, np.float64)
     r[P == 0] = 0.0
-    z = P * r
-    p = z.copy()
-    rz = float(r @ z)
+    p = P * r
+    rz = float(r @ p)
     bn = float(np.sqrt(b @ b)) or 1.0
     it = 0
     res = float(np.sqrt(r @ r)) / bn
     while it < n_iter and res > tol:
-        Ap = apply_A(p)
+        Ap = np.ascontiguousarray(apply_A(p), np.float64)
         pAp = float(p @ Ap)
         if not pAp > 0:
             break
         alpha = rz / pAp
-        x += alpha * p
-        r -= alpha * Ap
-        z = P * r
-        rz_new = float(r @ z)
-        p = z + (rz_new / rz) * p
+        rz_new, rr = K.cg_step(alpha, x, r, p, Ap, P)  # x += α p, r −= α Ap
+        if on_step is not None:
+            on_step(alpha)
+        K.cg_direction(rz_new / rz if rz > 0 else 0.0, p, r, P)  # p = P r + β p
         rz = rz_new
         it += 1
-        res = float(np.sqrt(r @ r)) / bn
+        res = math.sqrt(rr) / bn
     return x, it, res
 
 
 def normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int]) -> Any:
-    """``v -> Fᵀ W F v``: a splat into one reused image, then the weighted gather."""
+    """``v -> Fᵀ W F v``: a splat into one reused image (``A.image``: ``F v`` of the last
+    ``v``), then the weighted gather."""
     img = np.zeros(shape, np.float32)
 
     def A(v: np.ndarray) -> np.ndarray:
-        img.fill(0.0)
+        K.zero(img)
         fp.splat(v, out=img)
         out = np.empty(fp.n)
         K.gather(fp.values, fp.origin, img, w, out)
         return out
 
+    A.image = img  # type: ignore[attr-defined]
     return A
 
 
@@ -140,24 +143,26 @@ class Solution:
     cg_iterations: int = 0
 
 
-#: relative residual of the conjugate-gradient solves of a sparse frame (the unweighted first one
-#: to START_TOL: it only starts the weighted one), and their limit
+#: relative residual of the weighted conjugate-gradient solves of a sparse frame, and their limit
 SOLVE_TOL = 1e-4
-START_TOL = 1e-2
 SOLVE_MAX_ITER = 200
 
 
 def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarray, *,
            iterations: int, want_weights: bool = False, zero: np.ndarray | None = None) -> Solution:
     """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``, solved jointly by
-    preconditioned conjugate gradients: first unweighted (weights from the noisy data would bias
-    it low, phase by phase), then up to ``iterations`` times re-weighted with the variance of the
-    current model (until a re-weighting leaves the solution within the tolerance). Where a wide
-    lens compresses the field, lit neighbours sit 2 camera px apart and their footprints overlap:
-    a solve that did not converge there (per-source sweeps) lost up to 13 % of their light, so
-    each weighted solve runs to a relative residual of ``SOLVE_TOL`` (the unweighted start to
-    ``START_TOL``). ``zero``: flat indices of camera pixels left out (weight 0: light no source
-    of ``fp`` explains, :mod:`.stuck`)."""
+    preconditioned conjugate gradients: started unweighted (weights from the noisy data would
+    bias it low, phase by phase) by one Jacobi step, ``Fᵀ c / diag(Fᵀ F)``, whose model only sets
+    the first weights (the same fluxes within 0.24 σ, 0.007 σ RMS, as an unweighted solve to 1 %
+    on ``fisheye-wide``), then up to ``iterations`` times re-weighted with the variance of the
+    current model (until a re-weighting leaves the solution within the tolerance;
+    ``iterations=0``: the unweighted solve itself). Where a wide lens compresses the field, lit
+    neighbours sit 2 camera px apart and their footprints overlap: a solve that did not converge
+    there (per-source sweeps) lost up to 13 % of their light, so each weighted solve runs to a
+    relative residual of ``SOLVE_TOL``. The model follows each CG step (no splat of its own);
+    χ² and the diagonal (``1/sqrt(diag)``: each flux's σ) are those of the final fluxes with the
+    variance of their model. ``zero``: flat indices of camera pixels left out (weight 0:
+    light no source of ``fp`` explains, :mod:`.stuck`)."""
     H, W = frame.shape
 
     def weigh(m: np.ndarray, g: float, r2: float, out: np.ndarray) -> None:
@@ -166,7 +171,7 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
             out.ravel()[zero] = 0.0
 
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
-    model = np.zeros((H, W), np.float32)
+    model = np.zeros((H, W), np.float32)  # always F flux: re-splatted, or moved with each CG step
     use = fp.inside >= MIN_SOLVE
     w = np.empty((H, W), np.float32)
     weigh(model, 0.0, 1.0, w)  # flat²: unweighted in the raw frame's units
@@ -176,16 +181,19 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
     b, ax, diag = np.empty(fp.n), np.empty(fp.n), np.empty(fp.n)
     for k in range(int(iterations) + 1):
         if k:  # the previous fluxes' model gives the new weights
-            model.fill(0.0)
+            K.zero(model)
             fp.splat(flux, out=model)
             weigh(model, gain, read2, w)
         # b = Fᵀ W c, A x (from the model just splatted: no matvec of its own) and diag(A)
         K.gather_normal(fp.values, fp.origin, frame, model, w, b, ax, diag)
         P = np.where(use & (diag > 0), 1.0 / np.where(diag > 0, diag, 1.0), 0.0)
         b[P == 0] = 0.0
-        # the unweighted solve only starts the weighted one: to START_TOL
-        tol = SOLVE_TOL if (k or not iterations) else START_TOL
-        new, it, _ = pcg(normal_operator(fp, w, (H, W)), b, flux, P, SOLVE_MAX_ITER, tol, r=b - ax)
+        if not k and iterations:  # the unweighted start: one Jacobi step (it only sets the weights)
+            new, it = P * b, 0
+        else:
+            A = normal_operator(fp, w, (H, W))
+            new, it, _ = pcg(A, b, flux, P, SOLVE_MAX_ITER, SOLVE_TOL, r=b - ax,
+                             on_step=lambda a: K.add_scaled(model, a, A.image))
         its += it
         ok = use & np.isfinite(new) & (np.abs(flux) > 0)
         change = (float(np.max(np.abs(new[ok] - flux[ok]) / np.abs(flux[ok])))
@@ -193,15 +201,13 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
         flux = new
         if k and it == 0:  # the new weights left the solution within the tolerance: converged
             break
-    if want_weights or not iterations:  # the model of the final fluxes (else: of the last
-        model.fill(0.0)                  # re-weighting's input, within its tolerance; χ² only)
-        fp.splat(flux, out=model)
-    s, cnt = K.chi2(frame, model, flat, gain, read2)
+    # the final model's weights: χ² and the diagonal (the fluxes' σ) of the final fluxes
+    s, cnt = K.weights_chi2(model, frame, flat, gain, read2, w)
+    if zero is not None:
+        w.ravel()[zero] = 0.0
+    K.gather_diag(fp.values, fp.origin, w, diag)
+    out_w = w if want_weights else None
     chi2 = float(s) / max(cnt - int(use.sum()), 1)
-    out_w = None
-    if want_weights:
-        out_w = np.empty((H, W), np.float32)
-        weigh(model, gain, read2, out_w)
     flux = np.where(use & (diag > 0), flux, np.nan)
     return Solution(flux, diag, model, out_w, use, chi2, change, its)
 

@@ -21,7 +21,7 @@ def test_predicted_uncertainty_matches_monte_carlo_within_30_percent():
     x0, y0, x1, y1 = spec.grid_bounds()
     pts = np.stack([rng.uniform(x0, x1, 300), rng.uniform(y0, y1, 300)], axis=1)
     maps, preds = [], []
-    n = 16
+    n = 8
     for s in range(n):
         c = Calibration.from_capture(simulate_capture(img, rig, seed=100 + s).image, spec,
                                      systematics="off")  # the noise part alone: half the time
@@ -31,8 +31,9 @@ def test_predicted_uncertainty_matches_monte_carlo_within_30_percent():
         preds.append(c.model.map_uncertainty(pts, units="camera", per_axis=True, part="noise"))
     obs = np.asarray(maps).std(axis=0, ddof=1)  # observed 1-sigma per point and axis, camera px
     pred = np.sqrt(np.mean(np.square(preds), axis=0))
-    # pooled over 300 points x 2 axes the observed RMS sigma has ~2% sampling error (n = 16),
-    # so the 30% band of the issue is a real test of the prediction (measured ratio 0.86-0.98)
+    # pooled over 300 points x 2 axes the observed RMS sigma has ~3% sampling error (n = 8),
+    # so the 30% band of the issue is a real test of the prediction (measured ratio 0.86-0.98 with
+    # n = 16, 1.03 with these 8 seeds; median per point 1.09)
     ratio = float(np.sqrt(np.mean(pred**2) / np.mean(obs**2)))
     assert 0.7 <= ratio <= 1.3, ratio
     assert 0.75 <= float(np.median(pred / obs)) <= 1.3

@@ -58,11 +58,14 @@ def saturation_level(frames: Sequence[np.ndarray]) -> float:
 
 def average(frames: Sequence[np.ndarray]) -> np.ndarray:
     """Mean of equally shaped frames, float32 (accumulated in float64)."""
-    acc = np.zeros(frames[0].shape, np.float64)
-    for f in frames:
-        acc += f
-    acc /= len(frames)
-    return acc.astype(np.float32)
+    from ._frame_kernels import mean_of
+
+    frames = list(frames)
+    if len(frames) == 1:
+        return np.asarray(frames[0], np.float32).copy()
+    out = np.empty(frames[0].shape, np.float32)
+    mean_of(np.stack(frames), out)
+    return out
 
 
 def hot_pixel_mask(dark: np.ndarray, *, k: float = 12.0) -> np.ndarray:
@@ -108,15 +111,16 @@ def normalised_flat(flat: np.ndarray, dark: np.ndarray, *, view: np.ndarray | No
     return fn
 
 
-def _tile_stats(a: np.ndarray, mask: np.ndarray, t: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
-    """Per ``t × t`` tile: mean and variance of ``a``; tiles holding any pixel outside ``mask`` are dropped."""
-    H, W = a.shape
-    h, w = H // t * t, W // t * t
-    A = a[:h, :w].reshape(h // t, t, w // t, t)
-    ok = mask[:h, :w].reshape(h // t, t, w // t, t).all(axis=(1, 3))
-    mean = A.mean(axis=(1, 3), dtype=np.float64)[ok]
-    var = A.var(axis=(1, 3), dtype=np.float64, ddof=1)[ok]
-    return mean, var
+def _pair_tile_stats(a: np.ndarray, b: np.ndarray, dark: np.ndarray, mask: np.ndarray,
+                     t: int = _TILE) -> tuple[np.ndarray, np.ndarray]:
+    """Per ``t × t`` tile of a flat pair, in one pass: the mean of ``(a + b)/2 − dark`` and the
+    variance of ``a − b``; tiles holding any pixel outside ``mask`` are dropped."""
+    from ._frame_kernels import pair_tile_stats
+
+    nty, ntx = a.shape[0] // t, a.shape[1] // t
+    mean, var, ok = np.empty((nty, ntx)), np.empty((nty, ntx)), np.empty((nty, ntx), bool)
+    pair_tile_stats(a, b, np.ascontiguousarray(dark, np.float32), mask, t, mean, var, ok)
+    return mean[ok], var[ok]
 
 
 def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
@@ -155,10 +159,7 @@ def estimate_noise(darks: Sequence[np.ndarray], flats: Sequence[np.ndarray], *,
         read2 = (float(np.median(np.abs(d - np.median(d)))) * 1.4826) ** 2
     gains, weights = [], []
     for a, b in zip(flats[0::2], flats[1::2]):
-        ok = good & (a < sat) & (b < sat)
-        af, bf = a.astype(np.float32), b.astype(np.float32)
-        mean_sig, _ = _tile_stats((af + bf) * 0.5 - d_avg, ok)
-        _, var = _tile_stats(af - bf, ok)
+        mean_sig, var = _pair_tile_stats(a, b, d_avg, good & (a < sat) & (b < sat))
         keep = mean_sig > 10 * np.sqrt(max(read2, 1e-6))
         g = (var[keep] / 2 - read2) / mean_sig[keep]
         gains.append(g)
@@ -418,15 +419,18 @@ def prepare_frames(
     clipped = [] if clipped_out is None else clipped_out
     n_sel = max(int(sel.sum()), 1)
     hot_flat = hot.ravel()
+    from ._frame_kernels import corrected as correct, view_sum_and_clipped
+
     for k, c in enumerate(captures):
-        cm = float(c.sum(where=sel, dtype=np.float64)) / n_sel  # no copy of the pixels in view
+        total, n_clip = view_sum_and_clipped(c, sel, hot, float(sat))  # one pass, no copies
+        cm = float(total) / n_sel
         if dark_mean >= cm:
             raise InvalidInputError(
                 f"the darks (mean {dark_mean:.1f} DN) are brighter than capture {nm('captures', k)} "
                 f"(mean {cm:.1f} DN); were the darks taken with the lens capped, at the captures' "
                 f"exposure and gain?"
             )
-        clip = np.flatnonzero(c >= sat) if np.isfinite(sat) else np.zeros(0, np.int64)
+        clip = np.flatnonzero(c >= sat) if n_clip else np.zeros(0, np.int64)
         clip = clip[~hot_flat[clip]]
         n_view = n_sel
         if len(clip) > MAX_SATURATED_SHARE * n_view:
@@ -448,8 +452,8 @@ def prepare_frames(
     inv = (np.float32(1.0) / flat).astype(np.float32)
     corrected = []
     for c in captures:  # (capture − dark) / flat in one float32 buffer per capture
-        out = np.subtract(c, dark, dtype=np.float32)
-        out *= inv
+        out = np.empty(c.shape, np.float32)
+        correct(c, dark, inv, out)
         corrected.append(out)
     info = {
         "n_captures": len(captures), "n_darks": len(darks), "n_flats": len(flats),

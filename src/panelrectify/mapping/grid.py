@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.interpolate import BSpline, make_interp_spline
 
 from ..errors import InvalidInputError
 from ..pattern import DotGridSpec
@@ -286,6 +285,8 @@ class GridSpline:
         self.xs = np.asarray(xs, dtype=np.float64)
         self.ys = np.asarray(ys, dtype=np.float64)
         v = np.asarray(values, dtype=np.float64)
+        from scipy.interpolate import make_interp_spline
+
         k = 3
         spx = make_interp_spline(self.xs, v, k=k, axis=1)  # c: (ncx, ny, C)
         spy = make_interp_spline(self.ys, spx.c, k=k, axis=1)  # c: (ncy, ncx, C)
@@ -293,9 +294,13 @@ class GridSpline:
         self.coef = np.ascontiguousarray(spy.c)  # (ncy, ncx, C)
 
     def _dx(self, x: np.ndarray) -> sp.csr_array:
+        from scipy.interpolate import BSpline
+
         return BSpline.design_matrix(x, self.tx, 3, extrapolate=True)
 
     def _dy(self, y: np.ndarray) -> sp.csr_array:
+        from scipy.interpolate import BSpline
+
         return BSpline.design_matrix(y, self.ty, 3, extrapolate=True)
 
     def grid(self, xq: np.ndarray, yq: np.ndarray, out_dtype: type = np.float64) -> list[np.ndarray]:
@@ -357,6 +362,8 @@ class GridSpline:
 
 def interp_operator(nodes: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Dense ``(len(q), len(nodes))``: 1-D not-a-knot cubic interpolation weights at ``q``."""
+    from scipy.interpolate import make_interp_spline
+
     spl = make_interp_spline(nodes, np.eye(len(nodes)), k=3, axis=0)
     return spl(np.asarray(q, dtype=np.float64), extrapolate=True)
 

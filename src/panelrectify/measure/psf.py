@@ -141,7 +141,9 @@ class PixelPSF:
             cy = (np.arange(math.ceil(H / tile)) + 0.5) * tile
             wx = self._field_weights(cx, gx, nx)
             wy = self._field_weights(cy, gy, ny)
-            t = np.einsum("ya,xb,abij->yxij", wy, wx, self.tables.astype(np.float64))
+            # blended along x, then along y (two matrix products, not one 4-index sum)
+            t = np.tensordot(wx, self.tables.astype(np.float64), axes=([1], [1]))  # (ntx, gy, n, n)
+            t = np.tensordot(wy, t, axes=([1], [1]))  # (nty, ntx, n, n)
             self._cache[key] = np.ascontiguousarray(t, dtype=np.float32)
         return self._cache[key]
 

@@ -164,7 +164,9 @@ def _check_dirt(lens: str, scale: float, seed: int = 0) -> None:
 
 # seeds 6 (paper) and 3 (barrel): a hot pixel on a dot's flank, 1.4 px from its centre (it pulled
 # the accepted centre by 0.10 px), and two saturated dots next to the fiducial (accepted before)
-@pytest.mark.parametrize("lens, seed", [("paper", 0), ("barrel", 0), ("paper", 6), ("barrel", 3)])
+@pytest.mark.parametrize("lens, seed", [("paper", 0), ("barrel", 0),
+                                        pytest.param("paper", 6, marks=pytest.mark.slow),
+                                        pytest.param("barrel", 3, marks=pytest.mark.slow)])
 def test_dirt(lens, seed):
     _check_dirt(lens, SCALE, seed)
 
@@ -266,7 +268,12 @@ def _check_placement(rig, spec, cap, calib) -> dict[str, float]:
     return {"found": int(found.sum()), "rms": nanrms(e), "max": float(np.nanmax(e)), "coverage": cov}
 
 
-@pytest.mark.parametrize("name", list(PLACEMENTS))
+# the four plain shifts are the rotations' and quarters' easier cases: `make test-slow` runs them
+_SHIFTS = {"right 10%", "left 10%", "down 10%", "up 10%"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in _SHIFTS else n
+                                  for n in PLACEMENTS])
 def test_placement(name):
     rig, spec, cap = _capture("paper", SCALE, False, 1, **PLACEMENTS[name])
     if "quarter" in name:

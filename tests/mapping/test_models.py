@@ -486,7 +486,8 @@ TARGETS = {"paper": (0.004, 0.02), "barrel": (0.008, 0.04), "mustache": (0.008, 
            "fisheye": (0.008, 0.04)}
 
 
-@pytest.mark.parametrize("kind", ["paper", "barrel", "mustache", "fisheye"])
+@pytest.mark.parametrize("kind", ["paper", pytest.param("barrel", marks=pytest.mark.slow),
+                                  pytest.param("mustache", marks=pytest.mark.slow), "fisheye"])
 def test_full_size_accuracy_targets(kind, full_points):
     P, inside = full_points
     rig = preset_rig(kind)

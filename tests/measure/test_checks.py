@@ -36,7 +36,7 @@ def _check(lens, S, captures=None, calib=None, darks=None):
     return check_capture_set(corrected, S, cal if calib is None else calib, frame_namer(names))
 
 
-@pytest.mark.parametrize("lens", ["barrel", "fisheye-wide"])
+@pytest.mark.parametrize("lens", [pytest.param("barrel", marks=pytest.mark.slow), "fisheye-wide"])
 def test_a_good_set_passes_with_its_contrast_on_record(lens):
     got = _check(lens, 3)
     # measured 3.5-3.6 (barrel), 2.6 (fisheye-wide); another lens's calibration gives 1.0-1.4

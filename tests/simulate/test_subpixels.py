@@ -138,7 +138,7 @@ def test_light_is_the_drive_times_the_cell_area():
             assert irr[cy - 12:cy + 13, cx - 12:cx + 13].sum() == pytest.approx(0.6 * area, rel=2e-5)
 
 
-@pytest.mark.parametrize("lens", ["paper", "fisheye-wide"])
+@pytest.mark.parametrize("lens", [pytest.param("paper", marks=pytest.mark.slow), "fisheye-wide"])
 def test_a_uniformly_driven_colour_images_like_the_flat(lens):
     rig = preset_rig(lens, scale=SCALE)
     ph = measurement_photometry(rig)  # vignetting, PRNU, dust, dark signal: the same in both

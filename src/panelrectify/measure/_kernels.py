@@ -315,6 +315,25 @@ def gather_diag(vals, org, w, diag):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
+def nearest_light(map_x, map_y, ok, low, H, W, near, m):  # pragma: no cover
+    """Per panel pixel in ``ok``: ``near`` the flat index of the camera pixel nearest its mapped
+    centre (clipped into the ``H × W`` frame) and ``m`` the light of ``low`` (a flat camera image)
+    there; −1 and NaN elsewhere."""
+    hp, wp = map_x.shape
+    for y in prange(hp):
+        for x in range(wp):
+            if ok[y, x]:
+                cx = min(max(np.rint(map_x[y, x]), 0.0), W - 1.0)
+                cy = min(max(np.rint(map_y[y, x]), 0.0), H - 1.0)
+                k = int(cy) * W + int(cx)
+                near[y, x] = k
+                m[y, x] = low[k]
+            else:
+                near[y, x] = -1
+                m[y, x] = np.nan
+
+
+@njit(cache=True, parallel=True)
 def epsf_accumulate(px, py, vals, org, flux, frame, model, w, use, nx, ny, gx, gy, R, O, starts,
                     num, den):  # pragma: no cover
     """Oversampled footprint samples ``(c − M)/f + F`` at offset (camera pixel centre − source),

@@ -265,6 +265,8 @@ class Registration:
 
     def _eval(self, c: np.ndarray, xy: np.ndarray) -> np.ndarray:
         p = np.ascontiguousarray(xy, np.float64).reshape(-1, 2)
+        if len(p) < 20000:  # a few points: the term matrix (no parallel launch)
+            return _terms((p - np.asarray(self.centre)) / self.norm, self.order) @ np.asarray(c).T
         out = np.empty_like(p)
         _polynomial(p, float(self.centre[0]), float(self.centre[1]), float(self.norm),
                     np.ascontiguousarray(c, np.float64), int(self.order), out)

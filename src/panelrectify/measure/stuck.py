@@ -150,14 +150,15 @@ def spoilers(frames: Sequence[np.ndarray], S: int, geo: PanelGeometry, clipped: 
     return Spoilers(np.zeros((0, 2), np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), [], cl, (H, W))
 
 
-def _nearest(geo: PanelGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Flat camera index of the camera pixel nearest each in-view panel pixel (−1 elsewhere), and
-    the in-view mask."""
+def _nearest(geo: PanelGeometry, low: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat camera index of the camera pixel nearest each in-view panel pixel (−1 elsewhere), the
+    light of ``low`` (a flat camera image) there (NaN elsewhere), and the in-view mask."""
     H, W = geo.camera_shape
     ok = geo.in_view
-    cx = np.clip(np.rint(np.where(ok, geo.map_x, 0.0)), 0, W - 1).astype(np.int64)
-    cy = np.clip(np.rint(np.where(ok, geo.map_y, 0.0)), 0, H - 1).astype(np.int64)
-    return np.where(ok, cy * W + cx, -1), ok
+    near = np.empty(ok.shape, np.int64)
+    m = np.empty(ok.shape, low.dtype)
+    K.nearest_light(geo.map_x, geo.map_y, ok, low, H, W, near, m)
+    return near, m, ok
 
 
 def _peaks(m: np.ndarray, ys: np.ndarray, xs: np.ndarray, S: int) -> tuple[np.ndarray, np.ndarray]:
@@ -200,8 +201,7 @@ def find_stuck(frames: Sequence[np.ndarray], S: int, geo: PanelGeometry,
     for f in frames[1:]:  # in place: no stack of the S² frames
         np.minimum(low, f, out=low)
     low = low.ravel()
-    near, ok = _nearest(geo)
-    m = np.where(ok, low[np.maximum(near, 0)], np.nan)
+    near, m, ok = _nearest(geo, low)
     # the light of a lit pixel: its own frame at its nearest camera pixel, on a sample of pixels
     yy, xx = np.mgrid[S:hp - S:7, S:wp - S:7]
     sel = ok[yy, xx]

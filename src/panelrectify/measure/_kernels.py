@@ -170,6 +170,16 @@ def add_scaled(img, a, other):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
+def dot(a, b):  # pragma: no cover
+    """``a · b`` of two float64 vectors. Not BLAS: OpenBLAS's threads spin for a while after each
+    call and took a core from the next numba kernel (a frame's gathers ran 2× slower)."""
+    s = 0.0
+    for i in prange(a.shape[0]):
+        s += a[i] * b[i]
+    return s
+
+
+@njit(cache=True, parallel=True)
 def cg_step(alpha, x, r, p, Ap, P):  # pragma: no cover
     """One conjugate-gradient update in one pass: ``x += α p``, ``r −= α Ap``; returns
     ``(r · P r, r · r)``."""

@@ -167,11 +167,12 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     saturated = np.zeros((hp, wp), bool) if spoil else None
     zone_img = spoil.image(spoil.zones) if spoil else None
     t = time.perf_counter()
+    work: dict[str, Any] = {}  # the frames' buffers, reused (footprint.buffer)
     for k in range(S * S):
         lit = lit_pixels(geo, S, k // S, k % S, psf.radius)
-        fp = footprints(lit.pos, psf, lit.row_ptr)
+        fp = footprints(lit.pos, psf, lit.row_ptr, work=work)
         sol = solve_frame(fp, frames[k], noise, flat, iterations=iterations,
-                          zero=spoil.zero_weights(k) if spoil else None)
+                          zero=spoil.zero_weights(k) if spoil else None, work=work)
         good = sol.use & (fp.inside >= MIN_INSIDE) & lit.in_view & np.isfinite(sol.flux) & (sol.diag > 0)
         if spoil:
             good &= ~spoil.mask_frame(k, lit.xs, lit.ys, spoiled_light(fp, zone_img))

@@ -18,7 +18,7 @@ from ..errors import InvalidInputError
 from . import _kernels as K
 from .psf import PixelPSF
 
-__all__ = ["Footprints", "PanelGeometry", "panel_geometry", "at_subpixels", "footprints"]
+__all__ = ["Footprints", "PanelGeometry", "panel_geometry", "at_subpixels", "buffer", "footprints"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,6 +146,18 @@ class Footprints:
         return out
 
 
+def buffer(work: dict[str, Any] | None, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    """An uninitialised array of ``shape``: a view of ``work[name]`` (grown when too small, kept
+    for the next call) or, without ``work``, a new one."""
+    n = int(np.prod(shape))
+    if work is None:
+        return np.empty(shape, dtype)
+    buf = work.get(name)
+    if buf is None or buf.dtype != np.dtype(dtype) or buf.size < n:
+        buf = work[name] = np.empty(max(n, 1), dtype)
+    return buf[:n].reshape(shape)
+
+
 def _blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int, n_blocks: int
             ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Cut the rows into up to ``n_blocks`` blocks of whole rows, about equal in sources, such that
@@ -171,12 +183,14 @@ def _blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int, n_blocks: int
 
 
 def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None = None, *,
-               tile: int = 128) -> Footprints:
+               tile: int = 128, work: dict[str, Any] | None = None) -> Footprints:
     """Footprints of sources at camera ``position`` ``(N, 2)`` (x, y), not numpy axis order.
 
     ``row_ptr`` groups the sources in rows of ascending camera y (default: all in one row,
     splatted serially). The PSF's tables are blended per ``tile`` px tile and interpolated bilinearly in the
-    sub-pixel phase; each window is renormalised to sum 1.
+    sub-pixel phase; each window is renormalised to sum 1. ``work``: a dict kept from call to
+    call whose buffers the arrays are views of (valid until the next call with it): frame after
+    frame, the pages of a few hundred MB are not faulted in again.
     """
     p = np.ascontiguousarray(position, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2 or not np.isfinite(p).all():
@@ -185,9 +199,9 @@ def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None =
     R, O = psf.radius, psf.oversample
     Kw = 2 * R + 1
     H, W = psf.camera_shape
-    vals = np.empty((N, Kw, Kw), np.float32)
-    org = np.empty((N, 2), np.int64)
-    inside = np.empty(N, np.float64)
+    vals = buffer(work, "fp_values", (N, Kw, Kw), np.float32)
+    org = buffer(work, "fp_origin", (N, 2), np.int64)
+    inside = buffer(work, "fp_inside", (N,), np.float64)
     if N:
         K.eval_footprints(p[:, 0].copy(), p[:, 1].copy(), psf.polyphase_tiles(tile),
                           psf.polyphase_sums(tile), float(tile), R, O, H, W, vals, org, inside)

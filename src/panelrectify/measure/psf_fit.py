@@ -104,13 +104,14 @@ def psf_from_sparse(geo: PanelGeometry, frames: list[np.ndarray], S: int, noise:
     dd = np.arange((2 * radius + 1) * oversample + 1) / oversample - (radius + 0.5)
     rr = np.hypot(dd[:, None], dd[None, :])
     damp = 0.5 * np.clip((rr - (r_free / 0.55 - r_free - 0.5)) / 0.5, 0.0, 1.0)
+    work: dict[str, Any] = {}  # buffers reused from round to round (footprint.buffer)
     for it in range(int(iterations)):
         nch = 4
         num = np.zeros((nch, gy, gx, n, n))
         den = np.zeros((nch, gy, gx, n, n))
         for k, lit in zip(idx, lits):
-            fp = footprints(lit.pos, psf, lit.row_ptr)
-            sol = solve_frame(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True,
+            fp = footprints(lit.pos, psf, lit.row_ptr, work=work)
+            sol = solve_frame(fp, frames[int(k)], noise, flat, iterations=sweeps, want_weights=True, work=work,
                               zero=None if zero is None else zero(int(k)))
             use = sol.use & (fp.inside >= 0.999) & lit.interior
             starts = np.linspace(0, fp.n, nch + 1).round().astype(np.int64)

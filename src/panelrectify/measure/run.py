@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InvalidInputError
 from ..io import read_json
@@ -54,6 +55,10 @@ def _view_mask(calib: Any, camera_shape: tuple[int, int]) -> np.ndarray:
     return m if m.sum() > 0.05 * m.size else np.ones(camera_shape, bool)
 
 
+# one BLAS thread: the measurement's products are small, and OpenBLAS's idle threads spin for a
+# while after each call, taking a core from the numba kernels that follow (a frame's gathers ran
+# 2× slower after a BLAS dot product)
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def measure_arrays(
     calib: Any,
     captures: Sequence[np.ndarray],

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import _kernels as K
-from .footprint import Footprints, PanelGeometry
+from .footprint import Footprints, PanelGeometry, buffer
 from .noise import NoiseModel
 
 __all__ = ["LitPixels", "MIN_SOLVE", "SOLVE_MAX_ITER", "SOLVE_TOL", "Solution",
@@ -91,13 +91,14 @@ def pcg(apply_A: Any, b: np.ndarray, x: np.ndarray, P: np.ndarray, n_iter: int,
     P = np.ascontiguousarray(P, np.float64)
     r[P == 0] = 0.0
     p = P * r
-    rz = float(r @ p)
-    bn = float(np.sqrt(b @ b)) or 1.0
+    b = np.ascontiguousarray(b, np.float64)
+    rz = K.dot(r, p)  # numba, not BLAS (K.dot)
+    bn = math.sqrt(K.dot(b, b)) or 1.0
     it = 0
-    res = float(np.sqrt(r @ r)) / bn
+    res = math.sqrt(K.dot(r, r)) / bn
     while it < n_iter and res > tol:
         Ap = np.ascontiguousarray(apply_A(p), np.float64)
-        pAp = float(p @ Ap)
+        pAp = K.dot(p, Ap)
         if not pAp > 0:
             break
         alpha = rz / pAp
@@ -111,10 +112,12 @@ def pcg(apply_A: Any, b: np.ndarray, x: np.ndarray, P: np.ndarray, n_iter: int,
     return x, it, res
 
 
-def normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int]) -> Any:
+def normal_operator(fp: Footprints, w: np.ndarray, shape: tuple[int, int], *,
+                    work: dict[str, Any] | None = None) -> Any:
     """``v -> Fᵀ W F v``: a splat into one reused image (``A.image``: ``F v`` of the last
-    ``v``), then the weighted gather."""
-    img = np.zeros(shape, np.float32)
+    ``v``; ``work``: where that image is kept, :func:`~.footprint.buffer`), then the weighted
+    gather."""
+    img = buffer(work, "splat", shape, np.float32)
 
     def A(v: np.ndarray) -> np.ndarray:
         K.zero(img)
@@ -149,7 +152,8 @@ SOLVE_MAX_ITER = 200
 
 
 def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.ndarray, *,
-           iterations: int, want_weights: bool = False, zero: np.ndarray | None = None) -> Solution:
+           iterations: int, want_weights: bool = False, zero: np.ndarray | None = None,
+           work: dict[str, Any] | None = None) -> Solution:
     """Weighted least squares of the fluxes of ``fp``'s sources in ``frame``, solved jointly by
     preconditioned conjugate gradients: started unweighted (weights from the noisy data would
     bias it low, phase by phase) by one Jacobi step, ``Fᵀ c / diag(Fᵀ F)``, whose model only sets
@@ -162,7 +166,8 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
     relative residual of ``SOLVE_TOL``. The model follows each CG step (no splat of its own);
     χ² and the diagonal (``1/sqrt(diag)``: each flux's σ) are those of the final fluxes with the
     variance of their model. ``zero``: flat indices of camera pixels left out (weight 0:
-    light no source of ``fp`` explains, :mod:`.stuck`)."""
+    light no source of ``fp`` explains, :mod:`.stuck`). ``work``: buffers kept from frame to
+    frame (:func:`~.footprint.buffer`; the solution's ``model`` and ``w`` are views of them)."""
     H, W = frame.shape
 
     def weigh(m: np.ndarray, g: float, r2: float, out: np.ndarray) -> None:
@@ -171,9 +176,10 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
             out.ravel()[zero] = 0.0
 
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
-    model = np.zeros((H, W), np.float32)  # always F flux: re-splatted, or moved with each CG step
+    model = buffer(work, "model", (H, W), np.float32)  # always F flux: re-splatted, or moved
+    K.zero(model)                                       # with each CG step
     use = fp.inside >= MIN_SOLVE
-    w = np.empty((H, W), np.float32)
+    w = buffer(work, "w", (H, W), np.float32)
     weigh(model, 0.0, 1.0, w)  # flat²: unweighted in the raw frame's units
     flux = np.zeros(fp.n)
     change = math.inf
@@ -191,7 +197,7 @@ def solve_frame(fp: Footprints, frame: np.ndarray, noise: NoiseModel, flat: np.n
         if not k and iterations:  # the unweighted start: one Jacobi step (it only sets the weights)
             new, it = P * b, 0
         else:
-            A = normal_operator(fp, w, (H, W))
+            A = normal_operator(fp, w, (H, W), work=work)
             new, it, _ = pcg(A, b, flux, P, SOLVE_MAX_ITER, SOLVE_TOL, r=b - ax,
                              on_step=lambda a: K.add_scaled(model, a, A.image))
         its += it

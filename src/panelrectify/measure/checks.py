@@ -144,9 +144,11 @@ def check_result(lum: np.ndarray, sigma: np.ndarray, uniformity: float, n_defect
     bad_sigma = int((sigma[measured] <= 0).sum())  # a NaN sigma is not a wrong one
     if bad_sigma:
         why.append(f"{bad_sigma} pixel(s) with a 1-sigma at or below 0")
-    med = float(np.median(lum[measured]))
-    if not med > 0:
-        why.append(f"a median luminance of {med:.3g}")
+    vals = lum[measured]
+    if int((vals > 0).sum()) <= n // 2 + 1:  # the median (a sort) only where it may be <= 0
+        med = float(np.median(vals))
+        if not med > 0:
+            why.append(f"a median luminance of {med:.3g}")
     if not uniformity > 0:
         why.append(f"a uniformity (min / max of the mura map) of {uniformity:.3g}")
     if n_defects > MAX_DEFECT_SHARE * n:

@@ -152,10 +152,10 @@ def free_radius(geo: PanelGeometry, S: int, R: int) -> float:
     """Radius (camera px) inside which the footprint is tabulated freely: 0.55 of the smallest
     camera distance between lit neighbours (beyond, a neighbour's core shares every sample)."""
     mx, my = geo.map_x, geo.map_y
-    with np.errstate(invalid="ignore"):
-        dx = np.hypot(mx[:, S:] - mx[:, :-S], my[:, S:] - my[:, :-S])
-        dy = np.hypot(mx[S:, :] - mx[:-S, :], my[S:, :] - my[:-S, :])
-    L = min(float(np.nanpercentile(dx[::7, ::7], 1)), float(np.nanpercentile(dy[::7, ::7], 1)))
+    with np.errstate(invalid="ignore"):  # the distances at every 7th pixel each way only
+        dx = np.hypot(mx[::7, S::7] - mx[::7, :-S:7], my[::7, S::7] - my[::7, :-S:7])
+        dy = np.hypot(mx[S::7, ::7] - mx[:-S:7, ::7], my[S::7, ::7] - my[:-S:7, ::7])
+    L = min(float(np.nanpercentile(dx, 1)), float(np.nanpercentile(dy, 1)))
     return float(min(R + 0.5, 0.55 * L))
 
 

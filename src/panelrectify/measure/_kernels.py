@@ -170,6 +170,47 @@ def add_scaled(img, a, other):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True)
+def lit_counts(map_x, map_y, valid, S, DY, DX, lo_x, hi_x, lo_y, hi_y, counts):  # pragma: no cover
+    """Per lit panel row ``j`` (panel row ``DY + S·j``): how many lit pixels (columns ``DX + S·i``)
+    are valid with their camera position inside ``(lo, hi)`` in x and y."""
+    hp, wp = map_x.shape
+    nj = counts.shape[0]
+    for j in prange(nj):
+        y = DY + S * j
+        c = 0
+        for x in range(DX, wp, S):
+            if valid[y, x]:
+                u = map_x[y, x]
+                v = map_y[y, x]
+                if lo_x < u < hi_x and lo_y < v < hi_y:
+                    c += 1
+        counts[j] = c
+
+
+@njit(cache=True, parallel=True)
+def lit_fill(map_x, map_y, valid, in_view, S, DY, DX, lo_x, hi_x, lo_y, hi_y, row_ptr, ys, xs, pos,
+             view):  # pragma: no cover
+    """The lit pixels :func:`lit_counts` counted, row by row from ``row_ptr``: panel ``ys``,
+    ``xs``, camera ``pos`` and ``in_view``."""
+    hp, wp = map_x.shape
+    nj = row_ptr.shape[0] - 1
+    for j in prange(nj):
+        y = DY + S * j
+        n = row_ptr[j]
+        for x in range(DX, wp, S):
+            if valid[y, x]:
+                u = map_x[y, x]
+                v = map_y[y, x]
+                if lo_x < u < hi_x and lo_y < v < hi_y:
+                    ys[n] = y
+                    xs[n] = x
+                    pos[n, 0] = u
+                    pos[n, 1] = v
+                    view[n] = in_view[y, x]
+                    n += 1
+
+
+@njit(cache=True, parallel=True)
 def dot(a, b):  # pragma: no cover
     """``a · b`` of two float64 vectors. Not BLAS: OpenBLAS's threads spin for a while after each
     call and took a core from the next numba kernel (a frame's gathers ran 2× slower)."""

@@ -59,20 +59,19 @@ def lit_pixels(geo: PanelGeometry, S: int, DY: int, DX: int, R: int) -> LitPixel
     """The lit panel pixels of frame (DY, DX) whose window can reach the frame, row by row, at
     the camera positions of the map (moved by ``geo.frame_warp`` where it is set)."""
     H, W = geo.camera_shape
-    mx = geo.map_x[DY::S, DX::S]
-    my = geo.map_y[DY::S, DX::S]
-    with np.errstate(invalid="ignore"):
-        sel = geo.valid[DY::S, DX::S] & (mx > -R - 0.5) & (mx < W + R - 0.5) & (my > -R - 0.5) & (
-            my < H + R - 0.5)
-    jj, ii = np.nonzero(sel)
-    counts = np.bincount(jj, minlength=sel.shape[0])
-    row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    ys = DY + S * jj
-    xs = DX + S * ii
-    pos = np.stack([mx[jj, ii], my[jj, ii]], axis=1)
+    hp = geo.map_x.shape[0]
+    lim = (-R - 0.5, W + R - 0.5, -R - 0.5, H + R - 0.5)  # the window can reach the frame
+    counts = np.zeros(max((hp - DY + S - 1) // S, 0), np.int64)
+    K.lit_counts(geo.map_x, geo.map_y, geo.valid, S, DY, DX, *lim, counts)
+    row_ptr = np.zeros(len(counts) + 1, np.int64)
+    np.cumsum(counts, out=row_ptr[1:])
+    n = int(row_ptr[-1])
+    ys, xs = np.empty(n, np.int64), np.empty(n, np.int64)
+    pos, view = np.empty((n, 2)), np.empty(n, bool)
+    K.lit_fill(geo.map_x, geo.map_y, geo.valid, geo.in_view, S, DY, DX, *lim, row_ptr, ys, xs, pos, view)
     if geo.frame_warp is not None and len(pos):  # the frame's registration moves its pixels
         pos = geo.frame_warp(DY * S + DX, pos)
-    return LitPixels(ys, xs, pos, row_ptr, geo.in_view[ys, xs])
+    return LitPixels(ys, xs, pos, row_ptr, view)
 
 
 # --------------------------------------------------------------------------------- the solve

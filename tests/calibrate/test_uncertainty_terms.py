@@ -92,11 +92,12 @@ def test_gradient_correction_against_the_noise_free_centre_error(centroid):
 
     det = detect_grid(cap.image, spec, centroid=centroid)
     beta = gradient_response(cap.image, lambda im: remeasure(det, im), det.camera_xy)
-    ok = np.isfinite(beta).all(axis=2) & np.isfinite(bias).all(axis=2) & ~spec.fiducial_mask()
-    assert np.median(beta[ok], axis=0) == pytest.approx(g["beta_px2"], rel=1e-6)
+    ok = np.isfinite(beta).all(axis=(2, 3)) & np.isfinite(bias).all(axis=2) & ~spec.fiducial_mask()
+    b_med = np.median(beta[ok], axis=0)  # (2, 2): B_ij, shift along i per log-gradient along j
+    assert np.diag(b_med) == pytest.approx(g["beta_px2"], rel=1e-6)
     grad = flux_gradient(spec, det.measurement.flux.reshape(spec.rows, spec.cols),
                          det.found, c.model.jacobian)
-    corr = np.median(beta[ok], axis=0) * grad
+    corr = np.einsum("ij,rcj->rci", b_med, grad)
     before = np.sqrt(np.mean(bias[ok] ** 2))
     after = np.sqrt(np.mean((bias - corr)[ok] ** 2))
     ph = c.report["systematics"]["phase"]

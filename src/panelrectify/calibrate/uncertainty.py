@@ -1,17 +1,16 @@
 """The σ map's systematic and model terms, measured from the data when a capture is calibrated.
 
 :func:`measure_systematics` is called from one place, :meth:`Calibration.from_capture`. It measures
-the centre estimator's bias from an illumination gradient (by measuring the dots of a perturbed
-copy of the capture again, in the same windows with the same estimator, whichever it is), the
-illumination gradient at each dot (from the dots' fluxes), the pixel-phase S-curve (the residuals
-binned by sub-pixel phase) and the model term (the gap between leave-one-out residuals and the
-noise alone). Method, limits and measured figures: ``docs/uncertainty.md``.
+the centre estimator's bias from an illumination gradient (:mod:`.gradient`: the dots of two
+perturbed copies of the capture measured again, in the same windows with the same estimator,
+whichever it is, and the illumination gradient at each dot from the dots' fluxes), the
+pixel-phase S-curve (the residuals binned by sub-pixel phase) and the model term (the gap between
+leave-one-out residuals and the noise alone). Method, limits and measured figures: ``docs/uncertainty.md``.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -20,18 +19,15 @@ from typing import Any
 import numpy as np
 
 from ..pattern import DotGridSpec
+from .gradient import (BETA_NEIGHBOURS, RAMP_AMPLITUDE, flux_gradient, gradient_bias,
+                       gradient_response, local_median, log_area_gradient_panel,
+                       log_flux_gradient_panel, panel_to_camera_gradient)
 
 __all__ = ["Systematics", "measure_systematics", "gradient_response", "flux_gradient",
            "log_flux_gradient_panel", "log_area_gradient_panel", "dot_shape_offset",
-           "panel_to_camera_gradient",
-           "phase_curve", "difference_noise", "model_gap", "sigma_summary"]
+           "panel_to_camera_gradient", "gradient_bias", "local_median", "RAMP_AMPLITUDE",
+           "BETA_NEIGHBOURS", "phase_curve", "difference_noise", "model_gap", "sigma_summary"]
 
-#: relative amplitude of the synthetic illumination ramp (0.2: the capture is scaled by 0.9 at
-#: the top-left corner and 1.1 at the bottom-right); the response is linear in it (measured: the
-#: estimator's β changes by < 0.1 % between 0.2 and 0.4)
-RAMP_AMPLITUDE = 0.2
-#: the gradient response β of each dot is the median over its (2 n + 1)² grid neighbours
-BETA_NEIGHBOURS = 2
 #: the gradient correction's own 1-σ, as a fraction of the correction: the measured bias left after
 #: correcting is 8–12 % of the correction on the simulator (docs/uncertainty.md), most of it the
 #: pixel-phase term that is counted separately
@@ -80,118 +76,7 @@ class Systematics:
         return list(self.summary.get("notes", []))
 
 
-# ---------------------------------------------------------------------------------- gradient
-def ramp(shape: tuple[int, int], xy: np.ndarray | None = None,
-         amplitude: float = RAMP_AMPLITUDE, dtype: Any = np.float64
-         ) -> tuple[np.ndarray, np.ndarray | None]:
-    """The synthetic illumination ``f = 1 + a (u + v) / 2`` (u, v in -1..1 across the frame), as
-    ``dtype``, and at camera points ``xy`` (..., 2) its log-gradient ``∇ ln f`` per camera px
-    (..., 2, float64)."""
-    h, w = shape
-    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-    fx = ((0.5 * amplitude / cx) * (np.arange(w) - cx)).astype(dtype)
-    fy = ((0.5 * amplitude / cy) * (np.arange(h) - cy)).astype(dtype)
-    f = dtype(1.0) + fy[:, None] + fx[None, :]
-    if xy is None:
-        return f, None
-    fk = 1.0 + 0.5 * amplitude * ((xy[..., 0] - cx) / cx + (xy[..., 1] - cy) / cy)
-    g = np.stack([0.5 * amplitude / cx / fk, 0.5 * amplitude / cy / fk], axis=-1)
-    return f, g
-
-
-def gradient_response(image: np.ndarray, measure: Callable[[np.ndarray], np.ndarray],
-                      camera_xy: np.ndarray, *, amplitude: float = RAMP_AMPLITUDE) -> np.ndarray:
-    """β: how far the centre estimator moves a dot per unit illumination log-gradient, px².
-
-    The capture above its background (its median) is multiplied by a known ramp (:func:`ramp`)
-    and its dots measured again by ``measure`` (the same estimator in the same windows:
-    :func:`~panelrectify.detection.remeasure`); each dot's shift over the ramp's log-gradient at
-    the dot is its β, per axis. The noise is the same in both images, so the shift is measured
-    almost without noise.
-
-    Parameters
-    ----------
-    image : (H, W) ndarray
-        The capture.
-    measure : callable
-        ``image -> (rows, cols, 2) camera (x, y)``: the dots measured in another image as they
-        were measured in this one, NaN where not found.
-    camera_xy : (rows, cols, 2) ndarray of float64
-        The dots as measured in ``image`` ((x, y), not numpy axis order), NaN where not found.
-
-    Returns
-    -------
-    (rows, cols, 2) ndarray of float64
-        β per dot and axis, NaN where a dot was not found in both images.
-    """
-    img = np.asarray(image)
-    bg = np.float32(np.median(img[::4, ::4]))
-    f, g = ramp(img.shape[:2], camera_xy, amplitude, np.float32)
-    pert = img.astype(np.float32)  # bg + (img - bg) f, in place in float32
-    pert -= bg
-    pert *= f
-    pert += bg
-    return (np.asarray(measure(pert), dtype=np.float64) - camera_xy) / g
-
-
-def flux_gradient(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray,
-                  jacobian: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    """``∇ ln(flux)`` at every dot, per camera px ``(rows, cols, 2)``, from a smooth fit to the
-    dots' log-fluxes on the grid (the fiducials, brighter by design, left out).
-
-    The log-flux is smoothed by the grid smoother (order 3, strength by cross-validation), its
-    gradient taken in panel coordinates (:func:`log_flux_gradient_panel`) and carried to camera
-    coordinates by ``J⁻ᵀ``, ``J`` the map's Jacobian d camera / d panel (``jacobian(panel_xy) ->
-    (N, 2, 2)``).
-    """
-    return panel_to_camera_gradient(spec, log_flux_gradient_panel(spec, flux, use), jacobian)
-
-
-def log_flux_gradient_panel(spec: DotGridSpec, flux: np.ndarray, use: np.ndarray) -> np.ndarray:
-    """``∇ ln(flux)`` at every dot per panel px ``(N, 2)`` (dots row-major): the part of
-    :func:`flux_gradient` that needs no map."""
-    from ..mapping import grid as _grid
-    from ..mapping.smoother import choose_smoothing, grid_smoother
-
-    ok = use & np.isfinite(flux) & (flux > 0) & ~spec.fiducial_mask()
-    lf = np.where(ok, np.log(np.where(ok, flux, 1.0)), 0.0)[:, :, None]
-    w = ok.astype(np.float64)
-    sm = grid_smoother(spec.rows, spec.cols, spec.pitch_x, spec.pitch_y, 3)
-    lams = 10.0 ** np.arange(-2.0, 12.01, 0.5)
-    fill = np.where(ok[:, :, None], lf, float(lf[ok].mean()))
-    for _ in range(2):  # impute the missing dots, then choose again (as the map's smoother does)
-        _, lam, _ = choose_smoothing({3: sm}, fill, w, lams)
-        Z = sm.solve_weighted(lf, w, lam)
-        fill = np.where(ok[:, :, None], lf, Z)
-    x0, y0, _, _ = spec.grid_bounds()
-    xs = x0 + spec.pitch_x * np.arange(spec.cols)
-    ys = y0 + spec.pitch_y * np.arange(spec.rows)
-    gs = _grid.GridSpline(xs, ys, Z)
-    p = spec.dot_centers()
-    e = 0.25 * min(spec.pitch_x, spec.pitch_y)
-    return np.stack([(gs.points(p + [e, 0.0]) - gs.points(p - [e, 0.0]))[:, 0],
-                     (gs.points(p + [0.0, e]) - gs.points(p - [0.0, e]))[:, 0]], axis=1) / (2 * e)
-
-
-def log_area_gradient_panel(spec: DotGridSpec, model: Any) -> np.ndarray:
-    """``∇ ln|det J|`` at every dot per panel px ``(N, 2)`` (dots row-major), ``J`` the map's
-    Jacobian: the part of the dots' log-flux gradient that is the size of their images, not light.
-
-    A dot's flux in the camera is its luminance × the transmission × the area of its image
-    (``|det J|`` per panel px²); only the first two make an irradiance gradient across the dot
-    that moves its centre. Central differences at ±¼ pitch, the scale of
-    :func:`log_flux_gradient_panel`.
-    """
-    p = spec.dot_centers()
-    e = 0.25 * min(spec.pitch_x, spec.pitch_y)
-
-    def la(q: np.ndarray) -> np.ndarray:
-        return np.log(np.abs(np.linalg.det(model.jacobian(q))))
-
-    return np.stack([la(p + [e, 0.0]) - la(p - [e, 0.0]),
-                     la(p + [0.0, e]) - la(p - [0.0, e])], axis=1) / (2 * e)
-
-
+# ---------------------------------------------------------------------------------- dot shape
 def dot_shape_offset(spec: DotGridSpec, model: Any, *, sub: int = 2) -> np.ndarray:
     """The light centre of each dot's image minus the image of its centre, camera px
     ``(rows, cols, 2)`` ((x, y), not numpy axis order), predicted by ``model`` (panel → camera).
@@ -226,15 +111,6 @@ def dot_shape_offset(spec: DotGridSpec, model: Any, *, sub: int = 2) -> np.ndarr
         light = (cells * area[..., None]).sum(axis=(1, 2)) / area.sum(axis=(1, 2))[:, None]
         out[sel] = light - model(c0)
     return out.reshape(spec.rows, spec.cols, 2)
-
-
-def panel_to_camera_gradient(spec: DotGridSpec, gp: np.ndarray,
-                             jacobian: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    """A gradient per panel px at the dots ``(N, 2)`` as one per camera px ``(rows, cols, 2)``:
-    ``J⁻ᵀ g``."""
-    Jinv = np.linalg.inv(jacobian(spec.dot_centers()))
-    gc = np.einsum("nji,nj->ni", Jinv, gp)  # J^-T g_panel
-    return gc.reshape(spec.rows, spec.cols, 2)
 
 
 # ---------------------------------------------------------------------------------- phase
@@ -457,9 +333,14 @@ def measure_systematics(
             beta = None
             notes.append(f"illumination-gradient bias not estimated: the perturbed capture was "
                          f"not measured ({exc})")
-        if beta is not None:
-            grad_ok = _gradient_bias(spec, beta, field, model, found, correct, correction,
-                                     summary, notes)
+        got = None if beta is None else gradient_bias(spec, beta, field, model, found)
+        if got is not None:
+            correction[...], summary["gradient"] = got
+            summary["gradient"]["corrected"] = bool(correct)
+            grad_ok = True
+        elif beta is not None:
+            notes.append("illumination-gradient bias not estimated: fewer than 20 dots were "
+                         "found in the perturbed capture")
     shape = np.where(found[:, :, None], dot_shape_offset(spec, getattr(model, "lens", model)), 0.0)
     summary["dot_shape"] = {"offset_rms_px": float(np.sqrt(np.mean(shape[found] ** 2))),
                             "offset_max_px": float(np.abs(shape[found]).max()) if found.any() else 0.0,
@@ -480,57 +361,6 @@ def measure_systematics(
     summary["notes"] = notes
     return model, used_xy, Systematics(correction, bool(correct and grad_ok), sig_sys,
                                        np.asarray(gap["field"]), noise_rel, summary)
-
-
-def _gradient_bias(spec: DotGridSpec, beta: np.ndarray, field: np.ndarray, model: Any,
-                   found: np.ndarray, correct: bool, correction: np.ndarray,
-                   summary: dict[str, Any], notes: list[str]) -> bool:
-    """The illumination-gradient bias of each found dot from the estimator's response ``beta``
-    and the irradiance field, into ``correction`` (and ``summary["gradient"]``); False (and a
-    note) where too few dots were found in the perturbed capture."""
-    bok = np.isfinite(beta).all(axis=2) & ~spec.fiducial_mask()
-    if bok.sum() < 20:
-        notes.append("illumination-gradient bias not estimated: fewer than 20 dots were "
-                     "found in the perturbed capture")
-        return False
-    b_med = np.median(beta[bok], axis=0)
-    # the irradiance gradient: the flux gradient less that of the images' area
-    g = panel_to_camera_gradient(spec, field, model.jacobian)
-    fid = spec.fiducial_mask()
-    fok = fid & np.isfinite(beta).all(axis=2)
-    # the enlarged fiducial dots are measured with a wider estimator: their own β
-    b_fid = np.median(beta[fok], axis=0) if fok.any() else b_med
-    # β follows the dot's image: on a strongly compressed edge the dots are smaller and their β
-    # several times less than at the centre, so each dot takes the median of its neighbours'
-    # (the response is measured almost without noise), the median of all where none has one
-    b_loc = local_median(np.where(bok[:, :, None], beta, np.nan), BETA_NEIGHBOURS)
-    b_dot = np.where(fid[:, :, None], b_fid[None, None, :],
-                     np.where(np.isfinite(b_loc), b_loc, b_med[None, None, :]))
-    correction[...] = np.where(found[:, :, None], b_dot * g, 0.0)
-    p10, p90 = np.percentile(beta[bok], [10, 90], axis=0)
-    summary["gradient"] = {
-        "beta_px2": b_med.tolist(), "beta_p10_p90_px2": [p10.tolist(), p90.tolist()],
-        "beta_fiducial_px2": b_fid.tolist(),
-        "log_flux_gradient_rms_per_px": float(np.sqrt(np.mean(g[found] ** 2))),
-        "correction_rms_px": float(np.sqrt(np.mean(correction[found] ** 2))),
-        "correction_max_px": float(np.abs(correction[found]).max()),
-        "corrected": bool(correct),
-    }
-    return True
-
-
-def local_median(values: np.ndarray, half: int) -> np.ndarray:
-    """The median of each grid point's ``(2 half + 1)²`` neighbourhood, NaN ignored (NaN where
-    the neighbourhood has no value, everywhere for ``half < 0``): ``(rows, cols, k)`` → the same."""
-    rows, cols = values.shape[:2]
-    if half < 0:
-        return np.full(values.shape, np.nan)
-    pad = np.pad(values, ((half, half), (half, half), (0, 0)), constant_values=np.nan)
-    stack = np.stack([pad[dy:dy + rows, dx:dx + cols] for dy in range(2 * half + 1)
-                      for dx in range(2 * half + 1)])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN neighbourhoods
-        return np.nanmedian(stack, axis=0)
 
 
 def _residual_terms(model: Any, resid: np.ndarray, lens_resid: np.ndarray, used_xy: np.ndarray,

@@ -17,7 +17,8 @@ k)`` with k ≈ 2–4: its p90 is ~2.2–3.1. ``--seeds N`` therefore also pools
 captures (seeds 0..N-1: σ² and error² averaged before the ratio), which tests the σ map's shape.
 
 Usage: ``nice .venv/bin/python bench/bench_uncertainty.py [--size full|small]
-[--lenses ideal,paper,...] [--exposures bright,dim,vignetted]``.
+[--lenses ideal,paper,...,fisheye-edge] [--exposures bright,dim,vignetted]`` (``fisheye-edge``:
+:data:`EXTRA_LENSES`, not in the default set).
 """
 
 from __future__ import annotations
@@ -31,6 +32,13 @@ from typing import Any
 import numpy as np
 
 LENSES = ("ideal", "paper", "barrel", "mustache", "fisheye")
+#: lenses beyond the presets: name -> (preset, rig overrides at full size; focal lengths scale
+#: with the size). ``fisheye-edge``: an equidistant fisheye wider than ``fisheye-wide`` (f = 1800
+#: px, 1.5 camera px per panel px at the centre, 0.55 at the panel's corners), where the dots at
+#: the compressed edge are under 0.5 camera px across and not round
+EXTRA_LENSES: dict[str, tuple[str, dict[str, float]]] = {
+    "fisheye-edge": ("fisheye-wide", {"fx": 1800.0, "fy": 1800.0, "magnification": 1.5}),
+}
 #: exposure name -> Photometry overrides (bright: the simulator's default, peak ~65 % of the ADC)
 EXPOSURES: dict[str, dict[str, float]] = {
     "bright": {},
@@ -50,7 +58,9 @@ def scene(lens: str, exposure: str, size: str, seed: int = 0) -> tuple[Any, Any]
     from panelrectify.simulate import Photometry, preset_rig, render_dot_capture
 
     scale, pitch, _ = SIZES[size]
-    rig = preset_rig(lens, scale=scale)
+    preset, over = EXTRA_LENSES.get(lens, (lens, {}))
+    rig = preset_rig(preset, scale=scale, **{k: v * scale if k in ("fx", "fy") else v
+                                            for k, v in over.items()})
     h, w = rig.panel_shape
     spec = DotGridSpec.for_panel(width=w, height=h, pitch=pitch, dot=3)
     cap = render_dot_capture(spec, rig, seed=seed, photometry=Photometry(**EXPOSURES[exposure]))

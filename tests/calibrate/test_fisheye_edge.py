@@ -17,12 +17,12 @@ from helpers import dot_capture
 
 @pytest.mark.slow  # ~10 s: its own capture and calibration
 def test_gradient_response_follows_the_dots_over_the_field():
-    """The dots' gradient response β shrinks with their image towards a compressed edge
-    (measured p10-p90 0.52-2.78 px² at full size against a median of 1.4-1.6): each dot takes its
-    neighbours' β instead of the median of all. Scale 0.25, per axis inside the dot grid, every
-    4th panel px: map error 0.00210 panel px RMS (with the median β: 0.00273), σ / real error
-    0.55 (0.42; blocks p10-p90 0.40-1.63 against 0.30-1.18). Full size 0.00077 against 0.00093,
-    σ / real 0.83 against 0.69."""
+    """The dots' gradient response shrinks with their image towards a compressed edge (measured
+    p10-p90 0.80-2.66 px² at scale 0.25 against a median of 1.3-1.6) and is not round there
+    (B_xy ±0.32 px²): each dot takes its neighbours' 2 × 2 response instead of the median of all.
+    Scale 0.25, per axis inside the dot grid, every 4th panel px: map error 0.00179 panel px RMS,
+    σ / real error 0.64 (a response per axis from one diagonal ramp: 0.00210 and 0.55; with one
+    median for all: 0.00273 and 0.42)."""
     rig, spec, cap = dot_capture("fisheye-wide", 0.25, fx=450.0, fy=450.0, magnification=1.5,
                                  photometry=Photometry(vignetting=0.85))
     c = Calibration.from_capture(cap.image, spec)
@@ -36,5 +36,5 @@ def test_gradient_response_follows_the_dots_over_the_field():
     e = np.einsum("nij,nj->ni", np.linalg.inv(rig.jacobian(p)), c.model(p) - rig(p))
     real = math.sqrt(0.5 * np.mean((e**2).sum(axis=1)))
     ratio = math.sqrt(np.mean(c.model.map_uncertainty(p) ** 2)) / real
-    assert real < 0.0025, real  # per axis, panel px (with the median β: 0.00273)
-    assert ratio > 0.5, ratio  # (with the median β: 0.42)
+    assert real < 0.0020, real  # per axis, panel px (a response per axis: 0.00210)
+    assert 0.6 < ratio < 1.6, ratio  # (a response per axis: 0.55)

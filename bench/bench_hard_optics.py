@@ -13,8 +13,11 @@ fill and with it, and the map error and σ inside the cells that clipped or fill
 process (the command line a user runs, default options) on the base and coma captures, ``--repeat``
 times each, interleaved.
 
+``--seeds 0,1,2`` repeats the scenes with other noise draws (``base``, ``coma``, ``wide`` and
+``saturate``; the coma ratio is judged per seed).
+
 Usage: ``nice .venv/bin/python bench/bench_hard_optics.py [--size small|full] [--lens paper]
-[--scenes base,coma,wide,lit,saturate] [--process] [--repeat 3]``
+[--scenes base,coma,wide,lit,saturate] [--seeds 0] [--process] [--repeat 3]``
 """
 
 from __future__ import annotations
@@ -37,20 +40,26 @@ from bench_accuracy import map_figures  # noqa: E402
 COMA_RATIO, COMA_MAX = 1.5, 0.005
 
 
-def capture(name: str, lens: str, size: str):
+def capture(name: str, lens: str, size: str, seed: int = 0):
     """``(SimCapture, spec)``: ``bench_lighting.py``'s scenes, and ``saturate`` (the simulator's
-    ``LIGHTING_PRESETS["saturating-glare"]``: a glare band that clips the dots along it)."""
-    if name != "saturate":
-        return scene_capture(name, lens, size)
+    ``LIGHTING_PRESETS["saturating-glare"]``: a glare band that clips the dots along it); seeds
+    other than 0 for ``base``, ``coma``, ``wide`` and ``saturate`` (the same lens and optics, another
+    noise draw)."""
     from panelrectify import DotGridSpec
-    from panelrectify.simulate import LIGHTING_PRESETS, preset_rig, render_dot_capture
+    from panelrectify.simulate import (LIGHTING_PRESETS, ComaPSF, Photometry, preset_rig,
+                                       render_dot_capture)
 
+    if name != "saturate" and seed == 0:
+        return scene_capture(name, lens, size)
+    kw = {"saturate": {"lighting": LIGHTING_PRESETS["saturating-glare"]}, "base": {},
+          "coma": {"psf": ComaPSF(split=1.5)}, "wide": {"photometry": Photometry(blur_sigma=1.8)}}
+    if name not in kw:
+        raise SystemExit(f"scene {name!r} has seed 0 only; other seeds: {', '.join(kw)}")
     scale, pitch = SIZES[size]
     rig = preset_rig(lens, scale=scale)
     h, w = rig.panel_shape
     spec = DotGridSpec.for_panel(width=w, height=h, pitch=pitch, dot=3)
-    return render_dot_capture(spec, rig, seed=0,
-                              lighting=LIGHTING_PRESETS["saturating-glare"]), spec
+    return render_dot_capture(spec, rig, seed=seed, **kw[name]), spec
 
 
 def fill_figures(calib, scene) -> dict:
@@ -89,10 +98,10 @@ def fill_figures(calib, scene) -> dict:
     return out
 
 
-def run_scene(name: str, lens: str, size: str) -> tuple[dict, object, object]:
+def run_scene(name: str, lens: str, size: str, seed: int = 0) -> tuple[dict, object, object]:
     from panelrectify import Calibration
 
-    cap, spec = capture(name, lens, size)
+    cap, spec = capture(name, lens, size, seed)
     scene = truth_scene(cap, spec, lens, size)
     t = time.perf_counter()
     calib = Calibration.from_capture(cap.image, spec)
@@ -133,45 +142,52 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", choices=("small", "full"), default="small")
     ap.add_argument("--lens", default="paper")
     ap.add_argument("--scenes", default="base,coma,wide,lit,saturate")
+    ap.add_argument("--seeds", default="0", help="comma-separated capture seeds (default 0)")
     ap.add_argument("--process", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args(argv)
     scenes = [s for s in a.scenes.split(",") if s]
+    seeds = [int(x) for x in a.seeds.split(",") if x]
     print(f"## Default options on lens {a.lens}, size {a.size} (load {os.getloadavg()[0]:.1f})\n")
-    print("| scene | chosen | asymmetry RMS (cam px) | in SE | map RMS | map p99 | map max | "
+    print("| seed | scene | chosen | asymmetry RMS (cam px) | in SE | map RMS | map p99 | map max | "
           "coverage | calibrate s (in process) |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---|---|---:|---:|---:|---:|---:|---:|---:|")
     res, caps = {}, {}
-    for s in scenes:
-        f, cap, spec = run_scene(s, a.lens, a.size)
-        res[s], caps[s] = f, (cap, spec)
-        ch = f["choice"]
-        print(f"| {s} | {f['centroid']} | {ch.get('rms_px', float('nan')):.4f} | "
-              f"{ch.get('rms_px', float('nan')) / ch.get('se_rms_px', float('nan')):.1f} | "
-              f"{f['map_rms']:.5f} | {f['map_p99']:.5f} | {f['map_max']:.5f} | "
-              f"{100 * f['map_coverage']:.2f} % | {f['seconds']:.2f} |", flush=True)
-    print("\n| scene | clipped dots | measured on their wings (map weight) | missing | filled by "
-          "the model | coverage unfilled → filled | clipped or filled region: map RMS / max | "
-          "σ / real error there |\n|---|---:|---:|---:|---:|---|---|---:|")
-    for s, f in res.items():
+    for seed in seeds:
+        for s in scenes:
+            f, cap, spec = run_scene(s, a.lens, a.size, seed)
+            res[seed, s] = f
+            if seed == seeds[0]:
+                caps[s] = (cap, spec)
+            ch = f["choice"]
+            print(f"| {seed} | {s} | {f['centroid']} | {ch.get('rms_px', float('nan')):.4f} | "
+                  f"{ch.get('rms_px', float('nan')) / ch.get('se_rms_px', float('nan')):.1f} | "
+                  f"{f['map_rms']:.5f} | {f['map_p99']:.5f} | {f['map_max']:.5f} | "
+                  f"{100 * f['map_coverage']:.2f} % | {f['seconds']:.2f} |", flush=True)
+    print("\n| seed | scene | clipped dots | measured on their wings (map weight) | missing | "
+          "filled by the model | coverage unfilled → filled | clipped or filled region: map RMS "
+          "/ max | σ / real error there |\n|---:|---|---:|---:|---:|---:|---|---|---:|")
+    for (seed, s), f in res.items():
         fr = (f"{f['fill_rms']:.5f} / {f['fill_max']:.5f} | {f['fill_sigma_ratio']:.2f}"
               if "fill_rms" in f else "– | –")
-        print(f"| {s} | {f['clipped']} | {f['rescued']} ({f['weight']:.2f}) | {f['missing']} | "
-              f"{f['filled']} | {100 * f['coverage_unfilled']:.2f} % → "
+        print(f"| {seed} | {s} | {f['clipped']} | {f['rescued']} ({f['weight']:.2f}) | "
+              f"{f['missing']} | {f['filled']} | {100 * f['coverage_unfilled']:.2f} % → "
               f"{100 * f['map_coverage']:.2f} % | {fr} |")
-    if "base" in res and "coma" in res:
-        r = res["coma"]["map_rms"] / res["base"]["map_rms"]
-        ok = r <= COMA_RATIO and res["coma"]["map_max"] <= COMA_MAX
-        print(f"\ncoma against its symmetric twin: RMS {r:.2f}x (<= {COMA_RATIO}), max "
-              f"{res['coma']['map_max']:.4f} px (<= {COMA_MAX}): {'met' if ok else 'NOT MET'}")
+    for seed in seeds:
+        if (seed, "base") in res and (seed, "coma") in res:
+            base, coma = res[seed, "base"], res[seed, "coma"]
+            r = coma["map_rms"] / base["map_rms"]
+            ok = r <= COMA_RATIO and coma["map_max"] <= COMA_MAX
+            print(f"seed {seed}: coma against its symmetric twin: RMS {r:.2f}x (<= {COMA_RATIO}), "
+                  f"max {coma['map_max']:.4f} px (<= {COMA_MAX}): {'met' if ok else 'NOT MET'}")
     if a.process:
         want = [s for s in ("base", "coma") if s in caps]
         t = time_process({s: caps[s][0].image for s in want}, caps[want[0]][1], a.repeat)
         print("\n| capture | estimator chosen | `panelrectify calibrate` as a process, s "
               "(min / median / max) |\n|---|---|---|")
         for s, v in t.items():
-            print(f"| {s} | {res[s]['centroid']} | {min(v):.2f} / {float(np.median(v)):.2f} / "
-                  f"{max(v):.2f} |")
+            print(f"| {s} | {res[seeds[0], s]['centroid']} | {min(v):.2f} / "
+                  f"{float(np.median(v)):.2f} / {max(v):.2f} |")
     return 0
 
 

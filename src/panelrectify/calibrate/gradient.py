@@ -21,8 +21,8 @@ __all__ = ["RAMP_AMPLITUDE", "BETA_NEIGHBOURS", "ramp", "gradient_response", "gr
            "panel_to_camera_gradient", "local_median"]
 
 #: relative amplitude of each synthetic illumination ramp (0.2: the capture is scaled by 0.8 at
-#: one edge of the frame and 1.2 at the other); the response is linear in it (measured: the
-#: estimator's β changes by < 0.1 % between 0.2 and 0.4)
+#: one edge of the frame and 1.2 at the other); the response is linear in it (measured between
+#: 0.2 and 0.4: the median response changes by < 1e-4 relative, each dot's by < 0.1 % at p99)
 RAMP_AMPLITUDE = 0.2
 #: the gradient response of each dot is the median over its (2 n + 1)² grid neighbours
 BETA_NEIGHBOURS = 2

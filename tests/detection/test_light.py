@@ -68,8 +68,8 @@ def _coma():
 
 def test_auto_under_coma_is_close_to_the_symmetric_twin(paper_quarter):
     """The default (``auto``) on the coma preset (split 1.5 px) against the same rig, seed and
-    pattern with the symmetric default blur, scale 0.25. Measured: map RMS 0.00119 against the
-    twin's 0.00064 panel px (1.86x); with the dots' ePSF (what ``auto`` took before) 0.00258
+    pattern with the symmetric default blur, scale 0.25. Measured: map RMS 0.00113 against the
+    twin's 0.00064 panel px (1.77x); with the dots' ePSF (what ``auto`` took before) 0.00258
     (4.0x), with the weighted centres 0.045."""
     rig, spec, plain = paper_quarter
     c = _coma()[3]
@@ -82,8 +82,8 @@ def test_auto_under_coma_is_close_to_the_symmetric_twin(paper_quarter):
 def test_sigma_under_coma_carries_the_offset_fields_noise():
     """The polynomial field fitted to the offsets is one smooth error shared by all dots, which
     the map passes on whole: it is in the σ map's systematic part. Per axis inside the dot grid,
-    every 4th panel px (the ``bench/bench_uncertainty.py`` statistic): σ / real error 0.83
-    (blocks p10-p90 0.57-1.59) with it, 0.59 (0.38-1.19) without; full size 0.83 against 0.60."""
+    every 4th panel px (the ``bench/bench_uncertainty.py`` statistic): σ / real error 0.88 with
+    it (0.83 with a gradient response per axis), 0.59 without; full size 0.86 against 0.60."""
     rig, spec, cap, c = _coma()
     assert c.report["systematics"]["centre_field"]["sigma_rms_px"] > 1e-4
     x0, y0, x1, y1 = spec.grid_bounds()

@@ -83,7 +83,7 @@ def test_sigma_under_coma_carries_the_offset_fields_noise():
     """The polynomial field fitted to the offsets is one smooth error shared by all dots, which
     the map passes on whole: it is in the σ map's systematic part. Per axis inside the dot grid,
     every 4th panel px (the ``bench/bench_uncertainty.py`` statistic): σ / real error 0.88 with
-    it (0.83 with a gradient response per axis), 0.59 without; full size 0.86 against 0.60."""
+    it (0.83 with a gradient response per axis), 0.59 without; full size 0.88 against 0.60."""
     rig, spec, cap, c = _coma()
     assert c.report["systematics"]["centre_field"]["sigma_rms_px"] > 1e-4
     x0, y0, x1, y1 = spec.grid_bounds()

@@ -127,25 +127,26 @@ def weights(model, flat, gain, read2, out):  # pragma: no cover
             out[y, x] = f * f / v if v > 0 else 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, fastmath=_FM)
 def weights_chi2(model, frame, flat, gain, read2, out):  # pragma: no cover
-    """:func:`weights` and, in the same pass, :func:`chi2` of ``frame`` against ``model``."""
+    """:func:`weights` and, in the same pass, :func:`chi2` of ``frame`` against ``model``
+    (branch-free, so that the row vectorises)."""
     H, W = model.shape
     s = np.zeros(H)
     c = np.zeros(H)
     for y in prange(H):
-        a = 0.0
-        b = 0.0
+        a = np.float32(0.0)
+        b = np.float32(0.0)
         for x in range(W):
             m = model[y, x]
             f = flat[y, x]
-            v = gain * max(m, 0.0) * f + read2
-            wt = f * f / v if v > 0 else 0.0
+            v = np.float32(gain) * max(m, np.float32(0.0)) * f + np.float32(read2)
+            wt = f * f / v if v > 0 else np.float32(0.0)
             out[y, x] = wt
-            if m > 0:
-                d = frame[y, x] - m
-                a += d * d * wt
-                b += 1.0
+            on = np.float32(1.0) if m > 0 else np.float32(0.0)
+            d = frame[y, x] - m
+            a += on * (d * d * wt)
+            b += on
         s[y] = a
         c[y] = b
     return s.sum(), c.sum()

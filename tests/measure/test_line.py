@@ -184,3 +184,25 @@ def test_the_calibration_of_another_lens_is_still_refused():
     with pytest.raises(InvalidInputError, match="not where the calibration puts the panel's pixels"):
         measure_arrays(other, [c.image for c in ms.captures], [d.image for d in ms.darks],
                        [f.image for f in ms.flats], S=3)
+
+
+def test_a_colour_on_every_other_pixel_is_registered_on_its_own_lattice():
+    """PenTile red at S = 3: a frame's red pixels have no red side neighbours (a checkerboard), so
+    the anchors' neighbours are the colour's own: the diagonals and two steps along x and y."""
+    from panelrectify.layout import load_layout
+
+    rig = preset_rig("paper", scale=SCALE)
+    lay = load_layout("pentile-rgbg")
+    moved = LineConditions(drift=(0.6, -0.4, 0.01))
+    ms = simulate_measurement_set(rig, S=3, n_dark=2, n_flat=2, seed=4, layout=lay, color="R",
+                                  conditions=moved)
+    calib = Calibration.from_capture(ms.dots.image, ms.spec)
+    corrected, _, _ = prepare_frames([c.image for c in ms.captures], [d.image for d in ms.darks],
+                                     [f.image for f in ms.flats], S=3)
+    sub = lay.geometry("R", rig.panel_shape)
+    reg = register_frames(calib, corrected, 3, subpixel=sub)
+    for k in (0, 4, 8):
+        # measured at scale 0.2: 0.0004-0.002 px from the simulator's drift at the centre
+        assert reg.frames[k]["centre_px"] == pytest.approx(ms.info["conditions"]["frames"][k]["centre_px"],
+                                                           abs=0.01)
+        assert reg.frames[k]["turn_deg"] == pytest.approx(0.01, abs=1e-3)

@@ -256,10 +256,13 @@ def _run_measure_set(args: argparse.Namespace) -> int:
         raise InvalidInputError("--measure-set writes its own files; leave out --pattern, --image and -o")
     line = [f for f in ("drift", "drift_step", "frame_gain_sigma", "frame_gain_step", "reference")
             if getattr(args, f, None) not in (None, False)]
-    if line and (getattr(args, "levels", None) is not None or getattr(args, "layout", None) is not None
-                 or getattr(args, "color", None) is not None):
-        raise InvalidInputError(f"--{line[0].replace('_', '-')} applies to a mono sparse set; leave out "
-                                f"--levels, --layout and --color")
+    if line and getattr(args, "levels", None) is not None:
+        raise InvalidInputError(f"--{line[0].replace('_', '-')} applies to a sparse set at one level; "
+                                f"leave out --levels")
+    if getattr(args, "reference", False) and (getattr(args, "layout", None) is not None
+                                              or getattr(args, "color", None) is not None):
+        raise InvalidInputError("--reference applies to a mono sparse set; leave out --layout and --color "
+                                "(--drift and the frame gains take them)")
     if getattr(args, "stuck", 0) and (getattr(args, "levels", None) is not None
                                       or getattr(args, "layout", None) is not None):
         raise InvalidInputError("--stuck applies to a mono set at one level; leave out --levels and --layout")
@@ -382,7 +385,7 @@ def _run_color_set(args: argparse.Namespace) -> int:
     rig, ph_kw = _rig_and_photometry(args)
     ph = measurement_photometry(rig, **ph_kw)
     ms = simulate_measurement_set(rig, S=S, n_dark=args.darks, n_flat=args.flats, seed=args.seed, photometry=ph,
-                                  layout=layout, color=color)
+                                  layout=layout, color=color, conditions=_line_conditions(args))
     paths = write_measurement_set(args.measure_set, ms, truth=args.truth)
     h, w = rig.camera_shape
     what = (f"1 full-field capture full-{color}.tiff" if args.full else
@@ -393,5 +396,6 @@ def _run_color_set(args: argparse.Namespace) -> int:
         f"measure-set.json (captures {ms.info['exposure_ms']:.4g} ms, flats {ms.info['flat_exposure_ms']:.4g} ms "
         f"of a {ms.info['flat_luminance_cd_m2']:g} cd/m^2 source) and {args.truth or 'truth.npz'} ({color} "
         f"luminance, NaN where a pixel has no {color} sub-pixel; {len(ms.truth.defect_xy)} defects)"
+        + ("; line conditions in measure-set.json" if "conditions" in ms.info else "")
     )
     return 0

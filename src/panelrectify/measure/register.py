@@ -292,17 +292,60 @@ class Registration:
                 "coefficients": np.round(self.coeffs, 9).tolist()}
 
 
+#: the anchor and its 8 neighbours on the frame's lattice (steps of S panel px), and which of them
+#: are its side neighbours
+_SQUARE = np.array([(0, 0)] + [(a, b) for b in (-1, 0, 1) for a in (-1, 0, 1) if (a, b) != (0, 0)])
+_SIDES = (2, 4, 5, 7)
+
+
+def _neighbours(S: int, k: int, subpixel: dict[str, np.ndarray] | None, X: np.ndarray,
+                Y: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The anchor's 8 neighbours (steps of ``S`` panel px, the anchor first) and the indices of the
+    4 nearest: the square around it, or, where one colour's sub-pixels leave its side neighbours
+    dark (a colour on every other pixel at an odd ``S``: a checkerboard), the 8 nearest steps of
+    the colour's own lattice (there the diagonals, then two steps along x and y). ``X``, ``Y``:
+    the anchors' panel pixels."""
+    if subpixel is None:
+        return _SQUARE, _SIDES
+    has = np.asarray(subpixel["has"], bool)
+    hp, wp = has.shape
+    own = has[Y, X]
+    if not own.any():
+        return _SQUARE, _SIDES
+    X, Y = X[own], Y[own]
+
+    def lit(a: int, b: int) -> float:  # the share of the anchors whose neighbour (a, b) has the colour
+        x, y = X + S * a, Y + S * b
+        inside = (x >= 0) & (x < wp) & (y >= 0) & (y < hp)
+        return float(has[y[inside], x[inside]].mean()) if inside.any() else 0.0
+
+    if all(lit(*_SQUARE[j]) > 0.5 for j in _SIDES):
+        return _SQUARE, _SIDES
+    steps = sorted(((a, b) for b in range(-2, 3) for a in range(-2, 3) if (a, b) != (0, 0)),
+                   key=lambda ab: ab[0] ** 2 + ab[1] ** 2)
+    keep = [ab for ab in steps if lit(*ab) > 0.5][:8]
+    if len(keep) < 8:  # not a lattice the 8-neighbour model describes
+        return _SQUARE, _SIDES
+    return np.array([(0, 0)] + keep), (1, 2, 3, 4)
+
+
 def _anchor_points(cm: Any, S: int, k: int, subpixel: dict[str, np.ndarray] | None,
-                   n: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+                   n: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     """Camera positions ``(N, 9, 2)`` of frame ``k``'s anchors and their 8 lit neighbours (the
-    anchor first), and which of them are there (``(N, 9)`` bool)."""
+    anchor first, :func:`_neighbours`), which of them are there (``(N, 9)`` bool), and the
+    indices of the 4 nearest neighbours."""
     hp, wp = cm.panel_shape
     dy, dx = divmod(k, S)
     ni, nj = (wp - 1 - dx) // S, (hp - 1 - dy) // S
-    ii = np.unique(np.linspace(1, ni - 1, n[0]).round().astype(np.int64))
-    jj = np.unique(np.linspace(1, nj - 1, n[1]).round().astype(np.int64))
-    I, Jg = np.meshgrid(ii, jj)
-    off = np.array([(0, 0)] + [(a, b) for b in (-1, 0, 1) for a in (-1, 0, 1) if (a, b) != (0, 0)])
+    off, sides = _SQUARE, _SIDES
+    for margin in (1, 2):  # anchors far enough in for their neighbours (2 steps on a checkerboard)
+        ii = np.unique(np.linspace(margin, ni - margin, n[0]).round().astype(np.int64))
+        jj = np.unique(np.linspace(margin, nj - margin, n[1]).round().astype(np.int64))
+        I, Jg = np.meshgrid(ii, jj)
+        if margin == 1:
+            off, sides = _neighbours(S, k, subpixel, dx + S * I.ravel(), dy + S * Jg.ravel())
+            if np.abs(off).max() <= 1:
+                break
     X = dx + S * (I.ravel()[:, None] + off[None, :, 0])
     Y = dy + S * (Jg.ravel()[:, None] + off[None, :, 1])
     pts = np.stack([X, Y], axis=2).reshape(-1, 2).astype(np.float64)
@@ -313,7 +356,7 @@ def _anchor_points(cm: Any, S: int, k: int, subpixel: dict[str, np.ndarray] | No
     ok = np.isfinite(pts).all(axis=1)
     cam[ok] = cm.points(pts[ok])
     cam = cam.reshape(-1, 9, 2)
-    return cam, np.isfinite(cam).all(axis=2)
+    return cam, np.isfinite(cam).all(axis=2), sides
 
 
 def _fit_field(xy: np.ndarray, d: np.ndarray, centre: np.ndarray, norm: float, order: int
@@ -340,10 +383,10 @@ class NoLattice(Exception):
     """The frames' lit pixels have no lit side neighbours: the anchor model does not apply."""
 
 
-def _lattice_spacing(cam: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Per anchor, the smallest camera distance to its 4 side neighbours (indices 4, 5 of the
-    row above/below … in :func:`_anchor_points` order: left 4, right 5, up 2, down 7)."""
-    d = np.stack([np.hypot(*(cam[:, j] - cam[:, 0]).T) for j in (2, 4, 5, 7)])
+def _lattice_spacing(cam: np.ndarray, sides: tuple[int, ...]) -> np.ndarray:
+    """Per anchor, the smallest camera distance to its 4 nearest neighbours (``sides``: their
+    indices in :func:`_anchor_points` order)."""
+    d = np.stack([np.hypot(*(cam[:, j] - cam[:, 0]).T) for j in sides])
     m = np.where(np.isfinite(d), d, np.inf).min(axis=0)  # no warning where a colour has no neighbour
     return np.where(np.isfinite(m), m, np.nan)
 
@@ -368,12 +411,12 @@ def register_frames(calib: Any, frames: Any, S: int, *, subpixel: dict[str, np.n
     coeffs = np.zeros((S * S, 2, T))
     report, spacing = [], []
     for k in range(S * S):
-        cam, valid = _anchor_points(cm, S, k, subpixel, _ANCHORS)
+        cam, valid, sides = _anchor_points(cm, S, k, subpixel, _ANCHORS)
         use = valid[:, 0] & valid.sum(axis=1).astype(bool)
-        sp = _lattice_spacing(cam, valid)
+        sp = _lattice_spacing(cam, sides)
         if not np.isfinite(sp).any():
-            raise NoLattice(f"frame {divmod(k, S)} lights no pixel whose side neighbours at {S} panel px "
-                            f"are lit too (a colour on every other pixel at an odd step)")
+            raise NoLattice(f"frame {divmod(k, S)} lights no pixel with lit neighbours within {2 * S} "
+                            f"panel px (the colour's own lattice)")
         spacing.append(float(np.nanmedian(sp)))
         use &= np.nan_to_num(sp) >= min(2.4, float(np.nanpercentile(sp, 50)))
         cam, valid = np.ascontiguousarray(cam[use]), np.ascontiguousarray(valid[use])

@@ -19,12 +19,13 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from . import _kernels as K
-from .footprint import Footprints, PanelGeometry, footprints, panel_geometry
+from . import deconvolve as DC
+from .footprint import PanelGeometry, footprints, panel_geometry
 from .inputs import camera_shape, check_frame, check_frames, check_noise, check_psf
 from .noise import NoiseModel
 from .psf import PixelPSF
 from .psf_fit import psf_from_sparse
-from .solve import lit_pixels, normal_operator, pcg, solve_frame
+from .solve import lit_pixels, solve_frame
 from .refit import refit_candidates
 from .stuck import MIN_CLIPPED_LIGHT, spoiled_light, spoilers
 
@@ -207,71 +208,9 @@ def _counts(geo: PanelGeometry, flux: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _fisher_diag(fp: Footprints, w: np.ndarray) -> np.ndarray:
-    """``diag(Fᵀ W F)`` per source: ``Σ F² w`` over its footprint (the flux's Fisher information
-    with the neighbours known)."""
-    diag, scratch = np.empty(fp.n), np.empty(fp.n)
-    K.gather_normal(fp.values, fp.origin, w, w, w, scratch, scratch, diag)
-    return diag
-
-
-def _neighbours(grid_idx: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
-    """``(n, 4)`` int64: the source index of each source's left, right, upper and lower panel
-    neighbour where both are in ``mask``, else ``n`` (a zero slot)."""
-    g = np.where(mask, grid_idx, n)
-    pad = np.full((g.shape[0] + 2, g.shape[1] + 2), n, np.int64)
-    pad[1:-1, 1:-1] = g
-    sel = mask
-    src = g[sel]
-    out = np.full((n, 4), n, np.int64)
-    for k, (dy, dx) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):
-        out[src, k] = pad[1 + dy:pad.shape[0] - 1 + dy, 1 + dx:pad.shape[1] - 1 + dx][sel]
-    return out
-
-
-def _cg_stripe(fp: Footprints, grid_idx: np.ndarray, mask: np.ndarray, w: np.ndarray,
-               rhs_img: np.ndarray, lam: float, n_iter: int, tol: float,
-               diag: np.ndarray) -> tuple[np.ndarray, int, float]:
-    """Preconditioned CG for ``(Fᵀ W F + λ L) x = Fᵀ W rhs_img`` on one stripe of panel rows;
-    ``grid_idx`` (rows, W_panel) holds each source's index (−1 where none), ``mask`` its
-    validity, ``diag`` is :func:`_fisher_diag` of ``fp``. Returns ``(x, iterations, relative
-    residual)``."""
-    n = fp.n
-    H, W = w.shape
-    nb = _neighbours(grid_idx, mask, n)  # (n, 4) index of each source's 4 neighbours, n where none
-    deg = (nb < n).sum(axis=1).astype(np.float64)
-    P = 1.0 / np.maximum(diag + lam * deg, 1e-30)
-    normal = normal_operator(fp, w, (H, W))
-    v_ext = np.zeros(n + 1)
-
-    def A(v: np.ndarray) -> np.ndarray:
-        out = normal(v)
-        if lam:  # λ L v: Σ over the neighbours of (v_i − v_nb)
-            v_ext[:n] = v
-            out += lam * (deg * v - v_ext[nb].sum(axis=1))
-        return out
-
-    b = np.empty(n)
-    K.gather(fp.values, fp.origin, rhs_img, w, b)
-    return pcg(A, b, b * P, P, n_iter, tol)
-
-
-def _local(fp: Footprints, H: int) -> tuple[Footprints, int, int]:
-    """``fp`` on the camera rows its windows touch: origins shifted by the first row ``y_lo``, the
-    camera shape ``(y_hi − y_lo, W)``; the solve then splats into that band, not the whole frame."""
-    if fp.n == 0:
-        return fp, 0, H
-    K_ = fp.values.shape[1]
-    y_lo = max(int(fp.origin[:, 1].min()), 0)
-    y_hi = min(int(fp.origin[:, 1].max()) + K_, H)
-    y_hi = max(y_hi, y_lo + 1)
-    org = fp.origin - np.array([0, y_lo], np.int64)
-    return dataclasses.replace(fp, origin=org, camera_shape=(y_hi - y_lo, fp.camera_shape[1])), y_lo, y_hi
-
-
 def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,
                  regularization: float = 0.05, iterations: int = 40, tol: float = 3e-4,
-                 stripe: int = 96, overlap: int = 8, seed: int = 0,
+                 stripe: int = 256, overlap: int = 8, seed: int = 0,
                  subpixel: dict[str, np.ndarray] | None = None,
                  progress: Callable[[int, int], None] | None = None) -> FluxResult:
     """Flux of every panel pixel from one full-field frame: a regularised deconvolution.
@@ -320,6 +259,9 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     for name, v, lo in (("regularization", regularization, 0.0), ("tol", tol, 0.0)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
             raise InvalidInputError(f"{name} must be a number >= {lo:g}, got {v!r}")
+    if psf.radius > 3 and psf.light_outside(3) < MAX_LIGHT_OUTSIDE:  # a 7×7 window holds it
+        psf = psf.cropped(3)
+    timings: dict[str, float] = {}
     geo = panel_geometry(calib, subpixel)
     H, W = shape
     hp, wp = geo.panel_shape
@@ -331,52 +273,49 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     with np.errstate(invalid="ignore"):
         reach = geo.valid & (mx > -R - 0.5) & (mx < W + R - 0.5) & (my > -R - 0.5) & (my < H + R - 0.5)
     flux = np.full((hp, wp), np.nan, np.float32)
-    sigma = np.full((hp, wp), np.nan, np.float32)
     diag_all = np.full((hp, wp), np.nan)
     its, resids = [], []
     lam_abs = None
-    inflation = None
     starts = list(range(0, hp, stripe))
-    mid = starts[len(starts) // 2]
     tick = progress or (lambda done, total: None)
+    timings["setup"] = time.perf_counter() - t0
+    t_fp = t_cg = 0.0
+    buf = DC.Buffers(psf)
     for n_done, r0 in enumerate(starts, 1):
         r1 = min(r0 + stripe, hp)
-        a0, a1 = max(r0 - overlap, 0), min(r1 + overlap, hp)
-        mask = reach[a0:a1]
-        jj, ii = np.nonzero(mask)
-        grid_idx = np.full(mask.shape, -1, np.int64)
-        grid_idx[jj, ii] = np.arange(len(jj))
-        counts = np.bincount(jj, minlength=mask.shape[0])
-        row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        pos = np.stack([mx[a0:a1][jj, ii], my[a0:a1][jj, ii]], axis=1)
-        fp, y_lo, y_hi = _local(footprints(pos, psf, row_ptr), H)  # the stripe's camera rows only
-        w_s, frame_s = w[y_lo:y_hi], frame[y_lo:y_hi]
-        diag = _fisher_diag(fp, w_s)
+        t = time.perf_counter()
+        st = DC.stripe(mx, my, reach, max(r0 - overlap, 0), min(r1 + overlap, hp), buf)
+        t_fp += time.perf_counter() - t
+        t = time.perf_counter()
+        w_s, c_s = w[st.y_lo:st.y_hi], frame[st.y_lo:st.y_hi]
+        system = DC.normal_rhs(st, w_s, c_s)
         if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
-            lam_abs = float(regularization) * float(np.median(diag[diag > 0]))
-        x, it, res = _cg_stripe(fp, grid_idx, mask, w_s, frame_s, lam_abs, iterations, tol, diag)
+            d0 = system[2]
+            lam_abs = float(regularization) * (float(np.median(d0[d0 > 0])) if (d0 > 0).any() else 1.0)
+        x, diag, it, res = DC.solve_stripe(st, w_s, c_s, lam_abs, iterations, tol, system=system)
+        t_cg += time.perf_counter() - t
         its.append(it)
         resids.append(float(f"{res:.3g}"))
-        keep = (jj + a0 >= r0) & (jj + a0 < r1) & (fp.inside >= MIN_INSIDE) & geo.in_view[jj + a0, ii] & (diag > 0)
-        flux[jj[keep] + a0, ii[keep]] = x[keep]
-        diag_all[jj[keep] + a0, ii[keep]] = diag[keep]
-        if r0 == mid:  # calibrate σ: the same solve for pure noise of the model's variance
-            f_s = np.maximum(frame_s, 0)
-            var = ((gain * f_s * flat[y_lo:y_hi] + read2) / flat[y_lo:y_hi] ** 2 if noise.flat is not None
-                   else gain * f_s + read2)
-            nz = (np.random.default_rng(seed).standard_normal(frame_s.shape) * np.sqrt(var)).astype(np.float32)
-            xn, _, _ = _cg_stripe(fp, grid_idx, mask, w_s, nz, lam_abs, iterations, tol, diag)
-            k2 = keep & (jj + a0 >= r0 + overlap) & (jj + a0 < r1 - overlap)
-            inflation = float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2]))) if k2.sum() > 100 else None
+        ys = st.jj + st.a0
+        keep = (ys >= r0) & (ys < r1) & (st.fp.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
+        flux[ys[keep], st.ii[keep]] = x[keep]
+        diag_all[ys[keep], st.ii[keep]] = diag[keep]
         tick(n_done, len(starts))
+    timings["footprints"], timings["solve"] = t_fp, t_cg
+    t = time.perf_counter()
+    inflation = _sigma_inflation(geo, mx, my, reach, buf, frame, w, noise, flat, lam_abs or 0.0,
+                                 iterations, tol, overlap, seed)
+    timings["sigma"] = time.perf_counter() - t
     infl = inflation if inflation is not None else 1.0
     ok = np.isfinite(flux)
+    sigma = np.full((hp, wp), np.nan, np.float32)
     sigma[ok] = (infl / np.sqrt(diag_all[ok])).astype(np.float32)
     info = _counts(geo, flux)
 
     def refit(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # measure/refit.py
         return refit_candidates(frame, w, mx, my, reach, psf, flux.astype(np.float64), xy, float(lam_abs or 0.0))
 
+    timings["total"] = time.perf_counter() - t0
     info.update({
         "mode": "full",
         "regularization": float(regularization),
@@ -384,6 +323,35 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         "cg_residual": resids,
         "sigma_inflation": round(infl, 4),
         "psf_guessed": guessed,
-        "timings_s": {"total": round(time.perf_counter() - t0, 3)},
+        "psf_radius": int(R),
+        "timings_s": {k: round(v, 3) for k, v in timings.items()},
     })
     return FluxResult(flux, sigma, psf, info, refit=refit)
+
+
+#: panel rows of the noise-only solve that calibrates the full field's σ (plus the overlap)
+SIGMA_ROWS = 64
+
+
+def _sigma_inflation(geo: PanelGeometry, mx: np.ndarray, my: np.ndarray, reach: np.ndarray,
+                     buf: DC.Buffers, frame: np.ndarray, w: np.ndarray, noise: NoiseModel,
+                     flat: np.ndarray, lam: float, iterations: int, tol: float, overlap: int,
+                     seed: int) -> float | None:
+    """The deconvolution's error over ``1/sqrt(diag)``: the RMS of ``x sqrt(diag)`` of the same
+    solve of pure simulated noise of the model's variance, on ``SIGMA_ROWS`` panel rows in the
+    middle of the panel (None where fewer than 100 pixels are there)."""
+    hp = geo.panel_shape[0]
+    m0 = max(hp // 2 - SIGMA_ROWS // 2, 0)
+    m1 = min(m0 + SIGMA_ROWS, hp)
+    st = DC.stripe(mx, my, reach, max(m0 - overlap, 0), min(m1 + overlap, hp), buf)
+    if st.n == 0:
+        return None
+    f_s = np.maximum(frame[st.y_lo:st.y_hi], 0)
+    fl = flat[st.y_lo:st.y_hi]
+    gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
+    var = (gain * f_s * fl + read2) / fl ** 2 if noise.flat is not None else gain * f_s + read2
+    nz = (np.random.default_rng(seed).standard_normal(f_s.shape) * np.sqrt(var)).astype(np.float32)
+    xn, diag, _, _ = DC.solve_stripe(st, w[st.y_lo:st.y_hi], nz, lam, iterations, tol, smooth_start=False)
+    ys = st.jj + st.a0
+    k2 = (ys >= m0 + overlap) & (ys < m1 - overlap) & (st.fp.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
+    return float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2]))) if k2.sum() > 100 else None

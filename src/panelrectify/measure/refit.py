@@ -196,8 +196,8 @@ def full_field_defects(lum: np.ndarray, sigma: np.ndarray, res: Any, th: Any, *,
         ys, xs = ys[top], xs[top]
     if not len(ys) or res.refit is None:
         return []
-    for _ in range(2):  # again with the candidates that stayed: a defect's neighbours, pulled
-        xy = np.stack([xs, ys], axis=1).astype(np.int64)  # by the smoothness, are held again
+    for round_ in range(2):  # again with the candidates that stayed: a defect's neighbours,
+        xy = np.stack([xs, ys], axis=1).astype(np.int64)  # pulled by the smoothness, are held again
         med = local_median_at(lum, xy, th.window)
         f_hat, s_hat = res.refit(xy)
         with np.errstate(all="ignore"):
@@ -206,7 +206,7 @@ def full_field_defects(lum: np.ndarray, sigma: np.ndarray, res: Any, th: Any, *,
             s_rel = s_hat * scale / med * spread
         kinds = classify(r_hat, s_rel, th, min_snr=z_crit)
         stay = kinds != ""
-        if stay.all() or not stay.any():
+        if round_ == 1 or stay.all() or not stay.any():
             break
         xs, ys = xs[stay], ys[stay]
     return [{"x": int(xs[k]), "y": int(ys[k]), "kind": str(kinds[k]), "relative": float(r_hat[k]),

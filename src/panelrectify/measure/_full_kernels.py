@@ -1,0 +1,272 @@
+"""numba kernels of the full-field deconvolution (:func:`~.estimate.measure_full`): the splat and
+the weighted gather with the smoothness term and the conjugate-gradient updates fused in, so that
+one iteration is three passes over the footprints' memory and no temporary arrays.
+
+Footprints are those of :mod:`.footprint` (``(N, K, K)`` float32 values, ``(N, 2)`` int64 camera
+origins (x0, y0)); ``nb`` ``(N, 4)`` holds each source's four panel neighbours (``N`` where none).
+Windows wholly inside the image take a path without per-pixel bounds tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__: list[str] = []
+
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def splat(vals, org, flux, starts, blocks, out):  # pragma: no cover
+    """``out += Σ flux[i] · footprint[i]`` over the sources of the given row blocks (blocks of
+    one call must not share camera rows), the blocks in parallel."""
+    H, W = out.shape
+    K = vals.shape[1]
+    for j in prange(blocks.shape[0]):
+        b = blocks[j]
+        for i in range(starts[b], starts[b + 1]):
+            f = flux[i]
+            if f == 0.0 or not math.isfinite(f):
+                continue
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+                for l in range(K):
+                    row = out[y0 + l, x0:x0 + K]
+                    v = vals[i, l]
+                    for k in range(K):
+                        row[k] += f * v[k]
+            else:
+                for l in range(K):
+                    yy = y0 + l
+                    if yy < 0 or yy >= H:
+                        continue
+                    for k in range(K):
+                        xx = x0 + k
+                        if 0 <= xx < W:
+                            out[yy, xx] += f * vals[i, l, k]
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def gather_smooth(vals, org, wimg, v, nb, lam, out):  # pragma: no cover
+    """``out[i] = Σ F_i wimg + λ Σ_nb (v_i − v_nb)``: the normal operator's product with ``v``,
+    ``wimg`` the splat of ``v`` times the weights; returns ``v · out``."""
+    H, W = wimg.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    tot = 0.0
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+            for l in range(K):
+                ri = wimg[y0 + l, x0:x0 + K]
+                fv = vals[i, l]
+                for k in range(K):
+                    s += fv[k] * ri[k]
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        s += vals[i, l, k] * wimg[yy, xx]
+        if lam != 0.0:
+            vi = v[i]
+            for m in range(4):
+                q = nb[i, m]
+                if q < N:
+                    s += lam * (vi - v[q])
+        out[i] = s
+        tot += v[i] * s
+    return tot
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def weigh(img, w):  # pragma: no cover
+    """``img *= w`` (rows in parallel)."""
+    H, W = img.shape
+    for y in prange(H):
+        for x in range(W):
+            img[y, x] *= w[y, x]
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def cg_step(x, r, p, Ap, alpha):  # pragma: no cover
+    """``x += α p``, ``r −= α Ap``; returns ``r · r``."""
+    b = 0.0
+    for i in prange(x.shape[0]):
+        x[i] += alpha * p[i]
+        ri = r[i] - alpha * Ap[i]
+        r[i] = ri
+        b += ri * ri
+    return b
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def precondition(r, sp, nb, c, d, z):  # pragma: no cover
+    """``z = D G D r`` with ``D = diag(sp)`` (``sp``: the inverse square root of the normal
+    operator's diagonal) and ``G`` the 3×3 stencil ``(1 − c S_x)(1 − c S_y)`` (``S`` the sum of
+    the two neighbours along an axis; ``nb`` columns 0–3 the side neighbours, 4–7 the diagonal
+    ones); returns ``r · z``. ``G`` is symmetric and, for ``0 <= c < 1/2``, positive definite (its
+    symbol is ``(1 − 2c cos ω_x)(1 − 2c cos ω_y)``; a grid with holes takes a principal submatrix)."""
+    N = r.shape[0]
+    tot = 0.0
+    for i in prange(N):
+        s1 = 0.0
+        for m in range(4):
+            q = nb[i, m]
+            if q < N:
+                s1 += sp[q] * r[q]
+        s2 = 0.0
+        for m in range(4, 8):
+            q = nb[i, m]
+            if q < N:
+                s2 += sp[q] * r[q]
+        zi = sp[i] * (sp[i] * r[i] - c * s1 + d * s2)
+        z[i] = zi
+        tot += r[i] * zi
+    return tot
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def cg_direction(p, z, beta):  # pragma: no cover
+    """``p = z + β p``."""
+    for i in prange(p.shape[0]):
+        p[i] = z[i] + beta * p[i]
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def eval_separable(px, py, u, v, R, O, H, W, vals, org, inside):  # pragma: no cover
+    """Footprints of sources at camera ``(px, py)`` from a separable PSF table ``T = u vᵀ``
+    (``u`` along y, ``v`` along x, ``(2R + 1)·O + 1`` samples each): the same values as
+    :func:`~._kernels.eval_footprints` on that table (a bilinear blend of separable phases is
+    the product of the two axes' linear blends), each window renormalised to sum 1, ``inside``
+    the fraction of it inside the ``H × W`` frame. Sources in chunks of 1024 in parallel."""
+    N = px.shape[0]
+    K = 2 * R + 1
+    chunk = 1024
+    for c in prange((N + chunk - 1) // chunk):
+        gx = np.empty(K)
+        gy = np.empty(K)
+        for i in range(c * chunk, min(N, (c + 1) * chunk)):
+            x = px[i]
+            y = py[i]
+            cx = math.floor(x + 0.5)
+            cy = math.floor(y + 0.5)
+            ux = (0.5 - (x - cx)) * O
+            uy = (0.5 - (y - cy)) * O
+            ix = min(max(int(math.floor(ux)), 0), O - 1)
+            iy = min(max(int(math.floor(uy)), 0), O - 1)
+            fx = ux - ix
+            fy = uy - iy
+            x0 = int(cx) - R
+            y0 = int(cy) - R
+            sx = 0.0
+            sy = 0.0
+            ix_in = 0.0
+            iy_in = 0.0
+            for k in range(K):
+                a = (1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]
+                b = (1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]
+                gx[k] = a
+                gy[k] = b
+                sx += a
+                sy += b
+                if 0 <= x0 + k < W:
+                    ix_in += a
+                if 0 <= y0 + k < H:
+                    iy_in += b
+            s = sx * sy
+            inv = 1.0 / s if s > 0 else 0.0
+            for l in range(K):
+                gl = gy[l] * inv
+                for k in range(K):
+                    vals[i, l, k] = gl * gx[k]
+            org[i, 0] = x0
+            org[i, 1] = y0
+            inside[i] = ix_in * iy_in * inv
+
+
+@njit(cache=True, parallel=True)
+def neighbours(grid, jj, ii, nb, deg):  # pragma: no cover
+    """``nb[i]``: the indices in ``grid`` (``(rows, cols)``, −1 where no source) of source ``i``'s
+    left, right, upper, lower, then upper-left, upper-right, lower-left, lower-right neighbour,
+    ``N`` where none; ``deg[i]`` the count of its four side neighbours."""
+    N = jj.shape[0]
+    rows, cols = grid.shape
+    for i in prange(N):
+        j = jj[i]
+        c = ii[i]
+        d = 0
+        for m in range(8):
+            if m == 0:
+                y, x = j, c - 1
+            elif m == 1:
+                y, x = j, c + 1
+            elif m == 2:
+                y, x = j - 1, c
+            elif m == 3:
+                y, x = j + 1, c
+            elif m == 4:
+                y, x = j - 1, c - 1
+            elif m == 5:
+                y, x = j - 1, c + 1
+            elif m == 6:
+                y, x = j + 1, c - 1
+            else:
+                y, x = j + 1, c + 1
+            q = N
+            if 0 <= y < rows and 0 <= x < cols and grid[y, x] >= 0:
+                q = grid[y, x]
+                if m < 4:
+                    d += 1
+            nb[i, m] = q
+        deg[i] = d
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def gather_start(vals, org, img, ones, w, b, a1, diag):  # pragma: no cover
+    """In one pass over the footprints: ``b = Fᵀ W img`` (the right-hand side), ``a1 = Fᵀ W ones``
+    (``ones`` the splat of 1: the row sums of ``Fᵀ W F``) and ``diag = Σ F² w``."""
+    H, W = img.shape
+    N = vals.shape[0]
+    K = vals.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        s = 0.0
+        m = 0.0
+        d = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+            for l in range(K):
+                rc = img[y0 + l, x0:x0 + K]
+                ro = ones[y0 + l, x0:x0 + K]
+                rw = w[y0 + l, x0:x0 + K]
+                fv = vals[i, l]
+                for k in range(K):
+                    fw = fv[k] * rw[k]
+                    s += fw * rc[k]
+                    m += fw * ro[k]
+                    d += fw * fv[k]
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        fw = vals[i, l, k] * w[yy, xx]
+                        s += fw * img[yy, xx]
+                        m += fw * ones[yy, xx]
+                        d += fw * vals[i, l, k]
+        b[i] = s
+        a1[i] = m
+        diag[i] = d

@@ -1,0 +1,222 @@
+"""The full-field deconvolution's linear algebra (:func:`~.estimate.measure_full`): a stripe of
+panel rows as one system ``(Fᵀ W F + λ L) f = Fᵀ W c`` (:func:`stripe`) and its preconditioned
+conjugate gradients (:func:`solve_stripe`), from a start that is already right wherever the
+panel is smooth: each pixel's weighted data over its footprints' weighted sum,
+``f₀ = Fᵀ W c / Fᵀ W F 1`` (exact for a uniform panel; ``L 1 = 0``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from . import _full_kernels as FK
+from . import _kernels as K
+from .footprint import Footprints
+from .psf import PixelPSF
+
+__all__ = ["Buffers", "Stripe", "normal_rhs", "separable", "stripe", "solve_stripe", "NEIGHBOUR_C", "DIAGONAL_C"]
+
+#: the preconditioner's neighbour coupling ``c``: ``M = D (1 − c S_x)(1 − c S_y) D``
+#: (:func:`~._full_kernels.precondition`)
+NEIGHBOUR_C = 0.24
+DIAGONAL_C = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class Stripe:
+    """The sources of panel rows ``a0:a1`` whose windows reach the frame: stripe-local panel
+    ``jj``, ``ii`` (row, column), footprints ``fp`` on the camera rows ``y_lo:y_hi`` they touch
+    (origins relative to ``y_lo``), each source's four neighbours ``nb`` ``(n, 4)`` (``n`` where
+    none), their count ``deg``."""
+
+    a0: int
+    a1: int
+    jj: np.ndarray
+    ii: np.ndarray
+    fp: Footprints
+    y_lo: int
+    y_hi: int
+    nb: np.ndarray
+    deg: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.fp.n
+
+
+def separable(psf: PixelPSF) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(u, v)`` float64 with the PSF's table ``T = u vᵀ`` (``u`` along y) where every field node
+    holds the same rank-1 table (a pixel-integrated Gaussian, the generic PSF), else None."""
+    t = np.asarray(psf.tables, np.float64)
+    if not np.array_equal(t, np.broadcast_to(t[:1, :1], t.shape)):
+        return None
+    U, S, Vt = np.linalg.svd(t[0, 0])
+    if not S[0] > 0 or S[1] > 1e-7 * S[0]:
+        return None
+    sg = 1.0 if U[np.argmax(np.abs(U[:, 0])), 0] > 0 else -1.0
+    return sg * U[:, 0] * math.sqrt(S[0]), sg * Vt[0] * math.sqrt(S[0])
+
+
+class Buffers:
+    """Footprint arrays reused from stripe to stripe (no fresh pages for every stripe), and the
+    PSF's separable factors (:func:`separable`) or its polyphase tables."""
+
+    def __init__(self, psf: PixelPSF, tile: int = 128) -> None:
+        self.psf = psf
+        self.tile = tile
+        self.sep = separable(psf)
+        self.poly = None if self.sep is not None else psf.polyphase_tiles(tile)
+        K_ = 2 * psf.radius + 1
+        self.vals = np.empty((0, K_, K_), np.float32)
+        self.org = np.empty((0, 2), np.int64)
+        self.inside = np.empty(0)
+
+    def footprints(self, pos: np.ndarray, row_ptr: np.ndarray) -> Footprints:
+        """Footprints at camera ``pos`` ``(N, 2)`` (x, y), rows ``row_ptr``: the values of
+        :func:`~.footprint.footprints`, in the reused arrays."""
+        n = len(pos)
+        psf = self.psf
+        R, O = psf.radius, psf.oversample
+        H, W = psf.camera_shape
+        if n > len(self.vals):
+            K_ = 2 * R + 1
+            self.vals = np.empty((n, K_, K_), np.float32)
+            self.org = np.empty((n, 2), np.int64)
+            self.inside = np.empty(n)
+        vals, org, inside = self.vals[:n], self.org[:n], self.inside[:n]
+        px, py = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1])
+        if n and self.sep is not None:
+            FK.eval_separable(px, py, self.sep[0], self.sep[1], R, O, H, W, vals, org, inside)
+        elif n:
+            K.eval_footprints(px, py, self.poly, float(self.tile), R, O, H, W, vals, org, inside)
+        return Footprints(pos, vals, org, inside, row_ptr, _row_blocks(org, row_ptr, 2 * R + 1), (H, W))
+
+
+def _row_blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Blocks of whole panel rows, about equal in sources, such that blocks two apart never
+    share a camera row (the splat runs the even blocks in parallel, then the odd ones): four per
+    thread, fewer where the rows do not allow it, one (serial) at worst."""
+    N = int(row_ptr[-1])
+    one = (np.array([0, N], np.int64), [np.array([0], np.int64), np.array([], np.int64)])
+    if N == 0:
+        return one
+    y0 = origin[:, 1]
+    nb = 4 * max(int(numba.get_num_threads()), 1)
+    while nb >= 2:
+        cuts = np.searchsorted(row_ptr, np.linspace(0, N, nb + 1)[1:-1])
+        st = np.unique(np.concatenate([[0], row_ptr[cuts], [N]])).astype(np.int64)
+        nblk = len(st) - 1
+        lo = np.array([y0[st[b]:st[b + 1]].min() for b in range(nblk)])
+        hi = np.array([y0[st[b]:st[b + 1]].max() + K_ - 1 for b in range(nblk)])
+        if nblk >= 2 and np.all(lo[2:] > hi[:-2]) and np.all(np.diff(lo) >= 0):
+            ids = np.arange(nblk, dtype=np.int64)
+            return st, [ids[0::2], ids[1::2]]
+        nb //= 2
+    return one
+
+
+def stripe(map_x: np.ndarray, map_y: np.ndarray, reach: np.ndarray, a0: int, a1: int,
+           buf: Buffers) -> Stripe:
+    """The system of panel rows ``a0:a1``: the pixels in ``reach`` there, at the map's camera
+    positions (footprints in ``buf``'s arrays: valid until the next stripe)."""
+    H = buf.psf.camera_shape[0]
+    mask = reach[a0:a1]
+    jj, ii = np.nonzero(mask)
+    n = len(jj)
+    grid_idx = np.full(mask.shape, -1, np.int64)
+    grid_idx[jj, ii] = np.arange(n)
+    counts = np.bincount(jj, minlength=mask.shape[0])
+    row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    pos = np.stack([map_x[a0:a1][jj, ii], map_y[a0:a1][jj, ii]], axis=1)
+    fp = buf.footprints(pos, row_ptr)
+    y_lo, y_hi = 0, H
+    if n:  # the stripe's camera rows only: the solve splats into that band, not the whole frame
+        Kw = fp.values.shape[1]
+        y_lo = max(int(fp.origin[:, 1].min()), 0)
+        y_hi = max(min(int(fp.origin[:, 1].max()) + Kw, H), y_lo + 1)
+        fp.origin[:, 1] -= y_lo
+        fp = dataclasses.replace(fp, camera_shape=(y_hi - y_lo, fp.camera_shape[1]))
+    nb = np.empty((n, 8), np.int64)
+    deg = np.empty(n)
+    FK.neighbours(grid_idx, jj, ii, nb, deg)
+    return Stripe(a0, a1, jj, ii, fp, y_lo, y_hi, nb, deg)
+
+
+def _splat(fp: Footprints, v: np.ndarray, img: np.ndarray) -> None:
+    starts, passes = fp.classes
+    for blocks in passes:
+        if len(blocks):
+            FK.splat(fp.values, fp.origin, v, starts, blocks, img)
+
+
+def _normal(st: Stripe, w: np.ndarray, lam: float):  # type: ignore[no-untyped-def]
+    """``(v, out) -> v · out`` with ``out = (Fᵀ W F + λ L) v``: splat, weigh, gather (numba)."""
+    fp = st.fp
+    img = np.zeros(fp.camera_shape, np.float32)
+
+    def apply(v: np.ndarray, out: np.ndarray) -> float:
+        img.fill(0.0)
+        _splat(fp, v, img)
+        FK.weigh(img, w)
+        return float(FK.gather_smooth(fp.values, fp.origin, img, v, st.nb, lam, out))
+
+    return apply
+
+
+def normal_rhs(st: Stripe, w: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(b, a1, diag)`` of the stripe's system for data ``rhs`` (the stripe's camera rows, as
+    ``w``): ``b = Fᵀ W rhs``, ``a1 = Fᵀ W F 1`` and the Fisher diagonal ``diag = Σ F² w``."""
+    fp = st.fp
+    n = fp.n
+    ones = np.zeros(fp.camera_shape, np.float32)
+    _splat(fp, np.ones(n), ones)  # F 1: the footprints' sum
+    b, a1, diag = np.empty(n), np.empty(n), np.empty(n)
+    FK.gather_start(fp.values, fp.origin, rhs, ones, w, b, a1, diag)
+    return b, a1, diag
+
+
+def solve_stripe(st: Stripe, w: np.ndarray, rhs: np.ndarray, lam: float, n_iter: int, tol: float,
+                 *, smooth_start: bool = True,
+                 system: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """Solve ``(Fᵀ W F + λ L) x = Fᵀ W rhs`` on ``st`` (``w``, ``rhs``: the stripe's camera rows)
+    by conjugate gradients, preconditioned by ``D (1 − c S_x)(1 − c S_y) D``
+    (:func:`~._full_kernels.precondition`), until the residual is ``tol`` of ``|b|`` or
+    ``n_iter`` iterations. ``smooth_start``: from ``Fᵀ W rhs / Fᵀ W F 1`` (else from
+    ``b / diag``, the start for data without a smooth part, e.g. pure noise). ``system``: what
+    :func:`normal_rhs` gave for these data. Returns ``(x, diag, iterations, relative residual)``,
+    ``diag`` the Fisher diagonal ``Σ F² w`` per source."""
+    fp = st.fp
+    n = fp.n
+    b, a1, diag = normal_rhs(st, w, rhs) if system is None else system
+    b = b.copy()
+    P = np.where(diag > 0, 1.0 / np.maximum(diag + lam * st.deg, 1e-30), 0.0)
+    b[P == 0] = 0.0
+    x = np.where(a1 > 0, b / np.where(a1 > 0, a1, 1.0), 0.0) if smooth_start else b * P
+    A = _normal(st, w, lam)
+    sp = np.sqrt(P)
+    Ap, z = np.empty(n), np.empty(n)
+    A(x, Ap)
+    r = b - Ap
+    r[P == 0] = 0.0
+    rz = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, DIAGONAL_C, z))
+    p = z.copy()
+    bn = float(np.sqrt(b @ b)) or 1.0
+    res = float(np.sqrt(r @ r)) / bn
+    it = 0
+    while it < n_iter and res > tol:
+        pAp = A(p, Ap)
+        if not pAp > 0:
+            break
+        rr = FK.cg_step(x, r, p, Ap, rz / pAp)
+        rz_new = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, DIAGONAL_C, z))
+        FK.cg_direction(p, z, rz_new / rz if rz > 0 else 0.0)
+        rz = rz_new
+        it += 1
+        res = math.sqrt(rr) / bn
+    return x, diag, it, res

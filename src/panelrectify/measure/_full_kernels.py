@@ -110,26 +110,21 @@ def cg_step(x, r, p, Ap, alpha):  # pragma: no cover
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)
-def precondition(r, sp, nb, c, d, z):  # pragma: no cover
-    """``z = D G D r`` with ``D = diag(sp)`` (``sp``: the inverse square root of the normal
-    operator's diagonal) and ``G`` the 3×3 stencil ``(1 − c S_x)(1 − c S_y)`` (``S`` the sum of
-    the two neighbours along an axis; ``nb`` columns 0–3 the side neighbours, 4–7 the diagonal
-    ones); returns ``r · z``. ``G`` is symmetric and, for ``0 <= c < 1/2``, positive definite (its
-    symbol is ``(1 − 2c cos ω_x)(1 − 2c cos ω_y)``; a grid with holes takes a principal submatrix)."""
+def precondition(r, sp, nb, c, z):  # pragma: no cover
+    """``z = D (I − c N) D r`` with ``D = diag(sp)`` (``sp``: the inverse square root of the
+    normal operator's diagonal) and ``N`` the sum over the four panel neighbours (``nb``);
+    returns ``r · z``. Symmetric, and positive definite for ``0 <= c < 1/4``: on the whole grid
+    its symbol is ``1 − 2c (cos ω_x + cos ω_y) >= 1 − 4c``, and a grid with holes takes a
+    principal submatrix."""
     N = r.shape[0]
     tot = 0.0
     for i in prange(N):
-        s1 = 0.0
+        s = 0.0
         for m in range(4):
             q = nb[i, m]
             if q < N:
-                s1 += sp[q] * r[q]
-        s2 = 0.0
-        for m in range(4, 8):
-            q = nb[i, m]
-            if q < N:
-                s2 += sp[q] * r[q]
-        zi = sp[i] * (sp[i] * r[i] - c * s1 + d * s2)
+                s += sp[q] * r[q]
+        zi = sp[i] * (sp[i] * r[i] - c * s)
         z[i] = zi
         tot += r[i] * zi
     return tot
@@ -142,91 +137,23 @@ def cg_direction(p, z, beta):  # pragma: no cover
         p[i] = z[i] + beta * p[i]
 
 
-@njit(cache=True, parallel=True, fastmath=_FM)
-def eval_separable(px, py, u, v, R, O, H, W, vals, org, inside):  # pragma: no cover
-    """Footprints of sources at camera ``(px, py)`` from a separable PSF table ``T = u vᵀ``
-    (``u`` along y, ``v`` along x, ``(2R + 1)·O + 1`` samples each): the same values as
-    :func:`~._kernels.eval_footprints` on that table (a bilinear blend of separable phases is
-    the product of the two axes' linear blends), each window renormalised to sum 1, ``inside``
-    the fraction of it inside the ``H × W`` frame. Sources in chunks of 1024 in parallel."""
-    N = px.shape[0]
-    K = 2 * R + 1
-    chunk = 1024
-    for c in prange((N + chunk - 1) // chunk):
-        gx = np.empty(K)
-        gy = np.empty(K)
-        for i in range(c * chunk, min(N, (c + 1) * chunk)):
-            x = px[i]
-            y = py[i]
-            cx = math.floor(x + 0.5)
-            cy = math.floor(y + 0.5)
-            ux = (0.5 - (x - cx)) * O
-            uy = (0.5 - (y - cy)) * O
-            ix = min(max(int(math.floor(ux)), 0), O - 1)
-            iy = min(max(int(math.floor(uy)), 0), O - 1)
-            fx = ux - ix
-            fy = uy - iy
-            x0 = int(cx) - R
-            y0 = int(cy) - R
-            sx = 0.0
-            sy = 0.0
-            ix_in = 0.0
-            iy_in = 0.0
-            for k in range(K):
-                a = (1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]
-                b = (1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]
-                gx[k] = a
-                gy[k] = b
-                sx += a
-                sy += b
-                if 0 <= x0 + k < W:
-                    ix_in += a
-                if 0 <= y0 + k < H:
-                    iy_in += b
-            s = sx * sy
-            inv = 1.0 / s if s > 0 else 0.0
-            for l in range(K):
-                gl = gy[l] * inv
-                for k in range(K):
-                    vals[i, l, k] = gl * gx[k]
-            org[i, 0] = x0
-            org[i, 1] = y0
-            inside[i] = ix_in * iy_in * inv
-
-
 @njit(cache=True, parallel=True)
 def neighbours(grid, jj, ii, nb, deg):  # pragma: no cover
     """``nb[i]``: the indices in ``grid`` (``(rows, cols)``, −1 where no source) of source ``i``'s
-    left, right, upper, lower, then upper-left, upper-right, lower-left, lower-right neighbour,
-    ``N`` where none; ``deg[i]`` the count of its four side neighbours."""
+    left, right, upper and lower neighbour, ``N`` where none; ``deg[i]`` their count."""
     N = jj.shape[0]
     rows, cols = grid.shape
     for i in prange(N):
         j = jj[i]
         c = ii[i]
         d = 0
-        for m in range(8):
-            if m == 0:
-                y, x = j, c - 1
-            elif m == 1:
-                y, x = j, c + 1
-            elif m == 2:
-                y, x = j - 1, c
-            elif m == 3:
-                y, x = j + 1, c
-            elif m == 4:
-                y, x = j - 1, c - 1
-            elif m == 5:
-                y, x = j - 1, c + 1
-            elif m == 6:
-                y, x = j + 1, c - 1
-            else:
-                y, x = j + 1, c + 1
+        for m in range(4):
+            y = j + (1 if m == 3 else 0) - (1 if m == 2 else 0)
+            x = c + (1 if m == 1 else 0) - (1 if m == 0 else 0)
             q = N
             if 0 <= y < rows and 0 <= x < cols and grid[y, x] >= 0:
                 q = grid[y, x]
-                if m < 4:
-                    d += 1
+                d += 1
             nb[i, m] = q
         deg[i] = d
 
@@ -267,6 +194,179 @@ def gather_start(vals, org, img, ones, w, b, a1, diag):  # pragma: no cover
                         s += fw * img[yy, xx]
                         m += fw * ones[yy, xx]
                         d += fw * vals[i, l, k]
+        b[i] = s
+        a1[i] = m
+        diag[i] = d
+
+
+# ------------------------------------------------------------------ separable footprints
+# A separable PSF's footprint is gy[i, l] · gx[i, k] (each factor summing to 1): 2K numbers per
+# source instead of K², read by the same splat and gathers.
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def eval_factors(px, py, u, v, R, O, H, W, gx, gy, org, inside):  # pragma: no cover
+    """Footprints of sources at camera ``(px, py)`` from a separable PSF table ``T = u vᵀ``
+    (``u`` along y, ``v`` along x, ``(2R + 1)·O + 1`` samples each) as the factors ``gx``, ``gy``
+    ``(N, K)`` (``vals[i, l, k] = gy[i, l] gx[i, k]``, each factor summing to 1): the values
+    :func:`~._kernels.eval_footprints` gives on that table (a bilinear blend of separable phases
+    is the product of the two axes' linear blends, renormalised); origins, and the fraction of
+    the light inside the ``H × W`` frame."""
+    N = px.shape[0]
+    K = 2 * R + 1
+    for i in prange(N):
+        x = px[i]
+        y = py[i]
+        cx = math.floor(x + 0.5)
+        cy = math.floor(y + 0.5)
+        ux = (0.5 - (x - cx)) * O
+        uy = (0.5 - (y - cy)) * O
+        ix = min(max(int(math.floor(ux)), 0), O - 1)
+        iy = min(max(int(math.floor(uy)), 0), O - 1)
+        fx = ux - ix
+        fy = uy - iy
+        x0 = int(cx) - R
+        y0 = int(cy) - R
+        sx = 0.0
+        sy = 0.0
+        for k in range(K):
+            sx += (1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]
+            sy += (1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]
+        ivx = 1.0 / sx if sx > 0 else 0.0
+        ivy = 1.0 / sy if sy > 0 else 0.0
+        ix_in = 0.0
+        iy_in = 0.0
+        for k in range(K):
+            a = ((1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]) * ivx
+            b = ((1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]) * ivy
+            gx[i, k] = a
+            gy[i, k] = b
+            if 0 <= x0 + k < W:
+                ix_in += a
+            if 0 <= y0 + k < H:
+                iy_in += b
+        org[i, 0] = x0
+        org[i, 1] = y0
+        inside[i] = ix_in * iy_in
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def splat_sep(gx, gy, org, flux, starts, blocks, out):  # pragma: no cover
+    """:func:`splat` of separable footprints."""
+    H, W = out.shape
+    K = gx.shape[1]
+    for j in prange(blocks.shape[0]):
+        b = blocks[j]
+        for i in range(starts[b], starts[b + 1]):
+            f = flux[i]
+            if f == 0.0 or not math.isfinite(f):
+                continue
+            x0 = org[i, 0]
+            y0 = org[i, 1]
+            hx = gx[i]
+            if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+                for l in range(K):
+                    row = out[y0 + l, x0:x0 + K]
+                    fl = f * gy[i, l]
+                    for k in range(K):
+                        row[k] += fl * hx[k]
+            else:
+                for l in range(K):
+                    yy = y0 + l
+                    if yy < 0 or yy >= H:
+                        continue
+                    fl = f * gy[i, l]
+                    for k in range(K):
+                        xx = x0 + k
+                        if 0 <= xx < W:
+                            out[yy, xx] += fl * hx[k]
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def gather_smooth_sep(gx, gy, org, wimg, v, nb, lam, out):  # pragma: no cover
+    """:func:`gather_smooth` of separable footprints."""
+    H, W = wimg.shape
+    N = gx.shape[0]
+    K = gx.shape[1]
+    tot = 0.0
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        hx = gx[i]
+        s = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+            for l in range(K):
+                ri = wimg[y0 + l, x0:x0 + K]
+                t = 0.0
+                for k in range(K):
+                    t += hx[k] * ri[k]
+                s += gy[i, l] * t
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                t = 0.0
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        t += hx[k] * wimg[yy, xx]
+                s += gy[i, l] * t
+        if lam != 0.0:
+            vi = v[i]
+            for m in range(4):
+                q = nb[i, m]
+                if q < N:
+                    s += lam * (vi - v[q])
+        out[i] = s
+        tot += v[i] * s
+    return tot
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def gather_start_sep(gx, gy, org, img, ones, w, b, a1, diag):  # pragma: no cover
+    """:func:`gather_start` of separable footprints."""
+    H, W = img.shape
+    N = gx.shape[0]
+    K = gx.shape[1]
+    for i in prange(N):
+        x0 = org[i, 0]
+        y0 = org[i, 1]
+        hx = gx[i]
+        s = 0.0
+        m = 0.0
+        d = 0.0
+        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+            for l in range(K):
+                rc = img[y0 + l, x0:x0 + K]
+                ro = ones[y0 + l, x0:x0 + K]
+                rw = w[y0 + l, x0:x0 + K]
+                gl = gy[i, l]
+                ts = 0.0
+                tm = 0.0
+                td = 0.0
+                for k in range(K):
+                    hw = hx[k] * rw[k]
+                    ts += hw * rc[k]
+                    tm += hw * ro[k]
+                    td += hw * hx[k]
+                s += gl * ts
+                m += gl * tm
+                d += gl * gl * td
+        else:
+            for l in range(K):
+                yy = y0 + l
+                if yy < 0 or yy >= H:
+                    continue
+                gl = gy[i, l]
+                for k in range(K):
+                    xx = x0 + k
+                    if 0 <= xx < W:
+                        f = gl * hx[k]
+                        fw = f * w[yy, xx]
+                        s += fw * img[yy, xx]
+                        m += fw * ones[yy, xx]
+                        d += fw * f
         b[i] = s
         a1[i] = m
         diag[i] = d

@@ -16,37 +16,45 @@ import numpy as np
 
 from . import _full_kernels as FK
 from . import _kernels as K
-from .footprint import Footprints
 from .psf import PixelPSF
 
-__all__ = ["Buffers", "Stripe", "normal_rhs", "separable", "stripe", "solve_stripe", "NEIGHBOUR_C", "DIAGONAL_C"]
+__all__ = ["Buffers", "Stripe", "normal_rhs", "separable", "stripe", "solve_stripe", "NEIGHBOUR_C"]
 
-#: the preconditioner's neighbour coupling ``c``: ``M = D (1 − c S_x)(1 − c S_y) D``
-#: (:func:`~._full_kernels.precondition`)
+#: the preconditioner's neighbour coupling ``c``: ``M = D (I − c N) D`` (:func:`~._full_kernels.precondition`;
+#: positive definite below 1/4). Measured, paper lens, scale 0.25: 0 (Jacobi) takes 21 iterations
+#: per stripe to a relative residual of 1e-6, 0.1 16, 0.2 10, 0.24 10; to 3e-4: 8, 7, 4, 4.
 NEIGHBOUR_C = 0.24
-DIAGONAL_C = 0.0
 
 
 @dataclass(frozen=True, eq=False)
 class Stripe:
     """The sources of panel rows ``a0:a1`` whose windows reach the frame: stripe-local panel
-    ``jj``, ``ii`` (row, column), footprints ``fp`` on the camera rows ``y_lo:y_hi`` they touch
-    (origins relative to ``y_lo``), each source's four neighbours ``nb`` ``(n, 4)`` (``n`` where
-    none), their count ``deg``."""
+    ``jj``, ``ii`` (row, column); their footprints on the camera rows ``y_lo:y_hi`` they touch
+    (``origin`` relative to ``y_lo``, ``shape`` that band): ``vals`` ``(n, K, K)``, or for a
+    separable PSF ``gx``, ``gy`` ``(n, K)`` (``vals[i, l, k] = gy[i, l] gx[i, k]``); ``inside``
+    the share of each one's light inside the frame, ``classes`` the splat's row blocks
+    (:attr:`~.footprint.Footprints.classes`); each source's four neighbours ``nb`` ``(n, 4)``
+    (``n`` where none) and their count ``deg``."""
 
     a0: int
     a1: int
     jj: np.ndarray
     ii: np.ndarray
-    fp: Footprints
+    origin: np.ndarray
+    inside: np.ndarray
+    classes: tuple[np.ndarray, list[np.ndarray]]
+    shape: tuple[int, int]
     y_lo: int
     y_hi: int
     nb: np.ndarray
     deg: np.ndarray
+    vals: np.ndarray | None = None
+    gx: np.ndarray | None = None
+    gy: np.ndarray | None = None
 
     @property
     def n(self) -> int:
-        return self.fp.n
+        return int(len(self.jj))
 
 
 def separable(psf: PixelPSF) -> tuple[np.ndarray, np.ndarray] | None:
@@ -71,30 +79,36 @@ class Buffers:
         self.tile = tile
         self.sep = separable(psf)
         self.poly = None if self.sep is not None else psf.polyphase_tiles(tile)
-        K_ = 2 * psf.radius + 1
-        self.vals = np.empty((0, K_, K_), np.float32)
-        self.org = np.empty((0, 2), np.int64)
-        self.inside = np.empty(0)
+        self.arrays: dict[str, np.ndarray] = {}
 
-    def footprints(self, pos: np.ndarray, row_ptr: np.ndarray) -> Footprints:
-        """Footprints at camera ``pos`` ``(N, 2)`` (x, y), rows ``row_ptr``: the values of
-        :func:`~.footprint.footprints`, in the reused arrays."""
+    def _get(self, name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+        a = self.arrays.get(name)
+        if a is None or len(a) < shape[0]:
+            a = self.arrays[name] = np.empty(shape, dtype)
+        return a[:shape[0]]
+
+    def footprints(self, pos: np.ndarray) -> dict[str, np.ndarray]:
+        """The footprints at camera ``pos`` ``(N, 2)`` (x, y) — the values of
+        :func:`~.footprint.footprints` — in the reused arrays: ``origin``, ``inside`` and
+        ``vals``, or ``gx``, ``gy`` for a separable PSF."""
         n = len(pos)
         psf = self.psf
         R, O = psf.radius, psf.oversample
+        K_ = 2 * R + 1
         H, W = psf.camera_shape
-        if n > len(self.vals):
-            K_ = 2 * R + 1
-            self.vals = np.empty((n, K_, K_), np.float32)
-            self.org = np.empty((n, 2), np.int64)
-            self.inside = np.empty(n)
-        vals, org, inside = self.vals[:n], self.org[:n], self.inside[:n]
+        out = {"origin": self._get("origin", (n, 2), np.int64), "inside": self._get("inside", (n,), np.float64)}
         px, py = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1])
-        if n and self.sep is not None:
-            FK.eval_separable(px, py, self.sep[0], self.sep[1], R, O, H, W, vals, org, inside)
-        elif n:
-            K.eval_footprints(px, py, self.poly, float(self.tile), R, O, H, W, vals, org, inside)
-        return Footprints(pos, vals, org, inside, row_ptr, _row_blocks(org, row_ptr, 2 * R + 1), (H, W))
+        if self.sep is not None:
+            out["gx"], out["gy"] = self._get("gx", (n, K_), np.float32), self._get("gy", (n, K_), np.float32)
+            if n:
+                FK.eval_factors(px, py, self.sep[0], self.sep[1], R, O, H, W, out["gx"], out["gy"],
+                                out["origin"], out["inside"])
+        else:
+            out["vals"] = self._get("vals", (n, K_, K_), np.float32)
+            if n:
+                K.eval_footprints(px, py, self.poly, float(self.tile), R, O, H, W, out["vals"],
+                                  out["origin"], out["inside"])
+        return out
 
 
 def _row_blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -133,37 +147,43 @@ def stripe(map_x: np.ndarray, map_y: np.ndarray, reach: np.ndarray, a0: int, a1:
     counts = np.bincount(jj, minlength=mask.shape[0])
     row_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     pos = np.stack([map_x[a0:a1][jj, ii], map_y[a0:a1][jj, ii]], axis=1)
-    fp = buf.footprints(pos, row_ptr)
+    fp = buf.footprints(pos)
+    org = fp["origin"]
+    Kw = 2 * buf.psf.radius + 1
     y_lo, y_hi = 0, H
     if n:  # the stripe's camera rows only: the solve splats into that band, not the whole frame
-        Kw = fp.values.shape[1]
-        y_lo = max(int(fp.origin[:, 1].min()), 0)
-        y_hi = max(min(int(fp.origin[:, 1].max()) + Kw, H), y_lo + 1)
-        fp.origin[:, 1] -= y_lo
-        fp = dataclasses.replace(fp, camera_shape=(y_hi - y_lo, fp.camera_shape[1]))
-    nb = np.empty((n, 8), np.int64)
+        y_lo = max(int(org[:, 1].min()), 0)
+        y_hi = max(min(int(org[:, 1].max()) + Kw, H), y_lo + 1)
+        org[:, 1] -= y_lo
+    nb = np.empty((n, 4), np.int64)
     deg = np.empty(n)
     FK.neighbours(grid_idx, jj, ii, nb, deg)
-    return Stripe(a0, a1, jj, ii, fp, y_lo, y_hi, nb, deg)
+    return Stripe(a0, a1, jj, ii, org, fp["inside"], _row_blocks(org, row_ptr, Kw),
+                  (y_hi - y_lo, buf.psf.camera_shape[1]), y_lo, y_hi, nb, deg,
+                  vals=fp.get("vals"), gx=fp.get("gx"), gy=fp.get("gy"))
 
 
-def _splat(fp: Footprints, v: np.ndarray, img: np.ndarray) -> None:
-    starts, passes = fp.classes
+def _splat(st: Stripe, v: np.ndarray, img: np.ndarray) -> None:
+    """``img += Σ v_i F_i``."""
+    starts, passes = st.classes
     for blocks in passes:
-        if len(blocks):
-            FK.splat(fp.values, fp.origin, v, starts, blocks, img)
+        if len(blocks) and st.vals is not None:
+            FK.splat(st.vals, st.origin, v, starts, blocks, img)
+        elif len(blocks):
+            FK.splat_sep(st.gx, st.gy, st.origin, v, starts, blocks, img)
 
 
 def _normal(st: Stripe, w: np.ndarray, lam: float):  # type: ignore[no-untyped-def]
     """``(v, out) -> v · out`` with ``out = (Fᵀ W F + λ L) v``: splat, weigh, gather (numba)."""
-    fp = st.fp
-    img = np.zeros(fp.camera_shape, np.float32)
+    img = np.zeros(st.shape, np.float32)
 
     def apply(v: np.ndarray, out: np.ndarray) -> float:
         img.fill(0.0)
-        _splat(fp, v, img)
+        _splat(st, v, img)
         FK.weigh(img, w)
-        return float(FK.gather_smooth(fp.values, fp.origin, img, v, st.nb, lam, out))
+        if st.vals is not None:
+            return float(FK.gather_smooth(st.vals, st.origin, img, v, st.nb, lam, out))
+        return float(FK.gather_smooth_sep(st.gx, st.gy, st.origin, img, v, st.nb, lam, out))
 
     return apply
 
@@ -171,12 +191,14 @@ def _normal(st: Stripe, w: np.ndarray, lam: float):  # type: ignore[no-untyped-d
 def normal_rhs(st: Stripe, w: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(b, a1, diag)`` of the stripe's system for data ``rhs`` (the stripe's camera rows, as
     ``w``): ``b = Fᵀ W rhs``, ``a1 = Fᵀ W F 1`` and the Fisher diagonal ``diag = Σ F² w``."""
-    fp = st.fp
-    n = fp.n
-    ones = np.zeros(fp.camera_shape, np.float32)
-    _splat(fp, np.ones(n), ones)  # F 1: the footprints' sum
+    n = st.n
+    ones = np.zeros(st.shape, np.float32)
+    _splat(st, np.ones(n), ones)  # F 1: the footprints' sum
     b, a1, diag = np.empty(n), np.empty(n), np.empty(n)
-    FK.gather_start(fp.values, fp.origin, rhs, ones, w, b, a1, diag)
+    if st.vals is not None:
+        FK.gather_start(st.vals, st.origin, rhs, ones, w, b, a1, diag)
+    else:
+        FK.gather_start_sep(st.gx, st.gy, st.origin, rhs, ones, w, b, a1, diag)
     return b, a1, diag
 
 
@@ -185,14 +207,13 @@ def solve_stripe(st: Stripe, w: np.ndarray, rhs: np.ndarray, lam: float, n_iter:
                  system: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                  ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """Solve ``(Fᵀ W F + λ L) x = Fᵀ W rhs`` on ``st`` (``w``, ``rhs``: the stripe's camera rows)
-    by conjugate gradients, preconditioned by ``D (1 − c S_x)(1 − c S_y) D``
+    by conjugate gradients, preconditioned by ``D (I − c N) D``
     (:func:`~._full_kernels.precondition`), until the residual is ``tol`` of ``|b|`` or
     ``n_iter`` iterations. ``smooth_start``: from ``Fᵀ W rhs / Fᵀ W F 1`` (else from
     ``b / diag``, the start for data without a smooth part, e.g. pure noise). ``system``: what
     :func:`normal_rhs` gave for these data. Returns ``(x, diag, iterations, relative residual)``,
     ``diag`` the Fisher diagonal ``Σ F² w`` per source."""
-    fp = st.fp
-    n = fp.n
+    n = st.n
     b, a1, diag = normal_rhs(st, w, rhs) if system is None else system
     b = b.copy()
     P = np.where(diag > 0, 1.0 / np.maximum(diag + lam * st.deg, 1e-30), 0.0)
@@ -204,7 +225,7 @@ def solve_stripe(st: Stripe, w: np.ndarray, rhs: np.ndarray, lam: float, n_iter:
     A(x, Ap)
     r = b - Ap
     r[P == 0] = 0.0
-    rz = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, DIAGONAL_C, z))
+    rz = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, z))
     p = z.copy()
     bn = float(np.sqrt(b @ b)) or 1.0
     res = float(np.sqrt(r @ r)) / bn
@@ -214,7 +235,7 @@ def solve_stripe(st: Stripe, w: np.ndarray, rhs: np.ndarray, lam: float, n_iter:
         if not pAp > 0:
             break
         rr = FK.cg_step(x, r, p, Ap, rz / pAp)
-        rz_new = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, DIAGONAL_C, z))
+        rz_new = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, z))
         FK.cg_direction(p, z, rz_new / rz if rz > 0 else 0.0)
         rz = rz_new
         it += 1

@@ -209,7 +209,7 @@ def _counts(geo: PanelGeometry, flux: np.ndarray) -> dict[str, Any]:
 
 
 def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | None = None,
-                 regularization: float = 0.05, iterations: int = 40, tol: float = 3e-4,
+                 regularization: float = 0.05, iterations: int = 40, tol: float = 5e-4,
                  stripe: int = 256, overlap: int = 8, seed: int = 0,
                  subpixel: dict[str, np.ndarray] | None = None,
                  progress: Callable[[int, int], None] | None = None) -> FluxResult:
@@ -297,14 +297,14 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         its.append(it)
         resids.append(float(f"{res:.3g}"))
         ys = st.jj + st.a0
-        keep = (ys >= r0) & (ys < r1) & (st.fp.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
+        keep = (ys >= r0) & (ys < r1) & (st.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
         flux[ys[keep], st.ii[keep]] = x[keep]
         diag_all[ys[keep], st.ii[keep]] = diag[keep]
         tick(n_done, len(starts))
     timings["footprints"], timings["solve"] = t_fp, t_cg
     t = time.perf_counter()
-    inflation = _sigma_inflation(geo, mx, my, reach, buf, frame, w, noise, flat, lam_abs or 0.0,
-                                 iterations, tol, overlap, seed)
+    inflation, sigma_its = _sigma_inflation(geo, mx, my, reach, buf, frame, w, noise, flat,
+                                            lam_abs or 0.0, iterations, tol, overlap, seed)
     timings["sigma"] = time.perf_counter() - t
     infl = inflation if inflation is not None else 1.0
     ok = np.isfinite(flux)
@@ -322,6 +322,7 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         "cg_iterations": its,
         "cg_residual": resids,
         "sigma_inflation": round(infl, 4),
+        "sigma_cg_iterations": sigma_its,
         "psf_guessed": guessed,
         "psf_radius": int(R),
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
@@ -330,28 +331,28 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
 
 
 #: panel rows of the noise-only solve that calibrates the full field's σ (plus the overlap)
-SIGMA_ROWS = 64
+SIGMA_ROWS = 24
 
 
 def _sigma_inflation(geo: PanelGeometry, mx: np.ndarray, my: np.ndarray, reach: np.ndarray,
                      buf: DC.Buffers, frame: np.ndarray, w: np.ndarray, noise: NoiseModel,
                      flat: np.ndarray, lam: float, iterations: int, tol: float, overlap: int,
-                     seed: int) -> float | None:
+                     seed: int) -> tuple[float | None, int]:
     """The deconvolution's error over ``1/sqrt(diag)``: the RMS of ``x sqrt(diag)`` of the same
     solve of pure simulated noise of the model's variance, on ``SIGMA_ROWS`` panel rows in the
-    middle of the panel (None where fewer than 100 pixels are there)."""
+    middle of the panel (None where fewer than 100 pixels are there), and the iterations."""
     hp = geo.panel_shape[0]
     m0 = max(hp // 2 - SIGMA_ROWS // 2, 0)
     m1 = min(m0 + SIGMA_ROWS, hp)
     st = DC.stripe(mx, my, reach, max(m0 - overlap, 0), min(m1 + overlap, hp), buf)
     if st.n == 0:
-        return None
+        return None, 0
     f_s = np.maximum(frame[st.y_lo:st.y_hi], 0)
     fl = flat[st.y_lo:st.y_hi]
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
     var = (gain * f_s * fl + read2) / fl ** 2 if noise.flat is not None else gain * f_s + read2
     nz = (np.random.default_rng(seed).standard_normal(f_s.shape) * np.sqrt(var)).astype(np.float32)
-    xn, diag, _, _ = DC.solve_stripe(st, w[st.y_lo:st.y_hi], nz, lam, iterations, tol, smooth_start=False)
+    xn, diag, its, _ = DC.solve_stripe(st, w[st.y_lo:st.y_hi], nz, lam, iterations, tol, smooth_start=False)
     ys = st.jj + st.a0
-    k2 = (ys >= m0 + overlap) & (ys < m1 - overlap) & (st.fp.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
-    return float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2]))) if k2.sum() > 100 else None
+    k2 = (ys >= m0 + overlap) & (ys < m1 - overlap) & (st.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
+    return (float(np.sqrt(np.mean(xn[k2] ** 2 * diag[k2]))) if k2.sum() > 100 else None), its

@@ -171,9 +171,9 @@ def full_field_defects(lum: np.ndarray, sigma: np.ndarray, res: Any, th: Any, *,
     neighbours, ``relative_sigma`` its scaled 1-σ, and :func:`classify` gives the kind or
     ``"suspect"``.
     """
-    from .defects import local_median_at, local_reference
+    from statistics import NormalDist  # scipy.stats would cost half a second to import
 
-    from scipy.stats import norm
+    from .defects import local_median_at, local_reference
 
     ref = local_reference(lum, th.window)
     with np.errstate(all="ignore"):
@@ -185,7 +185,7 @@ def full_field_defects(lum: np.ndarray, sigma: np.ndarray, res: Any, th: Any, *,
     # not hold (the smoothing of the panel's own pixel scatter, the noise model's error); >= 1
     spread = max(1.0, float(np.median(zs)) / 0.6745) if len(zs) else 1.0
     n = int(np.isfinite(lum).sum())
-    z_crit = max(float(min_snr), float(norm.isf(0.25 / max(n, 1))))  # < 1/2 false pixel per panel
+    z_crit = max(float(min_snr), NormalDist().inv_cdf(1.0 - 0.25 / max(n, 1)))  # < 1/2 false pixel per panel
     lo = 1.0 - CANDIDATE_SHARE * (1.0 - th.dim)
     hi = 1.0 + CANDIDATE_SHARE * (th.bright - 1.0)
     cand = np.isfinite(rel) & ((rel < lo) | (rel > hi)) & (z > z_crit * spread)

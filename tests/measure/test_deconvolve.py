@@ -16,7 +16,6 @@ import numpy as np
 
 from panelrectify.calibrate.calibration import Calibration
 from panelrectify.evaluation.truth import low_frequency
-from panelrectify.measure import _full_kernels as FK
 from panelrectify.measure import deconvolve as DC
 from panelrectify.measure.defects import DefectThresholds
 from panelrectify.measure.estimate import measure_full
@@ -70,24 +69,15 @@ def test_preconditioner_is_symmetric_and_positive_definite():
     n = len(jj)
     grid = np.full(mask.shape, -1, np.int64)
     grid[jj, ii] = np.arange(n)
-    nb, deg = np.empty((n, 4), np.int64), np.empty(n)
-    FK.neighbours(grid, jj, ii, nb, deg)
+    nb, deg = DC.neighbours(grid, jj, ii)
     assert deg.max() == 4 and deg.min() < 4 and (nb[deg < 4] == n).any()
     sp = rng.uniform(0.5, 2.0, n)
-    M = np.empty((n, n))
-    z = np.empty(n)
-    for k in range(n):  # the dense matrix, column by column
-        e = np.zeros(n)
-        e[k] = 1.0
-        FK.precondition(e, sp, nb, DC.NEIGHBOUR_C, z)
-        M[:, k] = z
+    M = np.stack([DC.precondition(e, sp, nb) for e in np.eye(n)], axis=1)  # column by column
     assert np.abs(M - M.T).max() < 1e-12
     # positive definite below c = 1/4; the smallest eigenvalue measured 0.05 (sp >= 0.5)
     assert np.linalg.eigvalsh(M).min() > 0.01
-    M3 = np.empty((n, n))  # beyond 1/4 it need not be: the bound is the real one
-    for k in range(n):
-        FK.precondition(np.eye(n)[k], np.ones(n), nb, 0.3, z)
-        M3[:, k] = z
+    # beyond 1/4 it need not be: the bound is the real one
+    M3 = np.stack([DC.precondition(e, np.ones(n), nb, 0.3) for e in np.eye(n)], axis=1)
     assert np.linalg.eigvalsh(M3).min() < 0
 
 

@@ -18,7 +18,8 @@ from . import _full_kernels as FK
 from . import _kernels as K
 from .psf import PixelPSF
 
-__all__ = ["Buffers", "Stripe", "normal_rhs", "separable", "stripe", "solve_stripe", "NEIGHBOUR_C"]
+__all__ = ["Buffers", "Stripe", "neighbours", "normal_rhs", "precondition", "separable", "stripe", "solve_stripe",
+           "NEIGHBOUR_C"]
 
 #: the preconditioner's neighbour coupling ``c``: ``M = D (I − c N) D`` (:func:`~._full_kernels.precondition`;
 #: positive definite below 1/4). Measured, paper lens, scale 0.25: 0 (Jacobi) takes 21 iterations
@@ -155,12 +156,29 @@ def stripe(map_x: np.ndarray, map_y: np.ndarray, reach: np.ndarray, a0: int, a1:
         y_lo = max(int(org[:, 1].min()), 0)
         y_hi = max(min(int(org[:, 1].max()) + Kw, H), y_lo + 1)
         org[:, 1] -= y_lo
-    nb = np.empty((n, 4), np.int64)
-    deg = np.empty(n)
-    FK.neighbours(grid_idx, jj, ii, nb, deg)
+    nb, deg = neighbours(grid_idx, jj, ii)
     return Stripe(a0, a1, jj, ii, org, fp["inside"], _row_blocks(org, row_ptr, Kw),
                   (y_hi - y_lo, buf.psf.camera_shape[1]), y_lo, y_hi, nb, deg,
                   vals=fp.get("vals"), gx=fp.get("gx"), gy=fp.get("gy"))
+
+
+def neighbours(grid: np.ndarray, jj: np.ndarray, ii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(nb, deg)``: each source's left, right, upper and lower neighbour in ``grid`` (``(rows,
+    cols)`` int64 source indices, −1 where none; source ``i`` at row ``jj[i]``, column ``ii[i]``),
+    ``N`` where it has none, ``(N, 4)`` int64, and their count ``(N,)``."""
+    n = len(jj)
+    nb, deg = np.empty((n, 4), np.int64), np.empty(n)
+    FK.neighbours(np.ascontiguousarray(grid, np.int64), np.ascontiguousarray(jj, np.int64),
+                  np.ascontiguousarray(ii, np.int64), nb, deg)
+    return nb, deg
+
+
+def precondition(r: np.ndarray, sp: np.ndarray, nb: np.ndarray, c: float = NEIGHBOUR_C) -> np.ndarray:
+    """The preconditioner applied to ``r``: ``D (I − c N) D r``, ``D = diag(sp)``, ``N`` the sum over
+    the neighbours ``nb`` (:func:`neighbours`); positive definite for ``0 <= c < 1/4``."""
+    z = np.empty(len(r))
+    FK.precondition(np.ascontiguousarray(r, np.float64), np.ascontiguousarray(sp, np.float64), nb, float(c), z)
+    return z
 
 
 def _splat(st: Stripe, v: np.ndarray, img: np.ndarray) -> None:

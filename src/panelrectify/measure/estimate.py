@@ -230,9 +230,10 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         to the median Fisher information of one pixel's flux. It damps the frequencies the
         footprints do not pass (near the panel's Nyquist frequency) and leaves the mean alone.
     iterations, tol : int, float
-        Conjugate-gradient limit and relative-residual target, per stripe (1e-3 would take 8
-        iterations, not 11, but leaves the low-frequency error on ``fisheye-wide`` at full size at
-        0.089 % RMS against 0.061 %).
+        Conjugate-gradient limit and relative-residual target, per stripe: from the smooth start
+        with the neighbour preconditioner (Notes) 5e-4 takes 3 iterations on the paper lens and
+        4–5 on ``fisheye-wide``, within 0.08 % RMS per pixel and 0.005 % at low frequency of the
+        converged solution (``bench/bench_full_field.py``).
     stripe, overlap : int
         Panel rows solved together, and the extra rows solved on each side and discarded.
     seed : int
@@ -243,12 +244,16 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     Notes
     -----
     Minimises ``Σ_q w_q (c_q − Σ_p f_p F_p(q))² + λ' Σ_(p,q) (f_p − f_q)²`` by conjugate
-    gradients (numba splat and gather), ``w`` from the variance of the 3×3-smoothed frame. The
-    deconvolution's error is larger than ``1/sqrt(diag)``: ``sigma`` is that scaled by the RMS
-    ratio measured on one stripe solved for pure simulated noise of the same variance
+    gradients (:mod:`.deconvolve`: numba splat and gather), ``w`` from the variance of the
+    3×3-smoothed frame, from ``f₀ = Fᵀ W c / Fᵀ W F 1`` (right wherever the panel is smooth),
+    preconditioned by ``D (I − c N) D`` (``D²`` the inverse diagonal, ``N`` the four panel
+    neighbours' sum). A PSF whose light beyond the 7×7 window is under ``MAX_LIGHT_OUTSIDE`` (the
+    generic one: 1.8e-4) is cut to it, as in :func:`measure_sparse`. The deconvolution's error is
+    larger than ``1/sqrt(diag)``: ``sigma`` is that scaled by the RMS ratio measured on
+    ``SIGMA_ROWS`` panel rows solved for pure simulated noise of the same variance
     (``info['sigma_inflation']``).
     """
-    from scipy.ndimage import uniform_filter
+    import cv2
 
     t0 = time.perf_counter()
     shape = camera_shape(calib)
@@ -268,39 +273,16 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     R = psf.radius
     gain, read2 = float(noise.gain), float(noise.read_dn) ** 2
     w = np.empty(shape, np.float32)
-    K.weights(uniform_filter(frame, 3).astype(np.float32), flat, gain, read2, w)
+    smooth = cv2.blur(np.ascontiguousarray(frame, np.float32), (3, 3), borderType=cv2.BORDER_REFLECT)
+    K.weights(smooth, flat, gain, read2, w)
     mx, my = geo.map_x, geo.map_y
     with np.errstate(invalid="ignore"):
         reach = geo.valid & (mx > -R - 0.5) & (mx < W + R - 0.5) & (my > -R - 0.5) & (my < H + R - 0.5)
-    flux = np.full((hp, wp), np.nan, np.float32)
-    diag_all = np.full((hp, wp), np.nan)
-    its, resids = [], []
-    lam_abs = None
-    starts = list(range(0, hp, stripe))
     tick = progress or (lambda done, total: None)
     timings["setup"] = time.perf_counter() - t0
-    t_fp = t_cg = 0.0
     buf = DC.Buffers(psf)
-    for n_done, r0 in enumerate(starts, 1):
-        r1 = min(r0 + stripe, hp)
-        t = time.perf_counter()
-        st = DC.stripe(mx, my, reach, max(r0 - overlap, 0), min(r1 + overlap, hp), buf)
-        t_fp += time.perf_counter() - t
-        t = time.perf_counter()
-        w_s, c_s = w[st.y_lo:st.y_hi], frame[st.y_lo:st.y_hi]
-        system = DC.normal_rhs(st, w_s, c_s)
-        if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
-            d0 = system[2]
-            lam_abs = float(regularization) * (float(np.median(d0[d0 > 0])) if (d0 > 0).any() else 1.0)
-        x, diag, it, res = DC.solve_stripe(st, w_s, c_s, lam_abs, iterations, tol, system=system)
-        t_cg += time.perf_counter() - t
-        its.append(it)
-        resids.append(float(f"{res:.3g}"))
-        ys = st.jj + st.a0
-        keep = (ys >= r0) & (ys < r1) & (st.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
-        flux[ys[keep], st.ii[keep]] = x[keep]
-        diag_all[ys[keep], st.ii[keep]] = diag[keep]
-        tick(n_done, len(starts))
+    flux, diag_all, lam_abs, its, resids, t_fp, t_cg = _solve_stripes(
+        geo, reach, buf, w, frame, float(regularization), iterations, tol, stripe, overlap, tick)
     timings["footprints"], timings["solve"] = t_fp, t_cg
     t = time.perf_counter()
     inflation, sigma_its = _sigma_inflation(geo, mx, my, reach, buf, frame, w, noise, flat,
@@ -312,8 +294,12 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     sigma[ok] = (infl / np.sqrt(diag_all[ok])).astype(np.float32)
     info = _counts(geo, flux)
 
+    flux64: list[np.ndarray] = []
+
     def refit(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # measure/refit.py
-        return refit_candidates(frame, w, mx, my, reach, psf, flux.astype(np.float64), xy, float(lam_abs or 0.0))
+        if not flux64:
+            flux64.append(flux.astype(np.float64))
+        return refit_candidates(frame, w, mx, my, reach, psf, flux64[0], xy, float(lam_abs or 0.0))
 
     timings["total"] = time.perf_counter() - t0
     info.update({
@@ -328,6 +314,44 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
     })
     return FluxResult(flux, sigma, psf, info, refit=refit)
+
+
+def _solve_stripes(geo: PanelGeometry, reach: np.ndarray, buf: DC.Buffers, w: np.ndarray,
+                   frame: np.ndarray, regularization: float, iterations: int, tol: float, stripe: int,
+                   overlap: int, tick: Callable[[int, int], None]) -> tuple[Any, ...]:
+    """The full field's solve, stripe by stripe: ``(flux, diag, λ, iterations, residuals,
+    footprint seconds, solve seconds)``, ``flux`` and ``diag`` per panel pixel (NaN where not
+    measured), ``λ`` the absolute smoothness weight (``regularization`` × the first stripe's
+    median Fisher information)."""
+    hp, wp = geo.panel_shape
+    mx, my = geo.map_x, geo.map_y
+    flux = np.full((hp, wp), np.nan, np.float32)
+    diag_all = np.full((hp, wp), np.nan)
+    its, resids = [], []
+    lam_abs = None
+    starts = list(range(0, hp, stripe))
+    t_fp = t_cg = 0.0
+    for n_done, r0 in enumerate(starts, 1):
+        r1 = min(r0 + stripe, hp)
+        t = time.perf_counter()
+        st = DC.stripe(mx, my, reach, max(r0 - overlap, 0), min(r1 + overlap, hp), buf)
+        t_fp += time.perf_counter() - t
+        t = time.perf_counter()
+        w_s, c_s = w[st.y_lo:st.y_hi], frame[st.y_lo:st.y_hi]
+        system = DC.normal_rhs(st, w_s, c_s)
+        if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
+            d0 = system[2]
+            lam_abs = regularization * (float(np.median(d0[d0 > 0])) if (d0 > 0).any() else 1.0)
+        x, diag, it, res = DC.solve_stripe(st, w_s, c_s, lam_abs, iterations, tol, system=system)
+        t_cg += time.perf_counter() - t
+        its.append(it)
+        resids.append(float(f"{res:.3g}"))
+        ys = st.jj + st.a0
+        keep = (ys >= r0) & (ys < r1) & (st.inside >= MIN_INSIDE) & geo.in_view[ys, st.ii] & (diag > 0)
+        flux[ys[keep], st.ii[keep]] = x[keep]
+        diag_all[ys[keep], st.ii[keep]] = diag[keep]
+        tick(n_done, len(starts))
+    return flux, diag_all, lam_abs, its, resids, t_fp, t_cg
 
 
 #: panel rows of the noise-only solve that calibrates the full field's σ (plus the overlap)

@@ -248,25 +248,27 @@ def eval_factors(px, py, u, v, R, O, H, W, gx, gy, org, inside):  # pragma: no c
         y0 = int(cy) - R
         sx = 0.0
         sy = 0.0
-        for k in range(K):
-            sx += (1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]
-            sy += (1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]
-        ivx = 1.0 / sx if sx > 0 else 0.0
-        ivy = 1.0 / sy if sy > 0 else 0.0
         ix_in = 0.0
         iy_in = 0.0
         for k in range(K):
-            a = ((1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]) * ivx
-            b = ((1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]) * ivy
+            a = (1.0 - fx) * v[k * O + ix] + fx * v[k * O + ix + 1]
+            b = (1.0 - fy) * u[k * O + iy] + fy * u[k * O + iy + 1]
             gx[i, k] = a
             gy[i, k] = b
+            sx += a
+            sy += b
             if 0 <= x0 + k < W:
                 ix_in += a
             if 0 <= y0 + k < H:
                 iy_in += b
+        ivx = 1.0 / sx if sx > 0 else 0.0
+        ivy = 1.0 / sy if sy > 0 else 0.0
+        for k in range(K):
+            gx[i, k] *= ivx
+            gy[i, k] *= ivy
         org[i, 0] = x0
         org[i, 1] = y0
-        inside[i] = ix_in * iy_in
+        inside[i] = ix_in * ivx * iy_in * ivy
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)
@@ -377,7 +379,27 @@ def gather_start_sep(gx, gy, org, img, ones, w, b, a1, diag):  # pragma: no cove
         s = 0.0
         m = 0.0
         d = 0.0
-        if x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H:
+        inner = x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H
+        if inner and K == 7:  # unrolled, as in splat_sep
+            h0, h1, h2, h3, h4, h5, h6 = hx[0], hx[1], hx[2], hx[3], hx[4], hx[5], hx[6]
+            for l in range(7):
+                yy = y0 + l
+                gl = gy[i, l]
+                w0 = h0 * w[yy, x0]
+                w1 = h1 * w[yy, x0 + 1]
+                w2 = h2 * w[yy, x0 + 2]
+                w3 = h3 * w[yy, x0 + 3]
+                w4 = h4 * w[yy, x0 + 4]
+                w5 = h5 * w[yy, x0 + 5]
+                w6 = h6 * w[yy, x0 + 6]
+                s += gl * (w0 * img[yy, x0] + w1 * img[yy, x0 + 1] + w2 * img[yy, x0 + 2]
+                           + w3 * img[yy, x0 + 3] + w4 * img[yy, x0 + 4] + w5 * img[yy, x0 + 5]
+                           + w6 * img[yy, x0 + 6])
+                m += gl * (w0 * ones[yy, x0] + w1 * ones[yy, x0 + 1] + w2 * ones[yy, x0 + 2]
+                           + w3 * ones[yy, x0 + 3] + w4 * ones[yy, x0 + 4] + w5 * ones[yy, x0 + 5]
+                           + w6 * ones[yy, x0 + 6])
+                d += gl * gl * (w0 * h0 + w1 * h1 + w2 * h2 + w3 * h3 + w4 * h4 + w5 * h5 + w6 * h6)
+        elif inner:
             for l in range(K):
                 rc = img[y0 + l, x0:x0 + K]
                 ro = ones[y0 + l, x0:x0 + K]

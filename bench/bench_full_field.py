@@ -3,9 +3,9 @@
 Per lens (seeded): one panel truth, a calibration from its dot capture, one full-field capture
 (2 darks, 4 flats), measured by ``measure.run.measure_arrays`` and scored against the truth:
 per-pixel relative error RMS over non-defect pixels, the LF error (RMS of the 31×31 mean of the
-relative error; also in the outer ring, camera radius ≥ 0.8 of the half-diagonal), defects found
-/ right kind / true, suspect, false, dead found, the estimator's conjugate-gradient iterations and
-its stages' times. ``--psf sparse`` measures an S = 3 set of the same rig first and gives its PSF
+relative error; also in the outermost ring of camera radius, as ``bench_measure.py`` rings it),
+defects found / right kind / true, suspect, false, dead found, the estimator's conjugate-gradient
+iterations and its stages' times. ``--psf sparse`` measures an S = 3 set of the same rig first and gives its PSF
 to the full-field run (what ``--psf measure.json`` does on the command line); the default is the
 generic PSF (``panelrectify measure`` without ``--psf``). Then the wall time of
 ``panelrectify measure`` on the first lens's full-field set as a process, all outputs, with the
@@ -95,15 +95,20 @@ def _setup(lens: str, scale: float, seed: int, psf_mode: str, cache: Path | None
     return ms, calib, psf
 
 
-def _ring(calib: Any, shape: tuple[int, int], lo: float) -> np.ndarray:
-    """Panel pixels whose camera position lies at ≥ ``lo`` of the frame's half-diagonal."""
-    from panelrectify.measure.footprint import panel_geometry
+RINGS = ((0.0, 0.3), (0.3, 0.5), (0.5, 0.6), (0.6, 0.7), (0.7, 0.8), (0.8, 1.0))
 
-    geo = panel_geometry(calib)
+
+def _outer_ring(ms: Any, calib: Any, rel: np.ndarray, lf: np.ndarray) -> tuple[list[float], float]:
+    """The outermost ring of camera radius (fraction of the half-diagonal, the truth map's, rings
+    of ``bench_measure.py``) holding 1000 measured pixels, and the LF RMS there."""
     H, W = calib.camera_shape
-    r = np.hypot(geo.map_x - (W - 1) / 2, geo.map_y - (H - 1) / 2) / np.hypot(W / 2, H / 2)
-    with np.errstate(invalid="ignore"):
-        return r >= lo
+    mx, my = ms.rig.truth_map()
+    rad = np.hypot(mx - (W - 1) / 2, my - (H - 1) / 2) / np.hypot(W / 2, H / 2)
+    for lo, hi in reversed(RINGS):
+        sel = np.isfinite(rel) & (rad >= lo) & (rad < hi)
+        if sel.sum() >= 1000:
+            return [lo, hi], float(np.sqrt(np.nanmean(lf[sel] ** 2)))
+    return [0.0, 1.0], float(np.sqrt(np.nanmean(lf ** 2)))
 
 
 def run_lens(lens: str, scale: float, seed: int, psf_mode: str, cache: Path | None, log: Any) -> dict[str, Any]:
@@ -117,14 +122,14 @@ def run_lens(lens: str, scale: float, seed: int, psf_mode: str, cache: Path | No
     rel = relative_error(out["luminance"], truth.luminance)
     rel[truth.defect_xy[:, 1], truth.defect_xy[:, 0]] = np.nan
     lf = low_frequency(rel)
-    outer = _ring(calib, rel.shape, 0.8)
+    ring, lf_ring = _outer_ring(ms, calib, rel, lf)
     want = {(d["x"], d["y"]): d["kind"] for d in truth.defects()}
     got = {(d["x"], d["y"]): d["kind"] for d in out["defects"]}
     info = out["report"]["estimator_info"]
     row = {
         "lens": lens, "psf": psf_mode, "rel_rms": float(np.sqrt(np.nanmean(rel ** 2))),
         "lf_rms": float(np.sqrt(np.nanmean(lf ** 2))),
-        "lf_rms_outer": float(np.sqrt(np.nanmean(lf[outer] ** 2))) if np.isfinite(lf[outer]).any() else None,
+        "outer_ring": ring, "lf_rms_outer": lf_ring,
         "coverage": out["report"]["coverage"]["fraction"],
         "true": len(want), "found": len(set(got) & set(want)),
         "right_kind": sum(got.get(k) == v for k, v in want.items()),
@@ -189,11 +194,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = [run_lens(lens, a.scale, a.seed, a.psf, a.cache, log) for lens in lenses]
     res: dict[str, Any] = {"scale": a.scale, "psf": a.psf, "rows": rows, "targets": TARGETS}
     print(f"\nFull field, scale {a.scale:g}, seed {a.seed}, PSF {a.psf}")
-    print("| lens | rel RMS % | LF RMS % | LF outer % | found/right/true | suspect | false | dead found "
+    print("| lens | rel RMS % | LF RMS % | LF outer ring % | found/right/true | suspect | false | dead found "
           "| CG its | σ infl. | measure s | estimate s | defects s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        lfo = f"{100 * r['lf_rms_outer']:.4f}" if r["lf_rms_outer"] is not None else "–"
+        lfo = f"{100 * r['lf_rms_outer']:.4f} ({r['outer_ring'][0]:g}–{r['outer_ring'][1]:g})"
         print(f"| {r['lens']} | {100 * r['rel_rms']:.3f} | {100 * r['lf_rms']:.4f} | {lfo} | "
               f"{r['found']}/{r['right_kind']}/{r['true']} | {r['suspect']} | {r['false']} | "
               f"{r['dead_found']}/{r['dead']} | {r['cg_iterations']} | {r['sigma_inflation']} | "

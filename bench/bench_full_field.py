@@ -98,6 +98,13 @@ def _setup(lens: str, scale: float, seed: int, psf_mode: str, cache: Path | None
 RINGS = ((0.0, 0.3), (0.3, 0.5), (0.5, 0.6), (0.6, 0.7), (0.7, 0.8), (0.8, 1.0))
 
 
+def _absolute(ms: Any, lum: np.ndarray) -> float:
+    """Median measured / true cd/m² over the non-defect measured pixels (as ``bench_measure.py``)."""
+    r = lum / ms.luminance_cd_m2()
+    r[ms.truth.defect_xy[:, 1], ms.truth.defect_xy[:, 0]] = np.nan
+    return float(np.nanmedian(r))
+
+
 def _outer_ring(ms: Any, calib: Any, rel: np.ndarray, lf: np.ndarray) -> tuple[list[float], float]:
     """The outermost ring of camera radius (fraction of the half-diagonal, the truth map's, rings
     of ``bench_measure.py``) holding 1000 measured pixels, and the LF RMS there."""
@@ -130,7 +137,7 @@ def run_lens(lens: str, scale: float, seed: int, psf_mode: str, cache: Path | No
         "lens": lens, "psf": psf_mode, "rel_rms": float(np.sqrt(np.nanmean(rel ** 2))),
         "lf_rms": float(np.sqrt(np.nanmean(lf ** 2))),
         "outer_ring": ring, "lf_rms_outer": lf_ring,
-        "coverage": out["report"]["coverage"]["fraction"],
+        "coverage": out["report"]["coverage"]["fraction"], "absolute": _absolute(ms, out["luminance"]),
         "true": len(want), "found": len(set(got) & set(want)),
         "right_kind": sum(got.get(k) == v for k, v in want.items()),
         "suspect": sum(v == "suspect" for v in got.values()), "false": len(set(got) - set(want)),
@@ -195,13 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     res: dict[str, Any] = {"scale": a.scale, "psf": a.psf, "rows": rows, "targets": TARGETS}
     print(f"\nFull field, scale {a.scale:g}, seed {a.seed}, PSF {a.psf}")
     print("| lens | rel RMS % | LF RMS % | LF outer ring % | found/right/true | suspect | false | dead found "
-          "| CG its | σ infl. | measure s | estimate s | defects s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| cd/m² measured / true | CG its | σ infl. | measure s | estimate s | defects s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         lfo = f"{100 * r['lf_rms_outer']:.4f} ({r['outer_ring'][0]:g}–{r['outer_ring'][1]:g})"
         print(f"| {r['lens']} | {100 * r['rel_rms']:.3f} | {100 * r['lf_rms']:.4f} | {lfo} | "
               f"{r['found']}/{r['right_kind']}/{r['true']} | {r['suspect']} | {r['false']} | "
-              f"{r['dead_found']}/{r['dead']} | {r['cg_iterations']} | {r['sigma_inflation']} | "
+              f"{r['dead_found']}/{r['dead']} | {r['absolute']:.4f} | {r['cg_iterations']} | {r['sigma_inflation']} | "
               f"{r['t_measure_s']:.2f} | {r['stages_s'].get('estimate_s', float('nan')):.2f} | "
               f"{r['stages_s'].get('defects_mura_s', float('nan')):.2f} |")
     if not a.no_process:

@@ -321,8 +321,8 @@ def _solve_stripes(geo: PanelGeometry, reach: np.ndarray, buf: DC.Buffers, w: np
                    overlap: int, tick: Callable[[int, int], None]) -> tuple[Any, ...]:
     """The full field's solve, stripe by stripe: ``(flux, diag, λ, iterations, residuals,
     footprint seconds, solve seconds)``, ``flux`` and ``diag`` per panel pixel (NaN where not
-    measured), ``λ`` the absolute smoothness weight (``regularization`` × the first stripe's
-    median Fisher information)."""
+    measured), ``λ`` the absolute smoothness weight (``regularization`` × the median Fisher
+    information of the first stripe with pixels in view; None where none has)."""
     hp, wp = geo.panel_shape
     mx, my = geo.map_x, geo.map_y
     flux = np.full((hp, wp), np.nan, np.float32)
@@ -339,10 +339,10 @@ def _solve_stripes(geo: PanelGeometry, reach: np.ndarray, buf: DC.Buffers, w: np
         t = time.perf_counter()
         w_s, c_s = w[st.y_lo:st.y_hi], frame[st.y_lo:st.y_hi]
         system = DC.normal_rhs(st, w_s, c_s)
-        if lam_abs is None:  # λ relative to a pixel's Fisher information (first stripe)
-            d0 = system[2]
-            lam_abs = regularization * (float(np.median(d0[d0 > 0])) if (d0 > 0).any() else 1.0)
-        x, diag, it, res = DC.solve_stripe(st, w_s, c_s, lam_abs, iterations, tol, system=system)
+        d0 = system[2]
+        if lam_abs is None and (d0 > 0).any():  # λ relative to a pixel's Fisher information
+            lam_abs = regularization * float(np.median(d0[d0 > 0]))  # (the first stripe in view)
+        x, diag, it, res = DC.solve_stripe(st, w_s, c_s, lam_abs or 0.0, iterations, tol, system=system)
         t_cg += time.perf_counter() - t
         its.append(it)
         resids.append(float(f"{res:.3g}"))

@@ -433,3 +433,34 @@ def gather_start_sep(gx, gy, org, img, ones, w, b, a1, diag):  # pragma: no cove
         b[i] = s
         a1[i] = m
         diag[i] = d
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def cg_start(b, a1, diag, deg, lam, smooth, P, sp, x):  # pragma: no cover
+    """The solve's start, in place: ``P`` the inverse diagonal ``1 / (diag + λ deg)`` (0 where
+    ``diag`` is not positive: held), ``sp = sqrt(P)``, ``b`` zeroed where held, ``x = b / a1``
+    (``smooth``) or ``b P``."""
+    for i in prange(b.shape[0]):
+        d = diag[i]
+        p = 1.0 / max(d + lam * deg[i], 1e-30) if d > 0 else 0.0
+        P[i] = p
+        sp[i] = math.sqrt(p)
+        bi = b[i] if p > 0 else 0.0
+        b[i] = bi
+        if smooth:
+            x[i] = bi / a1[i] if a1[i] > 0 else 0.0
+        else:
+            x[i] = bi * p
+
+
+@njit(cache=True, parallel=True, fastmath=_FM)
+def residual(b, Ap, P, r):  # pragma: no cover
+    """``r = b − Ap`` (0 where ``P`` is 0); returns ``(r · r, b · b)``."""
+    rr = 0.0
+    bb = 0.0
+    for i in prange(b.shape[0]):
+        ri = b[i] - Ap[i] if P[i] > 0 else 0.0
+        r[i] = ri
+        rr += ri * ri
+        bb += b[i] * b[i]
+    return rr, bb

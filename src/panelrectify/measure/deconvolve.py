@@ -234,19 +234,15 @@ def solve_stripe(st: Stripe, w: np.ndarray, rhs: np.ndarray, lam: float, n_iter:
     n = st.n
     b, a1, diag = normal_rhs(st, w, rhs) if system is None else system
     b = b.copy()
-    P = np.where(diag > 0, 1.0 / np.maximum(diag + lam * st.deg, 1e-30), 0.0)
-    b[P == 0] = 0.0
-    x = np.where(a1 > 0, b / np.where(a1 > 0, a1, 1.0), 0.0) if smooth_start else b * P
+    P, sp, x, r, Ap, z = (np.empty(n) for _ in range(6))
+    FK.cg_start(b, a1, diag, st.deg, float(lam), bool(smooth_start), P, sp, x)
     A = _normal(st, w, lam)
-    sp = np.sqrt(P)
-    Ap, z = np.empty(n), np.empty(n)
     A(x, Ap)
-    r = b - Ap
-    r[P == 0] = 0.0
+    rr, bb = FK.residual(b, Ap, P, r)
     rz = float(FK.precondition(r, sp, st.nb, NEIGHBOUR_C, z))
     p = z.copy()
-    bn = float(np.sqrt(b @ b)) or 1.0
-    res = float(np.sqrt(r @ r)) / bn
+    bn = math.sqrt(bb) or 1.0
+    res = math.sqrt(rr) / bn
     it = 0
     while it < n_iter and res > tol:
         pAp = A(p, Ap)

@@ -92,8 +92,9 @@ def test_full_field_solve_converges_in_few_iterations_to_the_converged_solution(
     d = res.flux.astype(np.float64) / tight.flux - 1
     ok = np.isfinite(d)
     assert ok.mean() > 0.99
-    # against the converged solution: 0.08 % RMS per pixel, 0.005 % RMS of the 31x31 mean measured
-    # (the estimator's own error against the truth is 2.5 % and 0.045 %)
+    # against the converged solution: 0.088 % RMS per pixel, 0.0045 % RMS of the 31x31 mean
+    # measured (0.13 % and 0.008 % with the inverse diagonal alone, in 7 iterations; the
+    # estimator's own error against the truth is 2.5 % and 0.045 %)
     assert np.sqrt(np.mean(d[ok] ** 2)) < 0.002
     assert np.sqrt(np.nanmean(low_frequency(d) ** 2)) < 1e-4
     assert res.info["psf_radius"] == 3  # the generic PSF's 7x7 window (light outside 1.8e-4)

@@ -1,10 +1,12 @@
-"""numba kernels of the full-field deconvolution (:func:`~.estimate.measure_full`): the splat and
-the weighted gather with the smoothness term and the conjugate-gradient updates fused in, so that
-one iteration is three passes over the footprints' memory and no temporary arrays.
+"""numba kernels of the full-field deconvolution (:mod:`.deconvolve`): the footprints' splat and
+the weighted gather with the smoothness term fused in (two passes over the footprints per
+conjugate-gradient iteration), the neighbour preconditioner, the vector updates, the start, and
+the footprints of a separable PSF as two factors per source.
 
 Footprints are those of :mod:`.footprint` (``(N, K, K)`` float32 values, ``(N, 2)`` int64 camera
-origins (x0, y0)); ``nb`` ``(N, 4)`` holds each source's four panel neighbours (``N`` where none).
-Windows wholly inside the image take a path without per-pixel bounds tests.
+origins (x0, y0)), or ``gx``, ``gy`` ``(N, K)`` with ``values[i, l, k] = gy[i, l] gx[i, k]``;
+``nb`` ``(N, 4)`` holds each source's four panel neighbours (``N`` where none). Windows wholly
+inside the image take a path without per-pixel bounds tests, unrolled for 7×7.
 """
 
 from __future__ import annotations

@@ -232,8 +232,9 @@ def measure_full(calib: Any, frame: Any, noise: NoiseModel, *, psf: PixelPSF | N
     iterations, tol : int, float
         Conjugate-gradient limit and relative-residual target, per stripe: from the smooth start
         with the neighbour preconditioner (Notes) 5e-4 takes 3 iterations on the paper lens and
-        4–5 on ``fisheye-wide``, within 0.08 % RMS per pixel and 0.005 % at low frequency of the
-        converged solution (``bench/bench_full_field.py``).
+        4–5 on ``fisheye-wide``, within 0.09–0.2 % RMS per pixel and 0.005–0.011 % at low
+        frequency of the converged solution (tests/measure/test_deconvolve.py, and
+        ``fisheye-wide`` at full size).
     stripe, overlap : int
         Panel rows solved together, and the extra rows solved on each side and discarded.
     seed : int

@@ -7,7 +7,6 @@ panel is smooth: each pixel's weighted data over its footprints' weighted sum,
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -80,6 +79,7 @@ class Buffers:
         self.tile = tile
         self.sep = separable(psf)
         self.poly = None if self.sep is not None else psf.polyphase_tiles(tile)
+        self.psum = None if self.sep is not None else psf.polyphase_sums(tile)
         self.arrays: dict[str, np.ndarray] = {}
 
     def _get(self, name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
@@ -107,8 +107,8 @@ class Buffers:
         else:
             out["vals"] = self._get("vals", (n, K_, K_), np.float32)
             if n:
-                K.eval_footprints(px, py, self.poly, float(self.tile), R, O, H, W, out["vals"],
-                                  out["origin"], out["inside"])
+                K.eval_footprints(px, py, self.poly, self.psum, float(self.tile), R, O, H, W,
+                                  out["vals"], out["origin"], out["inside"])
         return out
 
 

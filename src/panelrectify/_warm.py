@@ -5,11 +5,12 @@ numba compiles on first use and caches the machine code beside the source (``__p
 every dtype and layout that the CLI, the demo and the tests use: simulation, detection and every
 calibration method, the models' dense maps, the compact and dense rectify kernels for uint8,
 uint16 and float32 images, mono and colour, float32 and uint16 out, the de-Mura apply kernels
-(per pixel and per block, uint8, uint16 and float32 drives) and the evaluation. Two parts
-run in two processes (numba compiles on one core). ``NUMBA_DEBUG_CACHE=1`` on a later run shows
+(per pixel and per block, uint8, uint16 and float32 drives), the evaluation and the measurement
+(sparse frames with a drift and stuck pixels, one colour of a layout, the full field with the
+generic PSF and with a sparse one). The parts run in three processes (numba compiles on one core). ``NUMBA_DEBUG_CACHE=1`` on a later run shows
 the cache being loaded and nothing saved.
 
-Usage: ``python -m panelrectify._warm [--part detect|rectify]``.
+Usage: ``python -m panelrectify._warm [--part detect|rectify|measure]``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import subprocess
 import sys
 import time
 
-PARTS = ("detect", "rectify")
+PARTS = ("detect", "rectify", "measure")
 
 
 def _small():
@@ -121,10 +122,35 @@ def warm_demura() -> None:
             comp(drive, in_max=in_max)
 
 
+def warm_measure() -> None:
+    """``measure`` on small simulated sets of uint16 frames: sparse (S = 3, the rig moved, two
+    pixels stuck on), one colour of a layout, the full field with the generic PSF and a sparse one."""
+    from .calibrate.calibration import Calibration
+    from .layout import load_layout
+    from .measure.run import measure_arrays
+    from .simulate import preset_rig
+    from .simulate.frames import simulate_measurement_set
+    from .simulate.line import LineConditions
+
+    rig = preset_rig("paper", scale=0.2)
+    psf = None
+    for S, kw in ((3, dict(conditions=LineConditions(drift=(0.3, -0.2, 0.01)), stuck=2)),
+                  (3, dict(layout=load_layout("pentile-rgbg"), color="R")), (None, {}), (None, {"psf": 1})):
+        sim = {k: v for k, v in kw.items() if k != "psf"}
+        ms = simulate_measurement_set(rig, S=S, n_dark=2, n_flat=2, seed=0, **sim)
+        calib = Calibration.from_capture(ms.dots.image, ms.spec)
+        out = measure_arrays(calib, [c.image for c in ms.captures], [d.image for d in ms.darks],
+                             [f.image for f in ms.flats], S=S, psf=psf if "psf" in kw else None,
+                             flat_darks=[d.image for d in ms.flat_darks] or None,
+                             layout=kw.get("layout"), color=kw.get("color"))
+        if S is not None and "layout" not in kw:
+            psf = out.psf
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if args[:1] == ["--part"] and len(args) == 2 and args[1] in PARTS:
-        {"detect": warm_detect, "rectify": warm_rectify}[args[1]]()
+        {"detect": warm_detect, "rectify": warm_rectify, "measure": warm_measure}[args[1]]()
         return 0
     if args:
         print(f"usage: python -m panelrectify._warm [--part {'|'.join(PARTS)}], got {args}",

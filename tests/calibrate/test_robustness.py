@@ -268,11 +268,12 @@ def _check_placement(rig, spec, cap, calib) -> dict[str, float]:
     return {"found": int(found.sum()), "rms": nanrms(e), "max": float(np.nanmax(e)), "coverage": cov}
 
 
-# the four plain shifts are the rotations' and quarters' easier cases: `make test-slow` runs them
-_SHIFTS = {"right 10%", "left 10%", "down 10%", "up 10%"}
+# `make test` keeps one of each kind that the others combine (a turn with an offset, a quarter of
+# the grid out of view, upside down with a quarter out); `make test-slow` runs every placement
+_QUICK = {"rot +5 offset", "quarter out left", "upside down quarter out"}
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in _SHIFTS else n
+@pytest.mark.parametrize("name", [n if n in _QUICK else pytest.param(n, marks=pytest.mark.slow)
                                   for n in PLACEMENTS])
 def test_placement(name):
     rig, spec, cap = _capture("paper", SCALE, False, 1, **PLACEMENTS[name])

@@ -43,8 +43,9 @@ def _seed_compare(lens: str, exposure: str, seed: int):
     return B.compare(Calibration.from_capture(cap.image, spec), cap.rig, xs, ys)
 
 
-@pytest.mark.parametrize("lens,exposure", [("paper", "bright"), ("barrel", "vignetted"),
-                                           ("mustache", "dim")])
+@pytest.mark.parametrize("lens,exposure", [("paper", "bright"),
+                                           pytest.param("barrel", "vignetted", marks=pytest.mark.slow),
+                                           pytest.param("mustache", "dim", marks=pytest.mark.slow)])
 def test_predicted_sigma_bounds_the_real_error(lens, exposure):
     spec, cap, new, old = _case(lens, exposure)
     xs, ys = B.grid_points(spec, 4)

@@ -63,7 +63,7 @@ def _rings(ms, calib, lum):
     return out
 
 
-@pytest.mark.parametrize("lens", ["barrel", "fisheye-wide"])
+@pytest.mark.parametrize("lens", [pytest.param("barrel", marks=pytest.mark.slow), "fisheye-wide"])
 def test_a_uniform_panel_measures_uniform(lens):
     ms, calib, out = _uniform(lens)
     lum = out["luminance"]

@@ -5,8 +5,9 @@ then each frame's light sits a little away from where the map puts it. Every spa
 dense lattice of point sources ``S`` panel px apart, so :func:`register_frames` measures that from
 the frames themselves: at anchors spread over the panel (a ``48 × 30`` grid of the frame's lit
 pixels) it fits, in a 5×5 camera-px window, the lattice's own model — the anchor and its 8 lit
-neighbours, pixel-integrated Gaussians of one width, one amplitude and a background — for its
-displacement from the map (Gauss–Newton, :func:`anchor_offsets`), and then fits per frame a
+neighbours (on one colour's checkerboard, its own lattice's), pixel-integrated Gaussians of one
+width, one amplitude and a background — for its displacement from the map (Gauss–Newton,
+:func:`anchor_offsets`), and then fits per frame a
 smooth field through the anchors' displacements (a polynomial of ``ORDER`` in the camera
 coordinates, by least squares with outliers clipped: a defect, a dust spot). The result,
 :class:`Registration`, moves the map's camera positions of frame ``k``'s pixels
@@ -380,7 +381,7 @@ def _fit_field(xy: np.ndarray, d: np.ndarray, centre: np.ndarray, norm: float, o
 
 
 class NoLattice(Exception):
-    """The frames' lit pixels have no lit side neighbours: the anchor model does not apply."""
+    """The frames' lit pixels have no lattice of lit neighbours: the anchor model does not apply."""
 
 
 def _lattice_spacing(cam: np.ndarray, sides: tuple[int, ...]) -> np.ndarray:

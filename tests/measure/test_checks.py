@@ -61,6 +61,7 @@ def test_a_frame_given_twice_is_refused():
         _check("barrel", 3, darks=[drk[0], drk[0]])
 
 
+@pytest.mark.slow  # test_line.py refuses another lens's calibration through measure_arrays too
 def test_the_calibration_of_another_lens_is_refused():
     other = _set("fisheye-wide", 3)[1]
     with pytest.raises(InvalidInputError, match="not where the calibration puts the panel's pixels"):

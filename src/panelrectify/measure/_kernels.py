@@ -1,6 +1,7 @@
-"""numba kernels of the estimator: footprints from the PSF tables, splat, weights, the weighted
-gathers (the normal equations' matvec and diagonal), and the oversampled footprint (ePSF)
-accumulation.
+"""numba kernels of the estimator: a frame's lit pixels, footprints from the PSF tables, splat,
+weights and χ², the weighted gathers (the normal equations' matvec and diagonal), the conjugate
+gradients' vector steps, the stuck-pixel search's nearest pixels, and the oversampled footprint
+(ePSF) accumulation.
 
 Footprints are ``(N, K, K)`` float32 values with integer camera origins ``(N, 2)`` (x0, y0): value
 ``[i, l, k]`` is the fraction of source ``i``'s light in camera pixel ``(x0 + k, y0 + l)``.
@@ -129,8 +130,8 @@ def weights(model, flat, gain, read2, out):  # pragma: no cover
 
 @njit(cache=True, parallel=True, fastmath=_FM)
 def weights_chi2(model, frame, flat, gain, read2, out):  # pragma: no cover
-    """:func:`weights` and, in the same pass, :func:`chi2` of ``frame`` against ``model``
-    (branch-free, so that the row vectorises)."""
+    """:func:`weights` and, in the same pass, χ² of ``frame`` against ``model``: ``(Σ w (c − M)²,
+    count)`` over the pixels where the model is positive (branch-free, so that a row vectorises)."""
     H, W = model.shape
     s = np.zeros(H)
     c = np.zeros(H)
@@ -241,27 +242,6 @@ def cg_direction(beta, p, r, P):  # pragma: no cover
     """``p = P r + β p``, in place."""
     for i in prange(p.shape[0]):
         p[i] = P[i] * r[i] + beta * p[i]
-
-
-@njit(cache=True, parallel=True)
-def chi2(frame, model, flat, gain, read2):  # pragma: no cover
-    """``(Σ w (c − M)², count)`` over the pixels where the model is positive (covered)."""
-    H, W = frame.shape
-    s = np.zeros(H)
-    c = np.zeros(H)
-    for y in prange(H):
-        a = 0.0
-        b = 0.0
-        for x in range(W):
-            m = model[y, x]
-            if m > 0:
-                fl = flat[y, x]
-                d = frame[y, x] - m
-                a += d * d * fl * fl / (gain * m * fl + read2)
-                b += 1.0
-        s[y] = a
-        c[y] = b
-    return s.sum(), c.sum()
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import _full_kernels as FK
 from . import _kernels as K
+from .footprint import row_blocks
 from .psf import PixelPSF
 
 __all__ = ["Buffers", "Stripe", "neighbours", "normal_rhs", "precondition", "separable", "stripe", "solve_stripe",
@@ -115,24 +116,8 @@ class Buffers:
 def _row_blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """Blocks of whole panel rows, about equal in sources, such that blocks two apart never
     share a camera row (the splat runs the even blocks in parallel, then the odd ones): four per
-    thread, fewer where the rows do not allow it, one (serial) at worst."""
-    N = int(row_ptr[-1])
-    one = (np.array([0, N], np.int64), [np.array([0], np.int64), np.array([], np.int64)])
-    if N == 0:
-        return one
-    y0 = origin[:, 1]
-    nb = 4 * max(int(numba.get_num_threads()), 1)
-    while nb >= 2:
-        cuts = np.searchsorted(row_ptr, np.linspace(0, N, nb + 1)[1:-1])
-        st = np.unique(np.concatenate([[0], row_ptr[cuts], [N]])).astype(np.int64)
-        nblk = len(st) - 1
-        lo = np.array([y0[st[b]:st[b + 1]].min() for b in range(nblk)])
-        hi = np.array([y0[st[b]:st[b + 1]].max() + K_ - 1 for b in range(nblk)])
-        if nblk >= 2 and np.all(lo[2:] > hi[:-2]) and np.all(np.diff(lo) >= 0):
-            ids = np.arange(nblk, dtype=np.int64)
-            return st, [ids[0::2], ids[1::2]]
-        nb //= 2
-    return one
+    thread, fewer where the rows do not allow it, one (serial) at worst (:func:`.footprint.row_blocks`)."""
+    return row_blocks(origin, row_ptr, K_, 4 * max(int(numba.get_num_threads()), 1))
 
 
 def stripe(map_x: np.ndarray, map_y: np.ndarray, reach: np.ndarray, a0: int, a1: int,

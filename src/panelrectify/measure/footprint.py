@@ -18,7 +18,8 @@ from ..errors import InvalidInputError
 from . import _kernels as K
 from .psf import PixelPSF
 
-__all__ = ["Footprints", "PanelGeometry", "panel_geometry", "at_subpixels", "buffer", "footprints"]
+__all__ = ["Footprints", "PanelGeometry", "panel_geometry", "at_subpixels", "buffer", "footprints",
+           "row_blocks"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,7 +159,7 @@ def buffer(work: dict[str, Any] | None, name: str, shape: tuple[int, ...], dtype
     return buf[:n].reshape(shape)
 
 
-def _blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int, n_blocks: int
+def row_blocks(origin: np.ndarray, row_ptr: np.ndarray, K_: int, n_blocks: int
             ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Cut the rows into up to ``n_blocks`` blocks of whole rows, about equal in sources, such that
     blocks two apart never share a camera row; returns ``(source starts per block, [even, odd])``
@@ -209,4 +210,4 @@ def footprints(position: np.ndarray, psf: PixelPSF, row_ptr: np.ndarray | None =
         row_ptr = np.array([0, N], dtype=np.int64)
     row_ptr = np.ascontiguousarray(row_ptr, dtype=np.int64)
     nb = 4 * max(int(numba.get_num_threads()), 1)
-    return Footprints(p, vals, org, inside, row_ptr, _blocks(org, row_ptr, Kw, nb), (H, W))
+    return Footprints(p, vals, org, inside, row_ptr, row_blocks(org, row_ptr, Kw, nb), (H, W))

@@ -206,3 +206,18 @@ def test_a_colour_on_every_other_pixel_is_registered_on_its_own_lattice():
         assert reg.frames[k]["centre_px"] == pytest.approx(ms.info["conditions"]["frames"][k]["centre_px"],
                                                            abs=0.01)
         assert reg.frames[k]["turn_deg"] == pytest.approx(0.01, abs=1e-3)
+
+
+def test_a_turned_rig_leaves_no_pixel_taken_for_stuck_on():
+    """The stuck search reads all frames at each pixel's camera position: where the frames put it
+    (the registration's mean field), not where the map does — a turn of 0.25° moves the corners by
+    about a lattice step, and there a neighbour's light sat at the map's position in every frame
+    (measured: 1185 false stuck pixels and 28 425 neighbours masked; now none)."""
+    rig = preset_rig("paper", scale=SCALE)
+    ms = simulate_measurement_set(rig, S=3, n_dark=2, n_flat=2, seed=4,
+                                  conditions=LineConditions(drift=(0.5, -0.3, 0.25)))
+    calib = Calibration.from_capture(ms.dots.image, ms.spec)
+    out = measure_arrays(calib, [c.image for c in ms.captures], [d.image for d in ms.darks],
+                         [f.image for f in ms.flats], S=3)
+    assert out.report["stuck"]["pixels"] == [] and out.report["coverage"]["fraction"] == 1.0
+    assert sum(out.report["defects"]["counts"].values()) == len(ms.truth.defect_xy)

@@ -38,6 +38,9 @@ class PanelGeometry:
     frame_warp : callable, optional
         ``frame_warp(k, xy) -> xy``: where sparse frame ``k``'s pixels really are, given the map's
         camera ``(N, 2)`` (x, y) (:meth:`~.register.Registration.warp`); None: where the map says.
+    common_warp : callable, optional
+        ``common_warp(xy) -> xy``: where the frames' pixels are on the whole
+        (:meth:`~.register.Registration.mean_warp`), for what reads all frames at one position.
     """
 
     map_x: np.ndarray
@@ -46,6 +49,7 @@ class PanelGeometry:
     in_view: np.ndarray
     camera_shape: tuple[int, int]
     frame_warp: Any = None
+    common_warp: Any = None
 
     @property
     def panel_shape(self) -> tuple[int, int]:

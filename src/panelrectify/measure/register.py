@@ -277,6 +277,11 @@ class Registration:
         """Camera positions of frame ``k``'s pixels: ``xy`` (the map's) plus the displacement."""
         return np.asarray(xy, np.float64) + self.displacement(k, xy)
 
+    def mean_warp(self, xy: np.ndarray) -> np.ndarray:
+        """``xy`` plus the mean of the frames' displacement fields (one polynomial, the mean of
+        their coefficients: one evaluation, where :meth:`common_warp` takes S² and a median)."""
+        return np.asarray(xy, np.float64) + self._eval(self.coeffs.mean(axis=0), xy)
+
     def common_warp(self, xy: np.ndarray) -> np.ndarray:
         """``xy`` plus the median over the frames of their displacements (per point)."""
         p = np.asarray(xy, np.float64)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -150,6 +151,21 @@ def spoilers(frames: Sequence[np.ndarray], S: int, geo: PanelGeometry, clipped: 
     return Spoilers(np.zeros((0, 2), np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), [], cl, (H, W))
 
 
+def _moved(geo: PanelGeometry) -> PanelGeometry:
+    """``geo`` with its map moved by ``geo.common_warp`` (where the frames' light is, on a rig that
+    moved since the calibration) and its view mask with it; ``geo`` itself without one."""
+    if geo.common_warp is None:
+        return geo
+    v = geo.valid
+    xy = geo.common_warp(np.stack([geo.map_x[v], geo.map_y[v]], axis=1))
+    mx, my = np.full(v.shape, np.nan), np.full(v.shape, np.nan)
+    mx[v], my[v] = xy[:, 0], xy[:, 1]
+    H, W = geo.camera_shape
+    with np.errstate(invalid="ignore"):
+        inside = (mx >= -0.5) & (mx <= W - 0.5) & (my >= -0.5) & (my <= H - 0.5)
+    return dataclasses.replace(geo, map_x=mx, map_y=my, in_view=v & inside)
+
+
 def _nearest(geo: PanelGeometry, low: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Flat camera index of the camera pixel nearest each in-view panel pixel (−1 elsewhere), the
     light of ``low`` (a flat camera image) there (NaN elsewhere), and the in-view mask."""
@@ -188,8 +204,12 @@ def find_stuck(frames: Sequence[np.ndarray], S: int, geo: PanelGeometry,
     ``min_k frame_k`` at its nearest camera pixel exceeds the median of that of its 8 same-phase
     neighbours (``±S`` panel px) by ``contrast`` × the median of their own frames' light there;
     a pixel within ``2S`` px of the panel's edge, or whose 8 neighbours are not all in view, is not
-    judged (a false one was found there, in a compressed corner of ``fisheye-wide``).
+    judged (a false one was found there, in a compressed corner of ``fisheye-wide``). The camera
+    positions are where the frames put the pixels (``geo.common_warp``, a rig that moved): read at
+    the map's, a drift of about a pixel put a neighbour's light there in every frame (19 false
+    stuck pixels at scale 0.5, drift 0.9, −0.6 px and 0.02°).
     """
+    geo = _moved(geo)
     H, W = geo.camera_shape
     hp, wp = geo.panel_shape
     clipped = [np.zeros(0, np.int64) for _ in frames] if clipped is None else [np.asarray(c, np.int64)

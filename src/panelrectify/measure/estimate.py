@@ -146,7 +146,8 @@ def measure_sparse(calib: Any, frames: Any, S: int, noise: NoiseModel, *,
     timings: dict[str, float] = {}
     geo = panel_geometry(calib, subpixel)
     if registration is not None:
-        geo = dataclasses.replace(geo, frame_warp=registration.warp, common_warp=registration.mean_warp)
+        geo = dataclasses.replace(geo, frame_warp=registration.warp,
+                                  common_warp=registration.mean_warp_maps)
     timings["geometry"] = time.perf_counter() - t0
     t = time.perf_counter()
     spoil = spoilers(frames, S, geo, clipped, detect=stuck)

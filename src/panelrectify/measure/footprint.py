@@ -39,8 +39,9 @@ class PanelGeometry:
         ``frame_warp(k, xy) -> xy``: where sparse frame ``k``'s pixels really are, given the map's
         camera ``(N, 2)`` (x, y) (:meth:`~.register.Registration.warp`); None: where the map says.
     common_warp : callable, optional
-        ``common_warp(xy) -> xy``: where the frames' pixels are on the whole
-        (:meth:`~.register.Registration.mean_warp`), for what reads all frames at one position.
+        ``common_warp(map_x, map_y, valid, camera_shape) -> (map_x, map_y, in_view)``: where the
+        frames' pixels are on the whole (:meth:`~.register.Registration.mean_warp_maps`), for what
+        reads all frames at one position.
     """
 
     map_x: np.ndarray

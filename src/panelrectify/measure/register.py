@@ -202,6 +202,35 @@ def anchor_offsets(frame, pos, valid, start, R, n_iter, out):  # pragma: no cove
             out[n, 5] = rms
 
 
+@numba.njit(cache=True, inline="always")
+def _displacement(c, order, u, v):  # pragma: no cover
+    """``c @ terms(u, v)`` (``c`` ``(2, T)``, the monomials of :func:`_terms` in its order);
+    order 3, the default, written out."""
+    if order == 3:
+        u2, v2 = u * u, v * v
+        t = (1.0, u, v, u2, u * v, v2, u2 * u, u2 * v, u * v2, v2 * v)
+        dx = 0.0
+        dy = 0.0
+        for i in range(10):
+            dx += c[0, i] * t[i]
+            dy += c[1, i] * t[i]
+        return dx, dy
+    dx = 0.0
+    dy = 0.0
+    k = 0
+    for d in range(order + 1):
+        for j in range(d + 1):
+            m = 1.0
+            for _ in range(d - j):
+                m *= u
+            for _ in range(j):
+                m *= v
+            dx += c[0, k] * m
+            dy += c[1, k] * m
+            k += 1
+    return dx, dy
+
+
 @numba.njit(cache=True, parallel=True)
 def _polynomial(p, cx, cy, norm, c, order, out):  # pragma: no cover
     """``out[n] = c @ terms(((x, y) − centre) / norm)`` (``c`` ``(2, T)``, the monomials of
@@ -209,21 +238,32 @@ def _polynomial(p, cx, cy, norm, c, order, out):  # pragma: no cover
     for n in numba.prange(p.shape[0]):
         u = (p[n, 0] - cx) / norm
         v = (p[n, 1] - cy) / norm
-        dx = 0.0
-        dy = 0.0
-        t = 0
-        for d in range(order + 1):
-            for j in range(d + 1):
-                m = 1.0
-                for _ in range(d - j):
-                    m *= u
-                for _ in range(j):
-                    m *= v
-                dx += c[0, t] * m
-                dy += c[1, t] * m
-                t += 1
+        dx, dy = _displacement(c, order, u, v)
         out[n, 0] = dx
         out[n, 1] = dy
+
+
+@numba.njit(cache=True, parallel=True)
+def _polynomial_maps(mx, my, valid, cx, cy, norm, c, order, Hc, Wc, ox, oy, view):  # pragma: no cover
+    """:func:`_polynomial` on maps: ``(ox, oy) = (mx, my)`` plus the displacement where ``valid``,
+    NaN elsewhere (no stacked copy of the points); ``view`` where the moved position lies in the
+    ``Hc × Wc`` frame (``-0.5 <= x <= Wc - 0.5``, the same for y)."""
+    H, W = mx.shape
+    for y in numba.prange(H):
+        for x in range(W):
+            if not valid[y, x]:
+                ox[y, x] = np.nan
+                oy[y, x] = np.nan
+                view[y, x] = False
+                continue
+            u = (mx[y, x] - cx) / norm
+            v = (my[y, x] - cy) / norm
+            dx, dy = _displacement(c, order, u, v)
+            a = mx[y, x] + dx
+            b = my[y, x] + dy
+            ox[y, x] = a
+            oy[y, x] = b
+            view[y, x] = -0.5 <= a <= Wc - 0.5 and -0.5 <= b <= Hc - 0.5
 
 
 def _terms(uv: np.ndarray, order: int) -> np.ndarray:
@@ -277,10 +317,20 @@ class Registration:
         """Camera positions of frame ``k``'s pixels: ``xy`` (the map's) plus the displacement."""
         return np.asarray(xy, np.float64) + self.displacement(k, xy)
 
-    def mean_warp(self, xy: np.ndarray) -> np.ndarray:
-        """``xy`` plus the mean of the frames' displacement fields (one polynomial, the mean of
-        their coefficients: one evaluation, where :meth:`common_warp` takes S² and a median)."""
-        return np.asarray(xy, np.float64) + self._eval(self.coeffs.mean(axis=0), xy)
+    def mean_warp_maps(self, map_x: np.ndarray, map_y: np.ndarray, valid: np.ndarray,
+                       camera_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera maps ``(map_x, map_y)`` (the calibration's, ``(H_panel, W_panel)``) moved by the
+        mean of the frames' displacement fields (one polynomial, the mean of their coefficients:
+        one evaluation, where :meth:`common_warp` takes S² and a median), NaN outside ``valid``,
+        and where the moved positions are in the ``camera_shape`` frame (and ``valid``)."""
+        ox, oy = np.empty(map_x.shape), np.empty(map_x.shape)
+        view = np.empty(map_x.shape, np.bool_)
+        c = np.ascontiguousarray(self.coeffs.mean(axis=0))
+        _polynomial_maps(np.ascontiguousarray(map_x, np.float64), np.ascontiguousarray(map_y, np.float64),
+                         np.ascontiguousarray(valid, np.bool_), float(self.centre[0]),
+                         float(self.centre[1]), float(self.norm), c, int(self.order),
+                         int(camera_shape[0]), int(camera_shape[1]), ox, oy, view)
+        return ox, oy, view
 
     def common_warp(self, xy: np.ndarray) -> np.ndarray:
         """``xy`` plus the median over the frames of their displacements (per point)."""

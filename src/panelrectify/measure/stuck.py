@@ -156,14 +156,8 @@ def _moved(geo: PanelGeometry) -> PanelGeometry:
     moved since the calibration) and its view mask with it; ``geo`` itself without one."""
     if geo.common_warp is None:
         return geo
-    v = geo.valid
-    xy = geo.common_warp(np.stack([geo.map_x[v], geo.map_y[v]], axis=1))
-    mx, my = np.full(v.shape, np.nan), np.full(v.shape, np.nan)
-    mx[v], my[v] = xy[:, 0], xy[:, 1]
-    H, W = geo.camera_shape
-    with np.errstate(invalid="ignore"):
-        inside = (mx >= -0.5) & (mx <= W - 0.5) & (my >= -0.5) & (my <= H - 0.5)
-    return dataclasses.replace(geo, map_x=mx, map_y=my, in_view=v & inside)
+    mx, my, view = geo.common_warp(geo.map_x, geo.map_y, geo.valid, geo.camera_shape)
+    return dataclasses.replace(geo, map_x=mx, map_y=my, in_view=view)
 
 
 def _nearest(geo: PanelGeometry, low: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import _full_kernels as FK
 from . import _kernels as K
-from .footprint import row_blocks
+from .footprint import buffer, row_blocks
 from .psf import PixelPSF
 
 __all__ = ["Buffers", "Stripe", "neighbours", "normal_rhs", "precondition", "separable", "stripe", "solve_stripe",
@@ -84,10 +84,7 @@ class Buffers:
         self.arrays: dict[str, np.ndarray] = {}
 
     def _get(self, name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
-        a = self.arrays.get(name)
-        if a is None or len(a) < shape[0]:
-            a = self.arrays[name] = np.empty(shape, dtype)
-        return a[:shape[0]]
+        return buffer(self.arrays, name, shape, dtype)
 
     def footprints(self, pos: np.ndarray) -> dict[str, np.ndarray]:
         """The footprints at camera ``pos`` ``(N, 2)`` (x, y) — the values of

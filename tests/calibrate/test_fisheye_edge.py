@@ -4,15 +4,15 @@ px at the centre, 0.55 at the panel's corners) under strong vignetting (0.85).""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from panelrectify import Calibration
 from panelrectify.simulate import Photometry
 
-from helpers import dot_capture
+from helpers import bench_module, dot_capture
+
+B = bench_module("bench_uncertainty")
 
 
 @pytest.mark.slow  # ~10 s: its own capture and calibration
@@ -29,12 +29,7 @@ def test_gradient_response_follows_the_dots_over_the_field():
     g = c.report["systematics"]["gradient"]
     lo, hi = np.asarray(g["beta_p10_p90_px2"])
     assert (hi / lo).min() > 1.8, g  # β varies over the field
-    x0, y0, x1, y1 = spec.grid_bounds()
-    X, Y = np.meshgrid(np.arange(math.ceil(x0), math.floor(x1) + 1, 4, dtype=np.float64),
-                       np.arange(math.ceil(y0), math.floor(y1) + 1, 4, dtype=np.float64))
-    p = np.stack([X.ravel(), Y.ravel()], axis=1)
-    e = np.einsum("nij,nj->ni", np.linalg.inv(rig.jacobian(p)), c.model(p) - rig(p))
-    real = math.sqrt(0.5 * np.mean((e**2).sum(axis=1)))
-    ratio = math.sqrt(np.mean(c.model.map_uncertainty(p) ** 2)) / real
+    f = B.compare(c, rig, *B.grid_points(spec, 4))  # per axis, every 4th panel px in the grid
+    real, ratio = f["real"], f["ratio"]
     assert real < 0.0020, real  # per axis, panel px (a response per axis: 0.00210)
     assert 0.6 < ratio < 1.6, ratio  # (a response per axis: 0.55)

@@ -14,7 +14,9 @@ from panelrectify.detection import WeightedCentroid
 from panelrectify.detection.light import LightCentroid, offset_field
 from panelrectify.simulate import ComaPSF
 
-from helpers import dot_capture
+from helpers import bench_module, dot_capture
+
+B = bench_module("bench_uncertainty")
 
 
 def _map_rms(calib, rig, spec, step=4):
@@ -86,11 +88,5 @@ def test_sigma_under_coma_carries_the_offset_fields_noise():
     it (0.83 with a gradient response per axis), 0.59 without; full size 0.88 against 0.60."""
     rig, spec, cap, c = _coma()
     assert c.report["systematics"]["centre_field"]["sigma_rms_px"] > 1e-4
-    x0, y0, x1, y1 = spec.grid_bounds()
-    X, Y = np.meshgrid(np.arange(math.ceil(x0), math.floor(x1) + 1, 4, dtype=np.float64),
-                       np.arange(math.ceil(y0), math.floor(y1) + 1, 4, dtype=np.float64))
-    p = np.stack([X.ravel(), Y.ravel()], axis=1)
-    e = np.einsum("nij,nj->ni", np.linalg.inv(rig.jacobian(p)), c.model(p) - rig(p))
-    real = math.sqrt(0.5 * np.mean((e**2).sum(axis=1)))
-    ratio = math.sqrt(np.mean(c.model.map_uncertainty(p) ** 2)) / real
+    ratio = B.compare(c, rig, *B.grid_points(spec, 4))["ratio"]  # per axis, every 4th panel px
     assert 0.7 <= ratio <= 1.6, ratio

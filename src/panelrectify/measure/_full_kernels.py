@@ -1,6 +1,6 @@
-"""numba kernels of the full-field deconvolution (:mod:`.deconvolve`): the footprints' splat and
-the weighted gather with the smoothness term fused in (two passes over the footprints per
-conjugate-gradient iteration), the neighbour preconditioner, the vector updates, the start, and
+"""numba kernels of the full-field deconvolution (:mod:`.deconvolve`): the separable footprints'
+splat (the general ones take :func:`~._kernels.splat_blocks`) and the weighted gather with the
+smoothness term fused in (two passes over the footprints per conjugate-gradient iteration), the neighbour preconditioner, the vector updates, the start, and
 the footprints of a separable PSF as two factors per source.
 
 Footprints are those of :mod:`.footprint` (``(N, K, K)`` float32 values, ``(N, 2)`` int64 camera
@@ -21,48 +21,6 @@ _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @njit(cache=True, parallel=True, fastmath=_FM)
-def splat(vals, org, flux, starts, blocks, out):  # pragma: no cover
-    """``out += Σ flux[i] · footprint[i]`` over the sources of the given row blocks (blocks of
-    one call must not share camera rows), the blocks in parallel."""
-    H, W = out.shape
-    K = vals.shape[1]
-    for j in prange(blocks.shape[0]):
-        b = blocks[j]
-        for i in range(starts[b], starts[b + 1]):
-            f = flux[i]
-            if f == 0.0 or not math.isfinite(f):
-                continue
-            x0 = org[i, 0]
-            y0 = org[i, 1]
-            inner = x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H
-            if inner and K == 7:  # unrolled: 40 % faster than the loop
-                for l in range(7):
-                    yy = y0 + l
-                    out[yy, x0] += f * vals[i, l, 0]
-                    out[yy, x0 + 1] += f * vals[i, l, 1]
-                    out[yy, x0 + 2] += f * vals[i, l, 2]
-                    out[yy, x0 + 3] += f * vals[i, l, 3]
-                    out[yy, x0 + 4] += f * vals[i, l, 4]
-                    out[yy, x0 + 5] += f * vals[i, l, 5]
-                    out[yy, x0 + 6] += f * vals[i, l, 6]
-            elif inner:
-                for l in range(K):
-                    row = out[y0 + l, x0:x0 + K]
-                    v = vals[i, l]
-                    for k in range(K):
-                        row[k] += f * v[k]
-            else:
-                for l in range(K):
-                    yy = y0 + l
-                    if yy < 0 or yy >= H:
-                        continue
-                    for k in range(K):
-                        xx = x0 + k
-                        if 0 <= xx < W:
-                            out[yy, xx] += f * vals[i, l, k]
-
-
-@njit(cache=True, parallel=True, fastmath=_FM)
 def gather_smooth(vals, org, wimg, v, nb, lam, out):  # pragma: no cover
     """``out[i] = Σ F_i wimg + λ Σ_nb (v_i − v_nb)``: the normal operator's product with ``v``,
     ``wimg`` the splat of ``v`` times the weights; returns ``v · out``."""
@@ -75,7 +33,7 @@ def gather_smooth(vals, org, wimg, v, nb, lam, out):  # pragma: no cover
         y0 = org[i, 1]
         s = 0.0
         inner = x0 >= 0 and y0 >= 0 and x0 + K <= W and y0 + K <= H
-        if inner and K == 7:  # unrolled, as in splat
+        if inner and K == 7:  # unrolled, as in splat_sep
             for l in range(7):
                 yy = y0 + l
                 s += (vals[i, l, 0] * wimg[yy, x0] + vals[i, l, 1] * wimg[yy, x0 + 1]

@@ -168,7 +168,7 @@ def _splat(st: Stripe, v: np.ndarray, img: np.ndarray) -> None:
     starts, passes = st.classes
     for blocks in passes:
         if len(blocks) and st.vals is not None:
-            FK.splat(st.vals, st.origin, v, starts, blocks, img)
+            K.splat_blocks(st.vals, st.origin, v, starts, blocks, img)
         elif len(blocks):
             FK.splat_sep(st.gx, st.gy, st.origin, v, starts, blocks, img)
 

@@ -20,6 +20,18 @@ __all__: list[str] = []
 _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
+@njit(cache=True, inline="always")
+def _smoothness(v, nb, i, lam):  # pragma: no cover
+    """Source ``i``'s row of ``λ L v``: ``λ Σ (v_i − v_q)`` over its neighbours ``q`` (``N``: none)."""
+    N = v.shape[0]
+    s = 0.0
+    for m in range(4):
+        q = nb[i, m]
+        if q < N:
+            s += lam * (v[i] - v[q])
+    return s
+
+
 @njit(cache=True, parallel=True, fastmath=_FM)
 def gather_smooth(vals, org, wimg, v, nb, lam, out):  # pragma: no cover
     """``out[i] = Σ F_i wimg + λ Σ_nb (v_i − v_nb)``: the normal operator's product with ``v``,
@@ -56,11 +68,7 @@ def gather_smooth(vals, org, wimg, v, nb, lam, out):  # pragma: no cover
                     if 0 <= xx < W:
                         s += vals[i, l, k] * wimg[yy, xx]
         if lam != 0.0:
-            vi = v[i]
-            for m in range(4):
-                q = nb[i, m]
-                if q < N:
-                    s += lam * (vi - v[q])
+            s += _smoothness(v, nb, i, lam)
         out[i] = s
         tot += v[i] * s
     return tot
@@ -315,11 +323,7 @@ def gather_smooth_sep(gx, gy, org, wimg, v, nb, lam, out):  # pragma: no cover
                         t += hx[k] * wimg[yy, xx]
                 s += gy[i, l] * t
         if lam != 0.0:
-            vi = v[i]
-            for m in range(4):
-                q = nb[i, m]
-                if q < N:
-                    s += lam * (vi - v[q])
+            s += _smoothness(v, nb, i, lam)
         out[i] = s
         tot += v[i] * s
     return tot

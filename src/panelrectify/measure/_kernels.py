@@ -171,6 +171,13 @@ def add_scaled(img, a, other):  # pragma: no cover
             img[y, x] += a * other[y, x]
 
 
+@njit(cache=True, inline="always")
+def _reaches(map_x, map_y, valid, y, x, lo_x, hi_x, lo_y, hi_y):  # pragma: no cover
+    """Panel pixel ``(x, y)`` is valid and its camera position inside ``(lo, hi)`` in x and y: the
+    one test :func:`lit_counts` counts and :func:`lit_fill` fills by (they must agree)."""
+    return valid[y, x] and lo_x < map_x[y, x] < hi_x and lo_y < map_y[y, x] < hi_y
+
+
 @njit(cache=True, parallel=True)
 def lit_counts(map_x, map_y, valid, S, DY, DX, lo_x, hi_x, lo_y, hi_y, counts):  # pragma: no cover
     """Per lit panel row ``j`` (panel row ``DY + S·j``): how many lit pixels (columns ``DX + S·i``)
@@ -181,11 +188,8 @@ def lit_counts(map_x, map_y, valid, S, DY, DX, lo_x, hi_x, lo_y, hi_y, counts): 
         y = DY + S * j
         c = 0
         for x in range(DX, wp, S):
-            if valid[y, x]:
-                u = map_x[y, x]
-                v = map_y[y, x]
-                if lo_x < u < hi_x and lo_y < v < hi_y:
-                    c += 1
+            if _reaches(map_x, map_y, valid, y, x, lo_x, hi_x, lo_y, hi_y):
+                c += 1
         counts[j] = c
 
 
@@ -200,16 +204,13 @@ def lit_fill(map_x, map_y, valid, in_view, S, DY, DX, lo_x, hi_x, lo_y, hi_y, ro
         y = DY + S * j
         n = row_ptr[j]
         for x in range(DX, wp, S):
-            if valid[y, x]:
-                u = map_x[y, x]
-                v = map_y[y, x]
-                if lo_x < u < hi_x and lo_y < v < hi_y:
-                    ys[n] = y
-                    xs[n] = x
-                    pos[n, 0] = u
-                    pos[n, 1] = v
-                    view[n] = in_view[y, x]
-                    n += 1
+            if _reaches(map_x, map_y, valid, y, x, lo_x, hi_x, lo_y, hi_y):
+                ys[n] = y
+                xs[n] = x
+                pos[n, 0] = map_x[y, x]
+                pos[n, 1] = map_y[y, x]
+                view[n] = in_view[y, x]
+                n += 1
 
 
 @njit(cache=True, parallel=True)
